@@ -1,0 +1,124 @@
+"""LP backends: a small strategy interface and the HiGHS implementation (dual simplex, warm-started in place).
+
+The SLP loop talks to an `LPModel` through six calls: solve, the primal solution and objective, the row
+duals, and in-place changes of costs, coefficients and row bounds, plus appending rows. A model is kept alive
+across SLP iterations so that HiGHS restarts from the previous basis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+INF = np.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class CSR:
+    """Rows of a sparse matrix: lower <= A x <= upper (use +-inf for one-sided rows)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    values: np.ndarray
+
+    @staticmethod
+    def from_dense_band(lower, upper, cols, values) -> "CSR":
+        """Rows whose entries are `values[r, i]` at columns `cols[r, i]`; entries with cols < 0 are dropped."""
+        cols, values = np.asarray(cols), np.asarray(values, dtype=np.float64)
+        keep = cols >= 0
+        counts = keep.sum(axis=1)
+        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        return CSR(np.asarray(lower, np.float64), np.asarray(upper, np.float64), indptr,
+                   cols[keep].astype(np.int32), values[keep])
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.lower)
+
+
+class LPStatus:
+    OPTIMAL, INFEASIBLE, ERROR = "optimal", "infeasible", "error"
+
+
+class HighsModel:
+    """One HiGHS LP, minimised, modified in place between solves."""
+
+    def __init__(self, cost, col_lower, col_upper, rows: CSR, options: dict):
+        import highspy  # the backend is the only place that needs it
+
+        self._h = h = highspy.Highs()
+        self._hs = highspy
+        h.setOptionValue("output_flag", False)
+        for key, value in options.items():
+            h.setOptionValue(key, value)
+        h.addVars(len(cost), np.asarray(col_lower, np.float64), np.asarray(col_upper, np.float64))
+        h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), np.asarray(cost, np.float64))
+        self.n_rows = 0
+        self.add_rows(rows)
+
+    def add_rows(self, rows: CSR) -> np.ndarray:
+        """Appends rows; returns their indices."""
+        start = self.n_rows
+        if rows.n_rows:
+            self._h.addRows(rows.n_rows, rows.lower, rows.upper, len(rows.values), rows.indptr, rows.indices,
+                            rows.values)
+            self.n_rows += rows.n_rows
+        return np.arange(start, self.n_rows, dtype=np.int32)
+
+    def add_cols(self, cost, lower, upper) -> np.ndarray:
+        """Appends columns (with no entries yet); returns their indices."""
+        start = self._h.getNumCol()
+        self._h.addVars(len(cost), np.asarray(lower, np.float64), np.asarray(upper, np.float64))
+        idx = np.arange(start, start + len(cost), dtype=np.int32)
+        self._h.changeColsCost(len(cost), idx, np.asarray(cost, np.float64))
+        return idx
+
+    def change_costs(self, cols, cost) -> None:
+        cols = np.asarray(cols, np.int32)
+        self._h.changeColsCost(len(cols), cols, np.asarray(cost, np.float64))
+
+    def change_coefficients(self, rows, cols, values) -> None:
+        change = self._h.changeCoeff
+        for r, c, v in zip(np.asarray(rows).tolist(), np.asarray(cols).tolist(), np.asarray(values).tolist()):
+            change(r, c, v)
+
+    def change_row_bounds(self, rows, lower, upper) -> None:
+        rows = np.asarray(rows, np.int32)
+        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, np.float64), np.asarray(upper, np.float64))
+
+    def solve(self) -> str:
+        """Runs the solver (releases the GIL); returns an `LPStatus`."""
+        h, hs = self._h, self._hs
+        h.run()
+        status = h.getModelStatus()
+        if status == hs.HighsModelStatus.kOptimal:
+            return LPStatus.OPTIMAL
+        if status == hs.HighsModelStatus.kInfeasible:
+            return LPStatus.INFEASIBLE
+        return LPStatus.ERROR
+
+    def primal(self) -> np.ndarray:
+        return np.asarray(self._h.getSolution().col_value)
+
+    def row_duals(self) -> np.ndarray:
+        return np.asarray(self._h.getSolution().row_dual)
+
+    def col_duals(self) -> np.ndarray:
+        return np.asarray(self._h.getSolution().col_dual)
+
+    def objective(self) -> float:
+        return float(self._h.getInfo().objective_function_value)
+
+
+@dataclasses.dataclass(frozen=True)
+class HighsBackend:
+    """Per-path HiGHS LPs (the reference backend). `options` are HiGHS options; presolve off is faster here."""
+
+    options: tuple = (("presolve", "off"), ("solver", "simplex"), ("primal_feasibility_tolerance", 1e-10),
+                      ("dual_feasibility_tolerance", 1e-10))
+
+    def model(self, cost, col_lower, col_upper, rows: CSR) -> HighsModel:
+        return HighsModel(cost, col_lower, col_upper, rows, dict(self.options))

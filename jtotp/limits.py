@@ -1,0 +1,95 @@
+"""Joint limits: the user-facing `Limits` pytree and its normalisation to (lower, upper) bounds."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+import jax
+import numpy as np
+
+KINDS = ("velocity", "acceleration", "jerk", "torque", "torque_rate")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """Joint limits along the path; every field is optional.
+
+    Each field is `None` (no limit), a scalar or a `(dof,)` array or list (symmetric: |value| <= limit), or a
+    `(lower, upper)` tuple of scalars or `(dof,)` arrays with lower < 0 < upper (asymmetric). Only a tuple is
+    read as a pair, so `[1.0, 2.0]` is always two per-joint limits. Units are the
+    robot's joint units per second, per second squared and per second cubed (torque: N m or N; torque rate:
+    per second). Fields that hold arrays are pytree leaves, so a `Limits` can be differentiated.
+    """
+
+    velocity: Any = None
+    acceleration: Any = None
+    jerk: Any = None
+    torque: Any = None
+    torque_rate: Any = None
+
+    def replace(self, **changes) -> "Limits":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """Numeric (lower, upper) bounds per kind, each `(dof,)` float64, +-inf where there is no limit."""
+
+    lower: dict
+    upper: dict
+
+    def has(self, kind: str) -> bool:
+        return bool(np.any(np.isfinite(self.lower[kind])) or np.any(np.isfinite(self.upper[kind])))
+
+    def scaled(self, tau: float) -> "Bounds":
+        """The bounds in a time unit `tau` times the second (time-derivative order p scales by tau**p)."""
+        order = {"velocity": 1, "acceleration": 2, "jerk": 3, "torque": 0, "torque_rate": 1}
+        f = {k: tau ** order[k] for k in KINDS}
+        return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()})
+
+
+def _side(value, dof: int, name: str, side: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(dof, float(arr))
+    if arr.shape != (dof,):
+        raise ValueError(
+            f"limits.{name}{side}: expected a scalar or an array of shape ({dof},) for a {dof}-joint path, "
+            f"got shape {arr.shape}"
+        )
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"limits.{name}{side} contains NaN: {arr.tolist()}; use None for 'no limit'")
+    return arr
+
+
+def normalise(limits: Limits, dof: int) -> Bounds:
+    """Checks `limits` against `dof` joints and returns numeric bounds (raises ValueError on bad values)."""
+    if not isinstance(limits, Limits):
+        raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
+    lower, upper = {}, {}
+    for kind in KINDS:
+        value: Optional[Any] = getattr(limits, kind)
+        if value is None:
+            lower[kind], upper[kind] = np.full(dof, -np.inf), np.full(dof, np.inf)
+            continue
+        if isinstance(value, tuple):
+            if len(value) != 2:
+                raise ValueError(f"limits.{kind}: a tuple means (lower, upper), got {len(value)} items")
+            lo, hi = _side(value[0], dof, kind, "[0] (lower)"), _side(value[1], dof, kind, "[1] (upper)")
+            if np.any(lo >= 0) or np.any(hi <= 0):
+                raise ValueError(
+                    f"limits.{kind}: a (lower, upper) pair needs lower < 0 < upper for every joint, "
+                    f"got lower={lo.tolist()}, upper={hi.tolist()}"
+                )
+        else:
+            hi = _side(value, dof, kind, "")
+            if np.any(hi <= 0):
+                raise ValueError(
+                    f"limits.{kind} must be positive (|value| <= limit), got {hi.tolist()}; "
+                    "use None for 'no limit' or a (lower, upper) pair for asymmetric limits"
+                )
+            lo = -hi
+        lower[kind], upper[kind] = lo, hi
+    return Bounds(lower, upper)

@@ -1,0 +1,70 @@
+"""Named results with per-path status codes."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+import numpy as np
+
+
+class Status(enum.IntEnum):
+    """Per-path outcome, stored as integers in `RetimeResult.status`."""
+
+    OK = 0  # converged: the model gap is below tol
+    INFEASIBLE = 1  # no speed profile satisfies the limits
+    MAX_ITER = 2  # iteration cap reached; the best feasible iterate is returned
+    INVALID_INPUT = 3  # this path's input is unusable (NaN, ...); the rest of the batch is unaffected
+    SOLVER_ERROR = 4  # the LP solver failed; the best feasible iterate is returned
+
+
+@dataclasses.dataclass(frozen=True)
+class RetimeResult:
+    """The time-optimal profile of one path, or of a batch (every array field then has a leading B).
+
+    duration: motion time T; status: `Status` codes; message: one string per path; iterations: LPs solved;
+    gap: final relative model gap. On the grid s (N+1,): x = sdot^2, sdot, t (time at each node), q, qd, qdd
+    (N+1, dof), where qdd_k uses the forward sddot u_k = (x_{k+1} - x_k) / (2 Delta_k) and the end node u_{N-1}.
+    jerk (N-1, dof): row k is the paper's jerk at node k, (qdd_{k+1} - qdd_k) / ((dt_k + dt_{k+1}) / 2).
+    jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and
+    qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`).
+    """
+
+    duration: np.ndarray
+    status: np.ndarray
+    message: tuple | str
+    iterations: np.ndarray
+    gap: np.ndarray
+    s: np.ndarray
+    x: np.ndarray
+    sdot: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    jerk: np.ndarray
+    jerk_start: np.ndarray
+    jerk_end: np.ndarray
+
+    @property
+    def ok(self):
+        """True where the path converged (bool, or a (B,) array)."""
+        return np.asarray(self.status) == Status.OK
+
+    @property
+    def batched(self) -> bool:
+        return np.ndim(self.duration) == 1
+
+    def __len__(self) -> int:
+        if not self.batched:
+            raise TypeError("a single-path RetimeResult has no length")
+        return len(self.duration)
+
+    def __getitem__(self, i: int) -> "RetimeResult":
+        """The i-th path of a batch as a single-path result."""
+        if not self.batched:
+            raise TypeError("a single-path RetimeResult cannot be indexed")
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out = {k: (v[i] if k != "s" or np.ndim(v) == 2 else v) for k, v in fields.items()}
+        out["status"] = Status(int(out["status"]))
+        return RetimeResult(**out)

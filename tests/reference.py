@@ -1,0 +1,95 @@
+"""Independent references for the tests: limits recomputed from scipy's spline, an SLSQP solve in sdot.
+
+Nothing here calls into jtotp's own rows or timing code: only the result's grid `s` and profile `x` are used.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.interpolate as si
+from scipy.optimize import minimize
+
+
+def chord(waypoints):
+    d = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    c = np.concatenate([[0.0], np.cumsum(d)])
+    return c / c[-1]
+
+
+def spline_derivatives(waypoints, s, knots=None, bc_type="not-a-knot"):
+    knots = chord(waypoints) if knots is None else knots
+    cs = si.CubicSpline(knots, waypoints, bc_type=bc_type, axis=0)
+    return cs(s), cs(s, 1), cs(s, 2)
+
+
+def kinematics(dq, ddq, s, x):
+    """qd, qdd, jerk rows, boundary ramps (the issue's definitions), from x = sdot^2 on the grid s."""
+    delta = np.diff(s)
+    u = np.diff(x) / (2 * delta)
+    u_node = np.concatenate([u, u[-1:]])
+    qd = dq * np.sqrt(x)[:, None]
+    qdd = ddq * x[:, None] + dq * u_node[:, None]
+    dt = 2 * delta / (np.sqrt(x[:-1]) + np.sqrt(x[1:]))
+    jerk = np.diff(qdd[:-1], axis=0) / (0.5 * (dt[:-1] + dt[1:]))[:, None]
+    ramps = np.stack([qdd[0] / (dt[0] / 2), qdd[-2] / (dt[-1] / 2), qdd[-1] / (dt[-1] / 2)])
+    return dict(qd=qd, qdd=qdd, jerk=jerk, ramps=ramps, duration=dt.sum())
+
+
+def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None):
+    """max |value| / limit for each kind (symmetric scalar or per-joint limits)."""
+    _, dq, ddq = spline_derivatives(waypoints, s, knots)
+    k = kinematics(dq, ddq, s, x)
+    out = {}
+    if v is not None:
+        out["velocity"] = np.max(np.abs(k["qd"]) / v)
+    if a is not None:
+        out["acceleration"] = np.max(np.abs(k["qdd"]) / a)
+    if j is not None:
+        out["jerk"] = np.max(np.abs(k["jerk"]) / j)
+        if boundary_jerk:
+            out["ramps"] = np.max(np.abs(k["ramps"]) / j)
+    return out, k
+
+
+def slsqp_time(waypoints, s, v, a, j=None, z0=None, knots=None):
+    """The discrete problem solved by SLSQP in the variables z = sdot (interior nodes), ftol 1e-15.
+
+    Returns (T, z full). Constraints are written here from the issue's definitions, with jax Jacobians.
+    """
+    _, dq, ddq = spline_derivatives(waypoints, s, knots)
+    dq, ddq, delta = jnp.asarray(dq), jnp.asarray(ddq), jnp.asarray(np.diff(s))
+    n = len(s) - 1
+
+    def full(zi):
+        return jnp.concatenate([jnp.zeros(1), zi, jnp.zeros(1)])
+
+    def time(zi):
+        z = full(zi)
+        return jnp.sum(2 * delta / (z[:-1] + z[1:]))
+
+    def cons(zi):
+        z = full(zi)
+        x = z**2
+        u = (x[1:] - x[:-1]) / (2 * delta)
+        u_node = jnp.concatenate([u, u[-1:]])
+        qdd = ddq * x[:, None] + dq * u_node[:, None]
+        rows = [1 - jnp.abs(dq[1:-1]) * zi[:, None] / v, 1 - qdd / a, 1 + qdd / a]
+        if j is not None:
+            dt = 2 * delta / (z[:-1] + z[1:])
+            h = 0.5 * (dt[:-1] + dt[1:])
+            d = jnp.diff(qdd[:-1], axis=0)
+            rows += [h[:, None] - d / j, h[:, None] + d / j]
+            for acc, step in ((qdd[0], dt[0]), (qdd[-2], dt[-1]), (qdd[-1], dt[-1])):
+                rows += [step / 2 - acc / j, step / 2 + acc / j]
+        return jnp.concatenate([r.ravel() for r in rows])
+
+    fun, grad = jax.jit(time), jax.jit(jax.grad(time))
+    c, cj = jax.jit(cons), jax.jit(jax.jacfwd(cons))
+    if z0 is None:
+        z0 = np.full(n - 1, 1e-2)
+    res = minimize(lambda z: float(fun(z)), z0, jac=lambda z: np.asarray(grad(z)), method="SLSQP",
+                   bounds=[(1e-9, None)] * (n - 1),
+                   constraints=[dict(type="ineq", fun=lambda z: np.asarray(c(z)), jac=lambda z: np.asarray(cj(z)))],
+                   options=dict(ftol=1e-15, maxiter=3000))
+    worst = float(np.min(c(res.x)))
+    return float(fun(res.x)), np.asarray(full(res.x)), worst

@@ -1,0 +1,111 @@
+"""Public API: result fields, batch vs single path, sampled paths, asymmetric limits, errors at the boundary."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.interpolate as si
+
+import jtotp
+from reference import chord, worst_ratios
+
+LIM = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=1000.0)
+
+
+def test_single_path_fields():
+    wp = np.random.default_rng(0).uniform(-2, 2, (5, 3))
+    res = jtotp.retime(wp, LIM, n_grid=60)
+    assert res.status == jtotp.Status.OK and res.ok and isinstance(res.message, str)
+    assert res.s.shape == (61,) and res.x.shape == (61,) and res.q.shape == (61, 3)
+    assert res.jerk.shape == (59, 3) and res.jerk_start.shape == (3,) and res.jerk_end.shape == (2, 3)
+    assert res.x[0] == 0 and res.x[-1] == 0 and res.t[0] == 0
+    np.testing.assert_allclose(res.t[-1], res.duration)
+    np.testing.assert_allclose(res.sdot**2, res.x)
+    cs = si.CubicSpline(chord(wp), wp, axis=0)
+    np.testing.assert_allclose(res.q, cs(res.s), atol=1e-12)
+    np.testing.assert_allclose(res.qd, cs(res.s, 1) * res.sdot[:, None], atol=1e-10)
+
+
+def test_batch_equals_single_paths():
+    wps = np.random.default_rng(1).uniform(-2, 2, (4, 5, 3))
+    batch = jtotp.retime(wps, LIM)
+    assert batch.duration.shape == (4,) and batch.x.shape == (4, 101) and len(batch.message) == 4
+    for b in range(4):
+        one = jtotp.retime(wps[b], LIM)
+        assert one.duration == batch.duration[b]
+        np.testing.assert_array_equal(one.x, batch.x[b])
+        assert batch[b].status == one.status
+
+
+def test_sampled_path_gives_the_same_result():
+    wp = np.random.default_rng(2).uniform(-2, 2, (5, 3))
+    ref = jtotp.retime(wp, LIM)
+    p = jtotp.sample_spline(jnp.asarray(wp), jnp.asarray(ref.s))
+    res = jtotp.retime(jtotp.SampledPath(s=p.s, q=p.q, dq=p.dq, ddq=p.ddq), LIM)
+    np.testing.assert_allclose(res.duration, ref.duration, rtol=1e-12)
+
+
+def test_user_grid_and_knots():
+    wp = np.random.default_rng(3).uniform(-2, 2, (4, 2))
+    knots = np.array([0.0, 0.2, 0.7, 1.0])
+    grid = np.sort(np.concatenate([[0.0, 1.0], np.random.default_rng(4).uniform(size=70)]))
+    res = jtotp.retime(wp, LIM, knots=knots, grid=grid)
+    assert res.ok
+    ratios, _ = worst_ratios(wp, grid, res.x, v=2.0, a=10.0, j=1000.0, knots=knots)
+    assert max(ratios.values()) <= 1 + 1e-9
+
+
+def test_asymmetric_and_per_joint_limits():
+    wp = np.random.default_rng(5).uniform(-0.5, 0.5, (6, 2))
+    lim = jtotp.Limits(velocity=([-1.0, -2.0], [1.5, 2.5]), acceleration=([-4.0, -5.0], [6.0, 5.5]),
+                       jerk=([-60.0, -50.0], [40.0, 70.0]))
+    res = jtotp.retime(wp, lim)
+    assert res.ok
+    sym = jtotp.retime(wp, jtotp.Limits(velocity=[1.0, 2.0], acceleration=[4.0, 5.0], jerk=[40.0, 50.0]))
+    assert res.duration <= sym.duration * (1 + 1e-9)  # the symmetric box lies inside the asymmetric one
+    assert np.all(res.qd <= np.array([1.5, 2.5]) * (1 + 1e-9)) and np.all(res.qd >= -np.array([1.0, 2.0]) * (1 + 1e-9))
+    assert np.all(res.qdd <= np.array([6.0, 5.5]) * (1 + 1e-9)) and np.all(res.qdd >= -np.array([4.0, 5.0]) * (1 + 1e-9))
+    assert np.all(res.jerk <= np.array([40.0, 70.0]) * (1 + 1e-9)) and np.all(res.jerk >= -np.array([60.0, 50.0]) * (1 + 1e-9))
+
+
+def test_jerk_none_is_the_jerk_free_optimum():
+    wp = np.random.default_rng(6).uniform(-2, 2, (5, 3))
+    free = jtotp.retime(wp, jtotp.Limits(velocity=2.0, acceleration=10.0))
+    assert free.ok and free.duration <= jtotp.retime(wp, LIM).duration
+
+
+def test_bad_path_in_batch_gets_a_status():
+    wps = np.random.default_rng(7).uniform(-2, 2, (3, 5, 3))
+    wps[1, 2, 0] = np.nan
+    res = jtotp.retime(wps, LIM)
+    assert list(res.status) == [jtotp.Status.OK, jtotp.Status.INVALID_INPUT, jtotp.Status.OK]
+    assert "NaN" in res.message[1]
+    np.testing.assert_array_equal(res.x[2], jtotp.retime(wps[2], LIM).x)
+
+
+def test_zero_length_path():
+    res = jtotp.retime(np.ones((4, 3)), LIM)
+    assert res.ok and res.duration == 0 and np.all(res.x == 0)
+
+
+@pytest.mark.parametrize("kwargs,words", [
+    (dict(waypoints=np.zeros(5)), "waypoints"),
+    (dict(waypoints=np.zeros((1, 3))), "at least 2"),
+    (dict(waypoints=np.full((3, 2), np.nan)), "NaN"),
+    (dict(n_grid=1), "n_grid"),
+    (dict(grid=[0.0, 0.5, 0.4, 1.0]), "grid"),
+    (dict(grid=[0.1, 0.5, 1.0]), "grid"),
+    (dict(knots=[0.0, 0.6, 0.5, 1.0]), "knots"),
+    (dict(knots=[0.0, 1.0]), "knots"),
+    (dict(bc_type="periodic"), "bc_type"),
+    (dict(limits=jtotp.Limits(velocity=-1.0)), "positive"),
+    (dict(limits=jtotp.Limits(velocity=np.nan)), "NaN"),
+    (dict(limits=jtotp.Limits(acceleration=[1.0, 2.0, 3.0, 4.0])), "shape"),
+    (dict(limits=jtotp.Limits(jerk=(1.0, 2.0))), "lower < 0 < upper"),
+    (dict(limits=jtotp.Limits()), "at least one"),
+    (dict(limits={"velocity": 1.0}), "jtotp.Limits"),
+])
+def test_invalid_input_raises(kwargs, words):
+    args = dict(waypoints=np.random.default_rng(8).uniform(-1, 1, (4, 3)), limits=LIM)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=words):
+        jtotp.retime(**args)

@@ -1,0 +1,69 @@
+"""Jerk-limited retiming: independent limit checks, activity of the jerk rows, SLSQP, monotonicity."""
+
+import numpy as np
+import pytest
+
+import jtotp
+from reference import slsqp_time, worst_ratios
+
+V, A = 2.0, 10.0
+
+
+@pytest.fixture(scope="module")
+def cases():
+    rng = np.random.default_rng(11)
+    out = {}
+    for scale in (2.0, 0.2):
+        wps = rng.uniform(-scale, scale, (8, 5, 7))
+        free = jtotp.retime(wps, jtotp.Limits(velocity=V, acceleration=A))
+        out[scale] = (wps, free, {j: jtotp.retime(wps, jtotp.Limits(velocity=V, acceleration=A, jerk=j))
+                                  for j in (100.0, 1000.0, 10000.0)})
+    return out
+
+
+@pytest.mark.parametrize("scale", [2.0, 0.2])
+@pytest.mark.parametrize("jerk", [100.0, 1000.0, 10000.0])
+def test_limits_hold_at_every_node(cases, scale, jerk):
+    wps, free, by_jerk = cases[scale]
+    res = by_jerk[jerk]
+    assert np.all(res.ok), res.message
+    for b in range(len(wps)):
+        ratios, _ = worst_ratios(wps[b], res.s, res.x[b], v=V, a=A, j=jerk)
+        assert max(ratios.values()) <= 1 + 1e-9, ratios
+        assert res.duration[b] >= free.duration[b] * (1 - 1e-9)
+
+
+# At N = 100 the discrete jerk of the jerk-free optimum is below 1000 for waypoints in [-2, 2] and below 10000 for
+# [-0.2, 0.2] (measured: 12-34% and 11-28% of the limit), so those limits cannot bind; these are the cases that do.
+BINDING = [(2.0, 100.0), (0.2, 100.0), (0.2, 1000.0)]
+
+
+@pytest.mark.parametrize("scale,jerk", BINDING)
+def test_jerk_rows_bind(cases, scale, jerk):
+    wps, free, by_jerk = cases[scale]
+    res = by_jerk[jerk]
+    for b in range(len(wps)):
+        ratios, _ = worst_ratios(wps[b], res.s, res.x[b], j=jerk)
+        assert ratios["jerk"] >= 1 - 1e-6 or ratios["ramps"] >= 1 - 1e-6, ratios
+        assert res.duration[b] > free.duration[b] * (1 + 1e-6)
+
+
+def test_time_does_not_grow_with_the_jerk_limit(cases):
+    for scale in (2.0, 0.2):
+        _, _, by_jerk = cases[scale]
+        d = np.stack([by_jerk[j].duration for j in (100.0, 1000.0, 10000.0)])
+        assert np.all(np.diff(d, axis=0) <= 1e-6 * d[1:])
+
+
+@pytest.mark.parametrize("scale,jerk", [(2.0, 100.0), (0.2, 100.0), (0.2, 1000.0)])
+def test_matches_slsqp_from_two_starts(scale, jerk):
+    rng = np.random.default_rng(13)
+    wps = rng.uniform(-scale, scale, (3, 5, 7))
+    lim = jtotp.Limits(velocity=V, acceleration=A, jerk=jerk)
+    res = jtotp.retime(wps, lim, n_grid=50)
+    free = jtotp.retime(wps, lim.replace(jerk=None), n_grid=50)
+    for b in range(len(wps)):
+        for z0 in (0.5 * free.sdot[b, 1:-1], np.full(49, 0.05)):
+            t_ref, _, worst = slsqp_time(wps[b], res.s, V, A, jerk, z0=z0)
+            assert worst >= -1e-9
+            assert abs(res.duration[b] - t_ref) <= 1e-6 * t_ref
