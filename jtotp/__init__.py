@@ -1,15 +1,22 @@
-"""jtotp: JAX-differentiable batch retimer for robot paths with velocity, acceleration and jerk limits.
+"""jtotp: JAX-differentiable batch retimer for robot paths with velocity, acceleration, jerk and torque limits.
 
-Importing jtotp changes no global JAX setting: its entry points compute in float64 inside
-`jax.enable_x64(True)`.
+Importing jtotp leaves jax_enable_x64 alone (its entry points compute in float64 inside `jax.enable_x64(True)`).
+It makes one process-wide change: on jax < 0.11 it adds `--xla_cpu_use_fusion_emitters=false` to XLA_FLAGS,
+without which MJX compiles ~150x slower on the CPU (see `jtotp._xla`).
 """
 
+from . import _xla
+
+_xla.configure()
+
+
 from .backend import HighsBackend
+from .dynamics import Robot, RobotModelError
 from .limits import Limits
 from .path import SampledPath, chord_knots, sample_spline
 from .result import RetimeResult, Status
 from .retime import retime
 
-__all__ = ["HighsBackend", "Limits", "RetimeResult", "SampledPath", "Status", "chord_knots", "retime",
+__all__ = ["HighsBackend", "Limits", "RetimeResult", "Robot", "RobotModelError", "SampledPath", "Status", "chord_knots", "retime",
            "sample_spline"]
 __version__ = "0.1.0"

@@ -7,11 +7,36 @@ across SLP iterations so that HiGHS restarts from the previous basis.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import os
+import sys
+import threading
 
 import numpy as np
 
-INF = np.inf
+_first_lock = threading.Lock()
+_first_done = False
+
+
+def _new_highs(highspy):
+    """highspy.Highs(); the process's first one prints a banner on the C stdout, which is kept off stdout."""
+    global _first_done
+    with _first_lock:
+        if _first_done:
+            return highspy.Highs()
+        sys.stdout.flush()
+        saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        try:
+            h = highspy.Highs()
+            ctypes.CDLL(None).fflush(None)
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+            os.close(devnull)
+        _first_done = True
+        return h
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +63,18 @@ class CSR:
     def n_rows(self) -> int:
         return len(self.lower)
 
+    @staticmethod
+    def empty() -> "CSR":
+        z = np.zeros(0)
+        return CSR(z, z, np.zeros(1, np.int32), np.zeros(0, np.int32), z)
+
+    @staticmethod
+    def concat(parts) -> "CSR":
+        offsets = np.cumsum([0] + [len(p.values) for p in parts[:-1]])
+        indptr = np.concatenate([[0]] + [p.indptr[1:] + o for p, o in zip(parts, offsets)]).astype(np.int32)
+        cat = lambda name: np.concatenate([getattr(p, name) for p in parts])
+        return CSR(cat("lower"), cat("upper"), indptr, cat("indices").astype(np.int32), cat("values"))
+
 
 class LPStatus:
     OPTIMAL, INFEASIBLE, ERROR = "optimal", "infeasible", "error"
@@ -49,7 +86,7 @@ class HighsModel:
     def __init__(self, cost, col_lower, col_upper, rows: CSR, options: dict):
         import highspy  # the backend is the only place that needs it
 
-        self._h = h = highspy.Highs()
+        self._h = h = _new_highs(highspy)
         self._hs = highspy
         h.setOptionValue("output_flag", False)
         for key, value in options.items():

@@ -44,8 +44,9 @@ class Bounds:
         return bool(np.any(np.isfinite(self.lower[kind])) or np.any(np.isfinite(self.upper[kind])))
 
     def scaled(self, tau: float) -> "Bounds":
-        """The bounds in a time unit `tau` times the second (time-derivative order p scales by tau**p)."""
-        order = {"velocity": 1, "acceleration": 2, "jerk": 3, "torque": 0, "torque_rate": 1}
+        """The bounds in a time unit of `tau` seconds: a bound of time order p scales by tau**p (torque counts as
+        order 2, torque rate as 3: they are compared with m sddot + c sdot^2, whose units carry 1/s^2)."""
+        order = {"velocity": 1, "acceleration": 2, "jerk": 3, "torque": 2, "torque_rate": 3}
         f = {k: tau ** order[k] for k in KINDS}
         return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()})
 

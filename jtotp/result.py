@@ -28,6 +28,7 @@ class RetimeResult:
     jerk (N-1, dof): row k is the paper's jerk at node k, (qdd_{k+1} - qdd_k) / ((dt_k + dt_{k+1}) / 2).
     jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and
     qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`).
+    tau (N+1, dof), with a robot: m_k u_k + c_k x_k + g_k at the nodes (u as for qdd); None without one.
     """
 
     duration: np.ndarray
@@ -45,6 +46,7 @@ class RetimeResult:
     jerk: np.ndarray
     jerk_start: np.ndarray
     jerk_end: np.ndarray
+    tau: np.ndarray | None = None  # joint torques at the nodes (N+1, dof), with a robot
 
     @property
     def ok(self):
@@ -65,6 +67,6 @@ class RetimeResult:
         if not self.batched:
             raise TypeError("a single-path RetimeResult cannot be indexed")
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        out = {k: (v[i] if k != "s" or np.ndim(v) == 2 else v) for k, v in fields.items()}
+        out = {k: (v if v is None or (k == "s" and np.ndim(v) == 1) else v[i]) for k, v in fields.items()}
         out["status"] = Status(int(out["status"]))
         return RetimeResult(**out)

@@ -1,13 +1,15 @@
 """`retime`: the public entry point. Samples the paths, builds each path's rows, runs the SLP, assembles results.
 
 Internally every path is solved in its own time unit (nondimensionalised): limits (v, a, j) in a unit of tau
-seconds become (v tau, a tau^2, j tau^3), with tau chosen so that x is of order one. The problem is invariant
-under this scaling, so very short paths and very loose or tight limits stay well conditioned.
+seconds become (v tau, a tau^2, j tau^3) (torque terms likewise, see `Bounds.scaled`), with tau chosen so that x
+is of order one. The problem is invariant under this scaling, so very short paths and very loose or tight limits
+stay well conditioned.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import functools
 import os
 
@@ -24,7 +26,7 @@ from .result import RetimeResult, Status
 
 def _grid(n_grid, grid) -> np.ndarray:
     if grid is None:
-        if int(n_grid) != n_grid or n_grid < 2:
+        if isinstance(n_grid, bool) or int(n_grid) != n_grid or n_grid < 2:
             raise ValueError(f"n_grid: expected an integer >= 2 (number of grid segments), got {n_grid!r}")
         return path_mod.uniform_grid(int(n_grid))
     g = np.asarray(grid, dtype=np.float64)
@@ -51,106 +53,195 @@ def _sample_batch(waypoints, s, knots, bc_type):
     return jax.vmap(lambda w: path_mod.sample_spline(w, s, knots, bc_type))(waypoints)
 
 
-def _time_unit(dq, ddq, bounds) -> np.ndarray:
-    """Per-path time unit tau (B,): x_scale = median over nodes of the tightest single-node estimate of x."""
+@dataclasses.dataclass(frozen=True)
+class _Batch:
+    """The sampled batch in seconds: path derivatives (B, N+1, dof) and, with a robot, m, c, g (B, N+1, dof)."""
+
+    s: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    valid: np.ndarray
+    dyn: tuple | None
+
+
+def _time_unit(b: _Batch, bounds) -> np.ndarray:
+    """Per-path time unit tau (B,): 1 / sqrt of the median over nodes of the tightest single-node estimate of x."""
     mag = lambda kind: np.minimum(-bounds.lower[kind], bounds.upper[kind])
     v, a, j = mag("velocity"), mag("acceleration"), mag("jerk")
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        adq, addq = np.abs(dq), np.abs(ddq)
-        caps = np.stack([(v / adq) ** 2, a / (adq + addq), (j / (adq + addq)) ** (2 / 3)], axis=-1)
+        adq, addq = np.abs(b.dq), np.abs(b.ddq)
+        caps = [(v / adq) ** 2, a / (adq + addq), (j / (adq + addq)) ** (2 / 3)]
+        if b.dyn is not None:
+            m, c, g = b.dyn
+            caps.append(np.maximum(mag("torque") - np.abs(g), 0.0) / (np.abs(m) + np.abs(c)))
+        caps = np.stack(caps, axis=-1)
         caps = np.where(np.isnan(caps), np.inf, caps).min(axis=(-1, -2))  # (B, N+1)
     caps = np.where(np.isfinite(caps) & (caps > 0), caps, np.nan)
     scale = np.nanmedian(np.where(np.all(np.isnan(caps), axis=1, keepdims=True), 1.0, caps), axis=1)
     return 1.0 / np.sqrt(scale)
 
 
-def _problems(dq, ddq, delta, bounds, tau, boundary_jerk):
-    """One `slp.Problem` per path, in each path's own time unit (numpy, float64)."""
-    a_self, a_other = rows.acceleration_terms(dq, ddq, delta)
-    jerk_coef = rows.jerk_terms(a_self, a_other)
-    scaled = [bounds.scaled(t) for t in tau]
-    per_path = lambda kind, side: np.stack([getattr(b, side)[kind] for b in scaled])  # (B, dof)
-    cap = rows.velocity_cap(dq, per_path("velocity", "lower"), per_path("velocity", "upper"))
-    if boundary_jerk and bounds.has("jerk"):
-        first, last = rows.boundary_jerk_caps(a_self, a_other, delta, per_path("jerk", "lower"),
-                                              per_path("jerk", "upper"))
-        cap[:, 1] = np.minimum(cap[:, 1], first)
-        cap[:, -2] = np.minimum(cap[:, -2], last)
-    return [slp.Problem(delta=delta, a_self=a_self[b], a_other=a_other[b], x_cap=cap[b],
-                        acc_lower=sb.lower["acceleration"], acc_upper=sb.upper["acceleration"],
-                        jerk_lower=sb.lower["jerk"], jerk_upper=sb.upper["jerk"], jerk_coef=jerk_coef[b])
-            for b, sb in enumerate(scaled)]
+def _limited(lower, upper):
+    return np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
 
 
-def _status(sol: slp.Solution) -> tuple[Status, str]:
+def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool) -> slp.Problem:
+    """Path i's rows in its own time unit."""
+    sb = bounds.scaled(tau)
+    delta = np.diff(b.s)
+    a_self, a_other = rows.acceleration_terms(b.dq[i], b.ddq[i], delta)
+    cap = rows.velocity_cap(b.dq[i], sb.lower["velocity"], sb.upper["velocity"])
+    second, third = [], []
+    jj = _limited(sb.lower["acceleration"], sb.upper["acceleration"])
+    if len(jj):
+        ones = np.ones((len(b.s), 1))
+        second.append(slp.Second(a_self[:, jj], a_other[:, jj], ones * sb.lower["acceleration"][jj],
+                                 ones * sb.upper["acceleration"][jj]))
+    jj = _limited(sb.lower["jerk"], sb.upper["jerk"])
+    if len(jj):
+        coef = rows.jerk_terms(a_self, a_other)[..., jj]
+        third.append(slp.Third(coef, np.zeros(coef.shape[::2]), sb.lower["jerk"][jj], sb.upper["jerk"][jj]))
+        if boundary_jerk:
+            first, last = rows.boundary_caps(a_self[:, jj], a_other[:, jj], delta, sb.lower["jerk"][jj],
+                                             sb.upper["jerk"][jj])
+            cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
+    if b.dyn is not None:
+        m, c, g = (d[i] for d in b.dyn)
+        t_self, t_other = rows.acceleration_terms(m, c, delta)
+        g_scaled = g * tau**2  # tau - g = (t_self x + t_other x_next) / tau^2 in scaled units
+        jj = _limited(sb.lower["torque"], sb.upper["torque"])
+        if len(jj):
+            second.append(slp.Second(t_self[:, jj], t_other[:, jj], sb.lower["torque"][jj] - g_scaled[:, jj],
+                                     sb.upper["torque"][jj] - g_scaled[:, jj]))
+        jj = _limited(sb.lower["torque_rate"], sb.upper["torque_rate"])
+        if len(jj):
+            coef = rows.jerk_terms(t_self, t_other)[..., jj]
+            third.append(slp.Third(coef, np.diff(g_scaled[:-1, jj], axis=0), sb.lower["torque_rate"][jj],
+                                   sb.upper["torque_rate"][jj]))
+            first, last = rows.boundary_caps(t_self[:, jj], t_other[:, jj], delta, sb.lower["torque_rate"][jj],
+                                             sb.upper["torque_rate"][jj], second_last=False)
+            cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
+    return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
+
+
+def _holding_violation(b: _Batch, i: int, bounds, joint_names):
+    """A message if gravity alone exceeds the torque limit at either end node (the robot cannot hold still)."""
+    if b.dyn is None:
+        return None
+    g = b.dyn[2][i]
+    for node in (0, len(b.s) - 1):
+        over = np.flatnonzero((g[node] > bounds.upper["torque"]) | (g[node] < bounds.lower["torque"]))
+        if len(over):
+            j = over[0]
+            lim = bounds.upper["torque"][j] if g[node, j] > 0 else bounds.lower["torque"][j]
+            return (f"the robot cannot hold still at node {node} (s = {b.s[node]:g}): gravity torque "
+                    f"{g[node, j]:.4g} at joint {joint_names[j]!r} exceeds its limit {lim:.4g}")
+    return None
+
+
+def _gravity_note(b: _Batch, i: int, bounds, joint_names) -> str:
+    g = b.dyn[2][i] if b.dyn is not None else None
+    if g is None:
+        return ""
+    over = np.argwhere((g > bounds.upper["torque"]) | (g < bounds.lower["torque"]))
+    if not len(over):
+        return ""
+    node, j = over[0]
+    return f"; gravity torque {g[node, j]:.4g} at joint {joint_names[j]!r}, node {node} exceeds its limit"
+
+
+def _status(sol: slp.Solution, note: str) -> tuple[Status, str]:
     if sol.converged:
         return Status.OK, f"converged: model gap {sol.gap:.1e} after {sol.iterations} LPs"
     if sol.lp_status == LPStatus.INFEASIBLE:
-        return Status.INFEASIBLE, "the limits admit no motion along this path"
+        return Status.INFEASIBLE, "no speed profile satisfies the limits along this path" + note
     if sol.lp_status == LPStatus.ERROR:
         return Status.SOLVER_ERROR, f"the LP solver failed after {sol.iterations} LPs; best feasible iterate kept"
     return Status.MAX_ITER, f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
 
 
+def _sample(waypoints, knots, n_grid, grid, bc_type, robot) -> tuple[_Batch, bool]:
+    if isinstance(waypoints, path_mod.SampledPath):
+        s, q, dq, ddq, single = _check_sampled(waypoints)
+        valid = np.ones(q.shape[0], bool)
+    else:
+        w = np.asarray(waypoints, dtype=np.float64)
+        if w.ndim not in (2, 3):
+            raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {w.shape}")
+        single = w.ndim == 2
+        w = w[None] if single else w
+        if w.shape[1] < 2:
+            raise ValueError(f"waypoints: a path needs at least 2 waypoints, got {w.shape[1]}")
+        valid = np.all(np.isfinite(w), axis=(1, 2))
+        if single and not valid[0]:
+            raise ValueError("waypoints contain NaN or inf")
+        if robot is not None and w.shape[2] != robot.dof:
+            raise ValueError(f"waypoints have {w.shape[2]} columns but the robot retimes {robot.dof} joints "
+                             f"{list(robot.joint_names)}; pass one column per retimed joint")
+        s = _grid(n_grid, grid)
+        k = _check_knots(knots, w.shape[1])
+        p = _sample_batch(jnp.asarray(np.where(valid[:, None, None], w, 0.0)), jnp.asarray(s),
+                          None if k is None else jnp.asarray(k), bc_type)
+        q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
+    if robot is not None and q.shape[-1] != robot.dof:
+        raise ValueError(f"the path has {q.shape[-1]} joints but the robot retimes {robot.dof} joints "
+                         f"{list(robot.joint_names)}")
+    dyn = None if robot is None else robot.coefficients(q, dq, ddq)
+    return _Batch(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn), single
+
+
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
-           bc_type: str = "not-a-knot", *, tol: float = 1e-9, max_iter: int = 100, backend=None,
+           bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None) -> RetimeResult:
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
-    Limits: see `Limits`. The path is `scipy.interpolate.CubicSpline(knots, waypoints, bc_type, axis=0)` with
-    chord-length knots by default; the grid is `n_grid` equal steps in s, or `grid`. With `boundary_jerk` the
-    acceleration ramps from and to zero at the ends within the jerk limit. `tol` is the relative model gap at
-    which the SLP stops; `max_iter` caps the LPs per path; `workers` threads solve LPs in parallel.
+    Limits: see `Limits`; with a `robot` (`jtotp.Robot`), torque and torque-rate limits apply too, and
+    `limits.torque=None` takes the model's own torque limits (`robot.torque_source` says from where).
+    The path is `scipy.interpolate.CubicSpline(knots, waypoints, bc_type, axis=0)` with chord-length knots by
+    default; the grid is `n_grid` equal steps in s, or `grid`. With `boundary_jerk` the acceleration ramps from
+    and to zero at the ends within the jerk limit. `tol` is the relative model gap at which the SLP stops;
+    `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
     """
     if bc_type not in path_mod.BC_TYPES:
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
+    if robot is not None and limits is not None and isinstance(limits, Limits) and limits.torque is None:
+        limits = limits.replace(torque=robot.limits.torque)
     backend = backend or HighsBackend()
     with jax.enable_x64(True):
-        if isinstance(waypoints, path_mod.SampledPath):
-            sampled, single = _check_sampled(waypoints)
-            s = np.asarray(sampled.s, np.float64)
-            s = s if s.ndim == 1 else s[0]
-            valid = np.ones(sampled.dq.shape[0], bool)
-        else:
-            w = np.asarray(waypoints, dtype=np.float64)
-            if w.ndim not in (2, 3):
-                raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {w.shape}")
-            single = w.ndim == 2
-            w = w[None] if single else w
-            if w.shape[1] < 2:
-                raise ValueError(f"waypoints: a path needs at least 2 waypoints, got {w.shape[1]}")
-            valid = np.all(np.isfinite(w), axis=(1, 2))
-            if single and not valid[0]:
-                raise ValueError("waypoints contain NaN or inf")
-            s = _grid(n_grid, grid)
-            k = _check_knots(knots, w.shape[1])
-            sampled = _sample_batch(jnp.asarray(np.where(valid[:, None, None], w, 0.0)), jnp.asarray(s),
-                                    None if k is None else jnp.asarray(k), bc_type)
-        dof = sampled.dq.shape[-1]
-        bounds = normalise(limits, dof)
-        if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):
-            raise ValueError("limits: at least one of velocity, acceleration or jerk must be given, "
-                             "else the motion time is zero (the problem is unbounded)")
-        delta = np.diff(s)
-        dq, ddq = np.asarray(sampled.dq), np.asarray(sampled.ddq)
-        tau = _time_unit(dq, ddq, bounds)
-        problems = _problems(dq, ddq, delta, bounds, tau, boundary_jerk)
+        batch, single = _sample(waypoints, knots, n_grid, grid, bc_type, robot)
+    dof = batch.dq.shape[-1]
+    bounds = normalise(limits, dof)
+    if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):
+        raise ValueError("limits: at least one of velocity, acceleration or jerk must be given, "
+                         "else the motion time is zero (the problem is unbounded)")
+    if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
+        raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
+    tau = _time_unit(batch, bounds)
+    names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
+    moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
-    moving = valid & (np.max(np.abs(dq), axis=(1, 2)) > 0)
-
-    def run(b):
-        if not moving[b]:
-            return None
-        return slp.solve(problems[b], backend, tol=tol, max_iter=max_iter)
+    def run(i):
+        if not batch.valid[i]:
+            return None, Status.INVALID_INPUT, "waypoints contain NaN or inf"
+        held = _holding_violation(batch, i, bounds, names)
+        if held:
+            return None, Status.INFEASIBLE, held
+        if not moving[i]:
+            return None, Status.OK, "the path has zero length"
+        p = _problem(batch, i, bounds, tau[i], boundary_jerk)
+        sol = slp.solve(p, backend, tol=tol, max_iter=max_iter)
+        return (p, sol), *_status(sol, _gravity_note(batch, i, bounds, names))
 
     workers = workers or os.cpu_count() or 1
-    if workers > 1 and len(problems) > 1:
-        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            sols = list(pool.map(run, range(len(problems))))
+    n = len(batch.valid)
+    if workers > 1 and n > 1:
+        with concurrent.futures.ThreadPoolExecutor(min(workers, n)) as pool:
+            outs = list(pool.map(run, range(n)))
     else:
-        sols = [run(b) for b in range(len(problems))]
-    return _assemble(sampled, s, problems, sols, tau, valid, single)
+        outs = [run(i) for i in range(n)]
+    return _assemble(batch, outs, tau, single)
 
 
 def _check_sampled(p: path_mod.SampledPath):
@@ -160,6 +251,7 @@ def _check_sampled(p: path_mod.SampledPath):
     arrays = {k: (v[None] if single else v) for k, v in arrays.items()}
     shape = arrays["dq"].shape
     s = np.asarray(p.s, np.float64)
+    s = s[0] if s.ndim == 2 else s
     if s.ndim != 1 or len(s) != shape[1] or not np.all(np.diff(s) > 0):
         raise ValueError(f"SampledPath.s: expected a strictly increasing (N+1,) grid matching q' {shape}")
     for k, v in arrays.items():
@@ -167,40 +259,43 @@ def _check_sampled(p: path_mod.SampledPath):
             raise ValueError(f"SampledPath.{k}: expected shape {shape[1:] if single else shape}, got {v.shape}")
         if not np.all(np.isfinite(v)):
             raise ValueError(f"SampledPath.{k} contains NaN or inf")
-    return path_mod.SampledPath(s=s, q=arrays["q"], dq=arrays["dq"], ddq=arrays["ddq"]), single
+    return s, arrays["q"], arrays["dq"], arrays["ddq"], single
 
 
-def _assemble(sampled, s, problems, sols, tau, valid, single) -> RetimeResult:
-    q, dq = np.asarray(sampled.q), np.asarray(sampled.dq)
-    n1, dof = len(s), dq.shape[-1]
+def _assemble(batch: _Batch, outs, tau, single) -> RetimeResult:
+    n1, dof = len(batch.s), batch.dq.shape[-1]
+    delta = np.diff(batch.s)
     fields = {k: [] for k in ("duration", "status", "message", "iterations", "gap", "x", "sdot", "t", "qd", "qdd",
-                              "jerk", "jerk_start", "jerk_end")}
-    for b, (p, sol) in enumerate(zip(problems, sols)):
-        if not valid[b]:
-            status, msg, x, it, gap = Status.INVALID_INPUT, "waypoints contain NaN or inf", np.zeros(n1), 0, np.nan
-        elif sol is None:
-            status, msg, x, it, gap = Status.OK, "the path has zero length", np.zeros(n1), 0, 0.0
-        else:
-            status, msg = _status(sol)
-            x, it, gap = sol.x, sol.iterations, sol.gap
-        # back to seconds: x' = x tau^2
-        x_si = x / tau[b] ** 2
-        dt = timing.segment_times(x, p.delta) * tau[b]
+                              "jerk", "jerk_start", "jerk_end", "tau")}
+    for i, (solved, status, msg) in enumerate(outs):
+        x, it, gap = np.zeros(n1), 0, (0.0 if status == Status.OK else np.nan)
+        if solved is not None:
+            _, sol = solved
+            x, it, gap = sol.x / tau[i] ** 2, sol.iterations, sol.gap  # back to seconds: x' = x tau^2
+        dt = timing.segment_times(x, delta)
         dt = np.where(np.isfinite(dt), dt, 0.0)
-        qdd = slp.accelerations(p, x) / tau[b] ** 2
+        a_self, a_other = rows.acceleration_terms(batch.dq[i], batch.ddq[i], delta)
+        qdd = slp.Second(a_self, a_other, None, None).values(x)
         with np.errstate(divide="ignore", invalid="ignore"):
             h = timing.mean_steps(dt)[:, None]
             jerk = np.where(h > 0, np.diff(qdd[:-1], axis=0) / np.where(h > 0, h, 1.0), 0.0)
             ramp = lambda a, d: np.where(d > 0, a / np.where(d > 0, d / 2, 1.0), 0.0)
-            j_start = ramp(qdd[0], dt[0])
-            j_end = np.stack([ramp(qdd[-2], dt[-1]), ramp(qdd[-1], dt[-1])])
-        values = dict(duration=float(dt.sum()), status=int(status), message=msg, iterations=it, gap=gap, x=x_si,
-                      sdot=np.sqrt(x_si), t=np.concatenate([[0.0], np.cumsum(dt)]), qd=dq[b] * np.sqrt(x_si)[:, None],
-                      qdd=qdd, jerk=jerk, jerk_start=j_start, jerk_end=j_end)
+            j_start, j_end = ramp(qdd[0], dt[0]), np.stack([ramp(qdd[-2], dt[-1]), ramp(qdd[-1], dt[-1])])
+        if batch.dyn is not None:
+            m, c, g = (d[i] for d in batch.dyn)
+            t_self, t_other = rows.acceleration_terms(m, c, delta)
+            fields["tau"].append(slp.Second(t_self, t_other, None, None).values(x) + g)
+        values = dict(duration=float(dt.sum()), status=int(status), message=msg, iterations=it, gap=gap, x=x,
+                      sdot=np.sqrt(x), t=np.concatenate([[0.0], np.cumsum(dt)]),
+                      qd=batch.dq[i] * np.sqrt(x)[:, None], qdd=qdd, jerk=jerk, jerk_start=j_start, jerk_end=j_end)
         for k, v in values.items():
             fields[k].append(v)
-    out = {k: (v[0] if single else (tuple(v) if k == "message" else np.asarray(v))) for k, v in fields.items()}
-    if single:
-        out["status"] = Status(out["status"])
-        out = {k: (np.asarray(v) if k not in ("message", "status") else v) for k, v in out.items()}
-    return RetimeResult(s=s, q=q[0] if single else q, **out)
+    out = {}
+    for k, v in fields.items():
+        if k == "tau" and not v:
+            out[k] = None
+        elif single:
+            out[k] = v[0] if k in ("message",) else (Status(v[0]) if k == "status" else np.asarray(v[0]))
+        else:
+            out[k] = tuple(v) if k == "message" else np.asarray(v)
+    return RetimeResult(s=batch.s, q=batch.q[0] if single else batch.q, **out)

@@ -44,15 +44,17 @@ def velocity_cap(dq, lower, upper):
     return _power_cap(dq, lower[..., None, :], upper[..., None, :], 0.5)
 
 
-def boundary_jerk_caps(a_self, a_other, delta, lower, upper):
-    """Caps (..., ) on x_1 and on x_{N-1} from the acceleration ramps at the ends, exact (no linearisation).
+def boundary_caps(a_self, a_other, delta, lower, upper, second_last=True):
+    """Caps (...,) on x_1 and on x_{N-1} from the ramps from and to rest at the ends, exact (no linearisation).
 
-    |qdd_0| <= j dt_0 / 2 with qdd_0 = a_other_0 x_1 and dt_0 = 2 Delta_0 / sqrt(x_1) reads
-    lower <= (a_other_0 / Delta_0) x_1^(3/2) <= upper; the end rows on qdd_{N-1} = a_self_{N-1} x_{N-1} and
-    qdd_N = a_other_N x_{N-1} likewise bound x_{N-1}.
+    For jerk: |qdd_0| <= j dt_0 / 2 with qdd_0 = a_other_0 x_1 and dt_0 = 2 Delta_0 / sqrt(x_1) reads
+    lower <= (a_other_0 / Delta_0) x_1^(3/2) <= upper; the end rows on qdd_{N-1} = a_self_{N-1} x_{N-1} (if
+    `second_last`) and qdd_N = a_other_N x_{N-1} likewise bound x_{N-1}. For torque rate the same terms of the
+    torque rows (m u at the end nodes) give |m_0 u_0|, |m_N u_{N-1}| <= r dt / 2.
     """
     xp = xp_of(a_self, a_other)
     first = _power_cap(a_other[..., 0, :] / delta[0], lower, upper, 1.5)
-    last = xp.minimum(_power_cap(a_self[..., -2, :] / delta[-1], lower, upper, 1.5),
-                      _power_cap(a_other[..., -1, :] / delta[-1], lower, upper, 1.5))
+    last = _power_cap(a_other[..., -1, :] / delta[-1], lower, upper, 1.5)
+    if second_last:
+        last = xp.minimum(last, _power_cap(a_self[..., -2, :] / delta[-1], lower, upper, 1.5))
     return first, last

@@ -1,17 +1,20 @@
 """The globalised sequential LP for one path (host side, numpy + an LP backend).
 
-Variables: y = x_1..x_{N-1} (x_0 = x_N = 0 are fixed), epigraph times t_0..t_{N-1}, and with jerk limits the
-linearised mean steps w_0..w_{N-2}. The model is
+Variables: y = x_1..x_{N-1} (x_0 = x_N = 0 are fixed), epigraph times t_0..t_{N-1}, and with third-order limits
+the linearised mean steps w_0..w_{N-2}. The model is
 
     min sum_k t_k   s.t.   t_k >= every tangent cut of dt_k collected so far       (dt_k convex: cuts stay valid)
-                           acceleration rows (linear), x_k <= velocity/boundary caps  (exact)
-                           w_k = tangent of h_k at the current iterate xbar           (re-linearised each step)
-                           jerk_lower w_k <= qdd_{k+1} - qdd_k <= jerk_upper w_k       (fixed coefficients)
+                           second-order rows (acceleration, torque): linear in (x_k, x_{k+1})
+                           x_k <= velocity / boundary-ramp caps                     (exact)
+                           w_k = tangent of h_k at the current iterate xbar        (re-linearised each step)
+                           lower w_k <= coef_k . x + offset_k <= upper w_k          (jerk, torque rate; fixed)
 
-Because h_k is convex its tangent lies below it, so every LP solution satisfies the true jerk rows, and so does
-every point between it and xbar (both lie in the same polytope). Each step does an exact line search on the
-true time from the feasible iterate; the first step from the jerk-free optimum (infeasible) is taken whole.
-It stops when the model gap (T(xbar) - LP value) / T(xbar) is below `tol`.
+Because h_k is convex its tangent lies below it, so every LP solution satisfies the true third-order rows, and
+so does every point between it and xbar (both lie in the same polytope). Each step does an exact line search on
+the true time from the feasible iterate; the first step from the jerk-free optimum is taken whole when that
+optimum violates the third-order rows. When that LP is empty (third-order rows with offsets, e.g. torque rate
+under gravity), the loop restarts from the jerk-free optimum scaled down until it satisfies the true rows.
+It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol`.
 """
 
 from __future__ import annotations
@@ -26,30 +29,45 @@ from .backend import CSR, LPStatus
 
 
 @dataclasses.dataclass(frozen=True)
-class Problem:
-    """One path's discretised problem in nondimensional units (numpy, float64).
+class Second:
+    """Rows lower_k <= self_k x_k + other_k x_{k+1} <= upper_k (node N: other_N multiplies x_{N-1}): (N+1, J)."""
 
-    delta: (N,) grid steps; a_self, a_other: (N+1, dof) acceleration terms (see `rows.acceleration_terms`);
-    x_cap: (N+1,) exact upper bounds on x (velocity, boundary ramps); acc_*/jerk_*: (dof,) bounds (+-inf: none).
-    """
+    self_: np.ndarray
+    other: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def values(self, x):
+        return self.self_ * x[:, None] + self.other * np.concatenate([x[1:], x[-2:-1]])[:, None]
+
+
+@dataclasses.dataclass(frozen=True)
+class Third:
+    """Rows lower h_k <= coef_k . (x_k, x_{k+1}, x_{k+2}) + offset_k <= upper h_k, k = 0..N-2 (coef (N-1, 3, J))."""
+
+    coef: np.ndarray
+    offset: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def values(self, x):
+        k = np.arange(len(x) - 2)
+        return np.einsum("kij,ki->kj", self.coef, np.stack([x[k], x[k + 1], x[k + 2]], axis=1)) + self.offset
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """One path's discretised problem in nondimensional units (numpy, float64): grid steps delta (N,), exact caps
+    on x (N+1,), and families of second- and third-order rows (only the joints that have limits)."""
 
     delta: np.ndarray
-    a_self: np.ndarray
-    a_other: np.ndarray
     x_cap: np.ndarray
-    acc_lower: np.ndarray
-    acc_upper: np.ndarray
-    jerk_lower: np.ndarray
-    jerk_upper: np.ndarray
-    jerk_coef: np.ndarray  # (N-1, 3, dof), see `rows.jerk_terms`
+    second: tuple
+    third: tuple
 
     @property
     def n(self) -> int:
         return len(self.delta)
-
-    @property
-    def jerk_joints(self) -> np.ndarray:
-        return np.flatnonzero(np.isfinite(self.jerk_lower) | np.isfinite(self.jerk_upper))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,24 +77,28 @@ class Solution:
     converged: bool
     iterations: int
     gap: float
+    feasible: bool  # x satisfies every true row
 
 
-def accelerations(p: Problem, x: np.ndarray) -> np.ndarray:
-    """qdd at the nodes (N+1, dof)."""
-    other = np.concatenate([x[1:], x[-2:-1]])
-    return p.a_self * x[:, None] + p.a_other * other[:, None]
+def _violation(lower, value, upper, scale):
+    return np.max(np.maximum(value - upper, lower - value) / scale, initial=-np.inf)
 
 
-def jerk_feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9) -> bool:
-    """Do the true (nonlinear) jerk rows hold at x?"""
-    jj = p.jerk_joints
-    if not len(jj) or p.n < 2:
-        return True
-    diff = np.diff(accelerations(p, x)[:-1, jj], axis=0)
-    h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None]
-    scale = np.abs(p.jerk_upper[jj]) * h
-    return bool(np.all(diff <= p.jerk_upper[jj] * h + rtol * scale)
-                and np.all(diff >= p.jerk_lower[jj] * h - rtol * scale))
+def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) -> bool:
+    """Do the true (nonlinear) rows hold at x, to `rtol` relative to each row's bound?"""
+    if np.any(x > p.x_cap * (1 + rtol)) or np.any(x < 0):
+        return False
+    for f in p.second:
+        scale = np.maximum(np.abs(f.lower), np.abs(f.upper))
+        if _violation(f.lower, f.values(x), f.upper, scale) > rtol:
+            return False
+    if third and p.third:
+        h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None]
+        for f in p.third:
+            lo, hi = f.lower * h, f.upper * h
+            if _violation(lo, f.values(x), hi, np.maximum(np.abs(lo), np.abs(hi))) > rtol:
+                return False
+    return True
 
 
 def _col(n: int) -> np.ndarray:
@@ -86,42 +108,33 @@ def _col(n: int) -> np.ndarray:
     return c
 
 
-def _acceleration_rows(p: Problem, col: np.ndarray) -> CSR:
-    joints = np.flatnonzero(np.isfinite(p.acc_lower) | np.isfinite(p.acc_upper))
-    n = p.n
+def _second_rows(f: Second, col: np.ndarray) -> CSR:
+    n = len(col) - 1
     nodes = np.arange(n + 1)
     other = np.concatenate([nodes[1:], [n - 1]])
-    k, j = np.meshgrid(nodes, joints, indexing="ij")
-    cols = np.stack([col[k], col[other[k]]], axis=-1).reshape(-1, 2)
-    vals = np.stack([p.a_self[k, j], p.a_other[k, j]], axis=-1).reshape(-1, 2)
+    cols = np.broadcast_to(np.stack([col, col[other]], axis=-1)[:, None, :], f.self_.shape + (2,)).reshape(-1, 2)
+    vals = np.stack([f.self_, f.other], axis=-1).reshape(-1, 2)
     vals = np.where(cols >= 0, vals, 0.0)
-    keep = np.any(vals != 0, axis=1)
-    return CSR.from_dense_band(np.broadcast_to(p.acc_lower[j], k.shape).reshape(-1)[keep],
-                               np.broadcast_to(p.acc_upper[j], k.shape).reshape(-1)[keep],
-                               np.where(vals != 0, cols, -1)[keep], vals[keep])
+    lower, upper = f.lower.reshape(-1), f.upper.reshape(-1)
+    keep = np.any(vals != 0, axis=1) & (np.isfinite(lower) | np.isfinite(upper))
+    return CSR.from_dense_band(lower[keep], upper[keep], np.where(vals != 0, cols, -1)[keep], vals[keep])
 
 
-def _jerk_rows(p: Problem, col: np.ndarray, w0: int) -> CSR:
-    """lower_j w_k <= (qdd_{k+1} - qdd_k)_j and (qdd_{k+1} - qdd_k)_j <= upper_j w_k, k = 0..N-2."""
-    jj = p.jerk_joints
-    coef = p.jerk_coef[:, :, jj]  # (N-1, 3, J)
-    n = p.n
-    k = np.arange(n - 1)
+def _third_rows(f: Third, col: np.ndarray, w0: int) -> CSR:
+    """coef . x - upper w_k <= -offset_k and coef . x - lower w_k >= -offset_k."""
+    m, _, J = f.coef.shape
+    k = np.arange(m)
     xcols = np.stack([col[k], col[k + 1], col[k + 2]], axis=1)  # (N-1, 3)
-    rows_c, rows_v, lo, hi = [], [], [], []
-    for bound, is_upper in ((p.jerk_upper[jj], True), (p.jerk_lower[jj], False)):
-        vals = np.concatenate([np.moveaxis(coef, 2, 1), np.broadcast_to(-bound, (n - 1, len(jj)))[:, :, None]],
-                              axis=2)  # (N-1, J, 4)
-        cols = np.concatenate([np.broadcast_to(xcols[:, None, :], (n - 1, len(jj), 3)),
-                               np.broadcast_to((w0 + k)[:, None, None], (n - 1, len(jj), 1))], axis=2)
-        rows_c.append(np.where(vals != 0, cols, -1).reshape(-1, 4))
-        rows_v.append(vals.reshape(-1, 4))
-        size = (n - 1) * len(jj)
-        lo.append(np.full(size, -np.inf if is_upper else 0.0))
-        hi.append(np.full(size, 0.0 if is_upper else np.inf))
-    cols = np.concatenate(rows_c)
-    return CSR.from_dense_band(np.concatenate(lo), np.concatenate(hi), np.where(cols >= 0, cols, -1),
-                               np.concatenate(rows_v))
+    cols = np.concatenate([np.broadcast_to(xcols[:, None, :], (m, J, 3)),
+                           np.broadcast_to((w0 + k)[:, None, None], (m, J, 1))], axis=2).reshape(-1, 4)
+    blocks = []
+    for bound, upper_side in ((f.upper, True), (f.lower, False)):
+        vals = np.concatenate([np.moveaxis(f.coef, 2, 1), np.broadcast_to(-bound, (m, J))[:, :, None]], axis=2)
+        vals = np.where(cols.reshape(m, J, 4) >= 0, vals, 0.0).reshape(-1, 4)
+        rhs = -f.offset.reshape(-1)
+        lo, hi = (np.full_like(rhs, -np.inf), rhs) if upper_side else (rhs, np.full_like(rhs, np.inf))
+        blocks.append((lo, hi, np.where(vals != 0, cols, -1), vals))
+    return CSR.from_dense_band(*(np.concatenate([b[i] for b in blocks]) for i in range(4)))
 
 
 def _cut(p: Problem, xhat: np.ndarray):
@@ -168,25 +181,27 @@ def _line_search(p: Problem, xbar: np.ndarray, xlp: np.ndarray) -> np.ndarray:
     return xbar + a * d
 
 
-def _uniform_point(p: Problem) -> np.ndarray:
-    """A strictly positive feasible profile: x = c on the interior nodes, c as large as the linear rows allow."""
-    x = np.concatenate([[0.0], np.ones(p.n - 1), [0.0]])
-    qdd = accelerations(p, x)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(qdd > 0, p.acc_upper / qdd, np.where(qdd < 0, p.acc_lower / qdd, np.inf))
-    c = min(float(np.min(ratio)), float(np.min(p.x_cap[1:-1])))
-    return x * c
+def _scaled_feasible(p: Problem, x: np.ndarray, third: bool = True):
+    """The largest lambda x (lambda in (0, 1]) that satisfies the true rows, or None. Rows without offsets
+    scale like lambda^p; with offsets the feasible lambdas need not be an interval, so search down, then refine."""
+    if feasible(p, x, 0.0, third):
+        return x
+    lam = 1.0
+    while lam > 1e-12:
+        lam *= 0.7
+        if feasible(p, lam * x, 0.0, third):
+            lo, hi = lam, lam / 0.7
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if feasible(p, mid * x, 0.0, third) else (lo, mid)
+            return lo * x
+    return None
 
 
-def _scaled_into_jerk_rows(p: Problem, x: np.ndarray) -> np.ndarray:
-    """x scaled down by the largest factor that satisfies the true jerk rows (they scale like lambda^(3/2))."""
-    jj = p.jerk_joints
-    diff = np.diff(accelerations(p, x)[:-1, jj], axis=0)
-    h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(diff > 0, p.jerk_upper[jj] * h / diff, np.where(diff < 0, p.jerk_lower[jj] * h / diff, np.inf))
-    lam = min(1.0, float(np.min(ratio)) ** (2.0 / 3.0)) * (1 - 1e-12)
-    return x * lam
+def _uniform_point(p: Problem):
+    """A strictly positive profile satisfying the second-order rows (x = c on the interior nodes), or None."""
+    x = np.concatenate([[0.0], np.full(p.n - 1, np.min(p.x_cap[1:-1])), [0.0]])
+    return _scaled_feasible(p, x, third=False)
 
 
 def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100) -> Solution:
@@ -194,27 +209,41 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100) -> Sol
     n = p.n
     col = _col(n)
     ny = n - 1
+    rows = [_second_rows(f, col) for f in p.second]
+    rows = CSR.concat(rows) if rows else CSR.empty()
     # The largest profile (a lattice maximum when the rows allow one) is the first linearisation point.
     weight = 0.5 * (p.delta[:-1] + p.delta[1:])
     lp = backend.model(np.concatenate([-weight, np.zeros(n)]), np.zeros(ny + n),
-                       np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), _acceleration_rows(p, col))
+                       np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), rows)
     status = lp.solve()
     if status != LPStatus.OPTIMAL:
-        return Solution(np.zeros(n + 1), status, False, 1, np.inf)
-    xbar = np.concatenate([[0.0], lp.primal()[:ny], [0.0]])
+        return Solution(np.zeros(n + 1), status, False, 1, np.inf, False)
+    xbar = np.concatenate([[0.0], np.clip(lp.primal()[:ny], 0.0, p.x_cap[1:-1]), [0.0]])
     if np.any(xbar[1:-1] <= 0):
         # a vertex at rest inside the path has no finite tangent of dt there: move into the interior
-        xbar = 0.5 * (xbar + _uniform_point(p))
+        inner = _uniform_point(p)
+        if inner is not None:
+            xbar = 0.5 * (xbar + inner)
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
     loop = _Loop(p, lp, col, tol, max_iter)
     loop.add_cut(xbar)
-    xbar, ok = loop.run(xbar, feasible=True)  # the jerk-free optimum
-    if ok and len(p.jerk_joints) and n >= 2:
-        link = _add_jerk(lp, p, col, ny + n)
-        xbar, ok = loop.run(xbar, feasible=jerk_feasible(p, xbar), link=link)
-        if not loop.feasible:
-            xbar = _scaled_into_jerk_rows(p, xbar)
-    return Solution(xbar, loop.status, ok, loop.iterations, loop.gap)
+    xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
+    if not (ok and p.third and n >= 2):
+        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, ok or not p.third)
+    link = _add_third(lp, p, col, ny + n)
+    start_ok = feasible(p, xbar)
+    x_third, ok = loop.run(xbar, feasible=start_ok, link=link)
+    if loop.status == LPStatus.INFEASIBLE and not start_ok:
+        # The LP linearised at the infeasible start is empty: restart from a truly feasible scaled-down profile.
+        restart = _scaled_feasible(p, xbar)
+        if restart is None:
+            return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False)
+        loop.status = LPStatus.OPTIMAL
+        x_third, ok = loop.run(restart, feasible=True, link=link)
+    if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
+        fallback = _scaled_feasible(p, x_third)
+        x_third = fallback if fallback is not None else np.zeros(n + 1)
+    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible)
 
 
 class _Loop:
@@ -245,7 +274,7 @@ class _Loop:
             self.status = lp.solve()
             if self.status != LPStatus.OPTIMAL:
                 return xbar, False
-            xlp = np.concatenate([[0.0], np.maximum(lp.primal()[:ny], 0.0), [0.0]])
+            xlp = np.concatenate([[0.0], np.clip(lp.primal()[:ny], 0.0, p.x_cap[1:-1]), [0.0]])
             model = self.model(xlp)
             xbar = _line_search(p, xbar, xlp) if self.feasible else xlp
             self.feasible = True
@@ -258,8 +287,8 @@ class _Loop:
         return xbar, False
 
 
-def _add_jerk(lp, p: Problem, col: np.ndarray, w0: int):
-    """Adds the w columns, the linking rows (coefficients set by `_relinearise`) and the fixed jerk rows."""
+def _add_third(lp, p: Problem, col: np.ndarray, w0: int):
+    """Adds the w columns, the linking rows (coefficients set by `_relinearise`) and the fixed third-order rows."""
     n = p.n
     lp.add_cols(np.zeros(n - 1), np.zeros(n - 1), np.full(n - 1, np.inf))
     k = np.arange(n - 1)
@@ -268,7 +297,8 @@ def _add_jerk(lp, p: Problem, col: np.ndarray, w0: int):
     cols = np.concatenate([(w0 + k)[:, None], xcols], axis=1)
     vals = np.concatenate([np.ones((n - 1, 1)), np.where(xcols >= 0, 1.0, 0.0)], axis=1)
     rows = lp.add_rows(CSR.from_dense_band(np.zeros(n - 1), np.zeros(n - 1), np.where(vals != 0, cols, -1), vals))
-    lp.add_rows(_jerk_rows(p, col, w0))
+    for f in p.third:
+        lp.add_rows(_third_rows(f, col, w0))
     return rows, xcols
 
 

@@ -93,3 +93,70 @@ def slsqp_time(waypoints, s, v, a, j=None, z0=None, knots=None):
                    options=dict(ftol=1e-15, maxiter=3000))
     worst = float(np.min(c(res.x)))
     return float(fun(res.x)), np.asarray(full(res.x)), worst
+
+
+def erd_urdf(name):
+    """Path of a URDF shipped by example-robot-data (a test extra), e.g. 'panda.urdf'."""
+    import importlib.metadata
+
+    for f in importlib.metadata.files("example-robot-data"):
+        if str(f).endswith(f"/urdf/{name}"):
+            return str(f.locate())
+    raise FileNotFoundError(name)
+
+
+def mujoco_from_urdf(path):
+    """MuJoCo C model of a URDF, loaded here independently (visuals and collisions stripped)."""
+    import xml.etree.ElementTree as ET
+
+    import mujoco
+
+    root = ET.parse(path).getroot()
+    for link in root.iter("link"):
+        for tag in ("visual", "collision"):
+            for e in link.findall(tag):
+                link.remove(e)
+    return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+
+
+def mujoco_inverse(model, qpos, qvel, qacc):
+    """tau = M qacc + C qvel + g from MuJoCo C (mj_rne with acceleration), passive and constraint terms excluded."""
+    import mujoco
+
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:], d.qacc[:] = qpos, qvel, qacc
+    mujoco.mj_fwdPosition(model, d)
+    mujoco.mj_fwdVelocity(model, d)
+    out = np.zeros(model.nv)
+    mujoco.mj_rne(model, d, 1, out)
+    return out
+
+
+def mujoco_coefficients(model, qpos, dq, ddq, dof_index):
+    """(m, c, g) at one state from MuJoCo C: m = M q', c = M q'' + C(q, q') q', g = gravity."""
+    def pad(v):
+        full = np.zeros(model.nv)
+        full[dof_index] = v
+        return full
+
+    g = mujoco_inverse(model, qpos, np.zeros(model.nv), np.zeros(model.nv))
+    m = mujoco_inverse(model, qpos, np.zeros(model.nv), pad(dq)) - g
+    c = mujoco_inverse(model, qpos, pad(dq), pad(ddq)) - g
+    return m[dof_index], c[dof_index], g[dof_index]
+
+
+def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, knots=None):
+    """Joint torques (N+1, dof) along a retimed path from MuJoCo C, with the issue's u_k at the nodes."""
+    q, dq, ddq = spline_derivatives(waypoints, s, knots)
+    delta = np.diff(s)
+    u = np.diff(x) / (2 * delta)
+    u_node = np.concatenate([u, u[-1:]])
+    out = []
+    for k in range(len(s)):
+        qpos = np.array(model.qpos0 if qpos0 is None else qpos0, dtype=float)
+        qpos[qpos_index] = q[k]
+        qvel, qacc = np.zeros(model.nv), np.zeros(model.nv)
+        qvel[dof_index] = dq[k] * np.sqrt(x[k])
+        qacc[dof_index] = ddq[k] * x[k] + dq[k] * u_node[k]
+        out.append(mujoco_inverse(model, qpos, qvel, qacc)[dof_index])
+    return np.array(out)

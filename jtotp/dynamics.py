@@ -1,0 +1,238 @@
+"""Rigid-body dynamics along the path: tau = m sddot + c sdot^2 + g, with coefficients from MJX, vmapped.
+
+m = M(q) q', c = M(q) q'' + C(q, q') q', g = gravity torque. They come from MJX's smooth pipeline (kinematics,
+com_pos, crb, com_vel, rne; mul_m for M times a vector) on a dynamics-only copy of the model (no contacts, no
+passive forces, no constraint forces), so they equal MuJoCo C's mj_rne + mj_mulM.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import importlib.resources
+import io
+import os
+import xml.etree.ElementTree as ET
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .limits import Limits
+
+
+def _mjx():
+    # MJX prints "Failed to import warp" on stdout at import time; keep stdout clean for command-line use.
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx
+
+
+class RobotModelError(ValueError):
+    """A model file that cannot be used for retiming (unreadable, no joints, unsupported joints, ...)."""
+
+
+def _load(path: str):
+    import mujoco
+
+    if not os.path.isfile(path):
+        raise RobotModelError(f"robot model file not found: {path!r}")
+    try:
+        if path.lower().endswith(".urdf"):
+            root = ET.parse(path).getroot()
+            if root.tag != "robot":
+                raise RobotModelError(f"{path!r} is not a URDF robot (root element <{root.tag}>)")
+            for link in root.iter("link"):
+                for tag in ("visual", "collision"):
+                    for e in link.findall(tag):
+                        link.remove(e)  # meshes are not needed for dynamics and may not be resolvable
+            ext = ET.SubElement(root, "mujoco")
+            ET.SubElement(ext, "compiler", discardvisual="true", strippath="true")
+            return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+        return mujoco.MjModel.from_xml_path(path)
+    except RobotModelError:
+        raise
+    except Exception as e:  # mujoco raises ValueError with the parser's message; ET raises ParseError
+        raise RobotModelError(f"cannot load robot model {path!r}: {e}") from e
+
+
+def _dynamics_only(m):
+    """A copy of the model that MJX accepts and that has no contact, constraint or passive terms."""
+    import mujoco
+
+    m = m.__copy__()
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+                              | mujoco.mjtDisableBit.mjDSBL_SPRING | mujoco.mjtDisableBit.mjDSBL_DAMPER)
+    m.geom_contype[:] = 0
+    m.geom_conaffinity[:] = 0
+    return m
+
+
+def _torque_limits(m, jnt_ids):
+    """Per retimed joint: (lower, upper, source) from the model (joint actuatorfrcrange, actuator forcerange, or a
+    motor's ctrlrange times gear); (-inf, inf, 'none') where the model defines none."""
+    import mujoco
+
+    lo, hi, src = [], [], []
+    for j in jnt_ids:
+        if m.jnt_actfrclimited[j]:
+            lo.append(m.jnt_actfrcrange[j, 0]); hi.append(m.jnt_actfrcrange[j, 1]); src.append("joint actuatorfrcrange")
+            continue
+        acts = [a for a in range(m.nu)
+                if int(m.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT) and m.actuator_trnid[a, 0] == j]
+        lim = None
+        for a in acts:
+            gear = m.actuator_gear[a, 0]
+            if m.actuator_forcelimited[a]:
+                lim = (m.actuator_forcerange[a] * abs(gear), "actuator forcerange")
+            elif (m.actuator_ctrllimited[a] and int(m.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)
+                  and int(m.actuator_dyntype[a]) == int(mujoco.mjtDyn.mjDYN_NONE)):
+                lim = (np.sort(m.actuator_ctrlrange[a] * m.actuator_gainprm[a, 0] * gear), "motor ctrlrange x gear")
+        if lim is None:
+            lo.append(-np.inf); hi.append(np.inf); src.append("none")
+        else:
+            lo.append(lim[0][0]); hi.append(lim[0][1]); src.append(lim[1])
+    return np.array(lo), np.array(hi), tuple(src)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Robot:
+    """A robot for retiming: which joints are retimed, its dynamics (MuJoCo) and its limits.
+
+    mj_model: the dynamics-only `mujoco.MjModel` used (no contacts, constraints or passive forces);
+    joint_names: the retimed joints, in the order of the path's columns; limits: what the model file or the bundled
+    data sheet defines (`Limits`); torque_source: where each joint's torque limit came from;
+    position_lower/upper: joint ranges (+-inf where unlimited).
+    """
+
+    mj_model: object
+    joint_names: tuple
+    qpos_index: np.ndarray
+    dof_index: np.ndarray
+    qpos_template: np.ndarray
+    limits: Limits
+    torque_source: tuple
+    position_lower: np.ndarray
+    position_upper: np.ndarray
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @classmethod
+    def default(cls) -> "Robot":
+        """The bundled Franka Panda (7 DOF) with its data-sheet limits (jtotp/data/panda.xml)."""
+        return cls.from_file(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
+
+    @classmethod
+    def from_file(cls, path, joints=None, locked=None) -> "Robot":
+        """Loads an MJCF or URDF file (hinge and slide joints).
+
+        `joints`: names of the retimed joints (default: every hinge/slide joint); the others are locked at
+        `locked` (a dict name -> position, default 0). Torque limits come from the model where it defines them.
+        """
+        import mujoco
+
+        path = os.fspath(path)
+        m = _dynamics_only(_load(path))
+        names = [m.joint(i).name for i in range(m.njnt)]
+        unsupported = (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL))
+        bad = [n for i, n in enumerate(names) if int(m.jnt_type[i]) in unsupported]
+        if joints is None:
+            if bad:
+                raise RobotModelError(f"{path!r} has free/ball joints {bad}, which cannot be retimed; pass `joints=` "
+                                      "to pick hinge/slide joints (the others are locked)")
+            joints = names
+        joints = list(joints)
+        if not joints:
+            raise RobotModelError(f"{path!r} has no joints to retime")
+        for n in joints:
+            if n not in names:
+                raise RobotModelError(f"joint {n!r} is not in {path!r}; its joints are {names}")
+            if n in bad:
+                raise RobotModelError(f"joint {n!r} is a free/ball joint, which cannot be retimed")
+        jid = [names.index(n) for n in joints]
+        template = m.qpos0.copy()
+        locked = dict(locked or {})
+        for n in names:
+            i = names.index(n)
+            if n not in joints and n not in bad:
+                template[m.jnt_qposadr[i]] = float(locked.pop(n, 0.0))
+        if locked:
+            raise RobotModelError(f"locked: {sorted(locked)} are not lockable joints of {path!r}")
+        lo, hi, src = _torque_limits(m, jid)
+        limits = _sheet_limits(m, len(jid))
+        torque = None if np.all(np.isinf(lo)) else (lo, hi)  # a joint without a limit stays unconstrained (inf)
+        if limits.torque is None:
+            limits = limits.replace(torque=torque)
+        rng = m.jnt_range[jid]
+        limited = m.jnt_limited[jid].astype(bool)
+        return cls(mj_model=m, joint_names=tuple(joints), qpos_index=m.jnt_qposadr[jid].copy(),
+                   dof_index=m.jnt_dofadr[jid].copy(), qpos_template=template, limits=limits, torque_source=src,
+                   position_lower=np.where(limited, rng[:, 0], -np.inf), position_upper=np.where(limited, rng[:, 1], np.inf))
+
+    @functools.cached_property
+    def _mjx_model(self):
+        with jax.enable_x64(True):
+            return _mjx().put_model(self.mj_model)
+
+    @functools.cached_property
+    def _coefficients(self):
+        mjx = _mjx()
+        mx = self._mjx_model
+        qadr, vadr = jnp.asarray(self.qpos_index), jnp.asarray(self.dof_index)
+        template = jnp.asarray(self.qpos_template)
+        nv = self.mj_model.nv
+
+        def node(q, dq, ddq):
+            d = mjx.make_data(mx)
+            d = d.replace(qpos=template.at[qadr].set(q), qvel=jnp.zeros(nv).at[vadr].set(dq))
+            d = mjx.com_pos(mx, mjx.kinematics(mx, d))
+            d = mjx.crb(mx, d)
+            bias = mjx.rne(mx, mjx.com_vel(mx, d)).qfrc_bias
+            still = d.replace(qvel=jnp.zeros(nv))
+            grav = mjx.rne(mx, mjx.com_vel(mx, still)).qfrc_bias
+            m_dq = mjx.mul_m(mx, d, jnp.zeros(nv).at[vadr].set(dq))
+            m_ddq = mjx.mul_m(mx, d, jnp.zeros(nv).at[vadr].set(ddq))
+            return m_dq[vadr], (m_ddq + bias - grav)[vadr], grav[vadr]
+
+        return jax.jit(jax.vmap(node))
+
+    def coefficients(self, q, dq, ddq):
+        """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""
+        with jax.enable_x64(True):
+            q, dq, ddq = (jnp.asarray(a, jnp.float64) for a in (q, dq, ddq))
+            if q.shape[-1] != self.dof:
+                raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the path has "
+                                 f"{q.shape[-1]} columns; pass waypoints with one column per retimed joint")
+            flat = [a.reshape(-1, self.dof) for a in (q, dq, ddq)]
+            n = flat[0].shape[0]
+            # fixed-size chunks: one compilation serves every batch shape
+            size = self.chunk
+            pad = -n % size
+            flat = [jnp.concatenate([a, jnp.zeros((pad, self.dof))]) for a in flat]
+            parts = [self._coefficients(*(a[i:i + size] for a in flat)) for i in range(0, n + pad, size)]
+            return tuple(np.concatenate([np.asarray(p[j]) for p in parts])[:n].reshape(q.shape) for j in range(3))
+
+    @property
+    def chunk(self) -> int:
+        """States per compiled MJX call (a larger chunk suits an accelerator)."""
+        return 1024 if jax.default_backend() == "cpu" else 65536
+
+
+def _sheet_limits(m, dof: int) -> Limits:
+    """Velocity/acceleration/jerk/torque/torque-rate limits stored as MJCF custom numerics `jtotp_<kind>`."""
+    import mujoco
+
+    values = {}
+    for kind in ("velocity", "acceleration", "jerk", "torque", "torque_rate"):
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"jtotp_{kind}")
+        if i >= 0:
+            adr, size = m.numeric_adr[i], m.numeric_size[i]
+            data = m.numeric_data[adr:adr + size]
+            if size == dof:
+                values[kind] = data.copy()
+    return Limits(**values)
