@@ -176,15 +176,20 @@ class Robot:
 
     @functools.cached_property
     def _mjx_model(self):
-        with jax.enable_x64(True):
+        # concrete arrays even when first needed inside a jit trace (they are cached on the robot)
+        with jax.enable_x64(True), jax.ensure_compile_time_eval():
             return _mjx().put_model(self.mj_model)
+
+    @functools.cached_property
+    def _constants(self):
+        with jax.enable_x64(True), jax.ensure_compile_time_eval():  # concrete, even if first needed under jit
+            return jnp.asarray(self.qpos_index), jnp.asarray(self.dof_index), jnp.asarray(self.qpos_template)
 
     @functools.cached_property
     def _coefficients(self):
         mjx = _mjx()
         mx = self._mjx_model
-        qadr, vadr = jnp.asarray(self.qpos_index), jnp.asarray(self.dof_index)
-        template = jnp.asarray(self.qpos_template)
+        qadr, vadr, template = self._constants
         nv = self.mj_model.nv
 
         def node(q, dq, ddq):
@@ -200,6 +205,31 @@ class Robot:
             return m_dq[vadr], (m_ddq + bias - grav)[vadr], grav[vadr]
 
         return jax.jit(jax.vmap(node))
+
+    @functools.cached_property
+    def _inverse(self):
+        mjx = _mjx()
+        mx = self._mjx_model
+        qadr, vadr, template = self._constants
+        nv = self.mj_model.nv
+
+        def node(q, v, a):
+            d = mjx.make_data(mx)
+            d = d.replace(qpos=template.at[qadr].set(q), qvel=jnp.zeros(nv).at[vadr].set(v),
+                          qacc=jnp.zeros(nv).at[vadr].set(a))
+            d = mjx.com_vel(mx, mjx.com_pos(mx, mjx.kinematics(mx, d)))
+            return mjx.rne(mx, d, flg_acc=True).qfrc_bias[vadr]
+
+        return jax.jit(jax.vmap(node))
+
+    def inverse_function(self, q, v, a):
+        """Joint torques M(q) a + C(q, v) v + g(q) for (n, dof) jax arrays, traceable and differentiable: one RNE
+        pass, cheaper to differentiate than the coefficients when x and u are fixed (the sensitivity)."""
+        return self._inverse(q, v, a)
+
+    def coefficient_function(self, q, dq, ddq):
+        """(m, c, g) for (n, dof) jax arrays, traceable and differentiable (used inside JAX computations)."""
+        return self._coefficients(q, dq, ddq)
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""

@@ -36,7 +36,8 @@ def chord_knots(waypoints: jax.Array) -> jax.Array:
 
     A zero-length path (all waypoints equal) gets uniform knots.
     """
-    seg = jnp.sqrt(jnp.sum(jnp.diff(waypoints, axis=0) ** 2, axis=-1))
+    sq = jnp.sum(jnp.diff(waypoints, axis=0) ** 2, axis=-1)
+    seg = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)  # finite derivative at repeated waypoints
     cum = jnp.concatenate([jnp.zeros(1, seg.dtype), jnp.cumsum(seg)])
     total = cum[-1]
     uniform = jnp.linspace(0.0, 1.0, waypoints.shape[0], dtype=seg.dtype)

@@ -97,11 +97,12 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool) -> slp.
     if len(jj):
         ones = np.ones((len(b.s), 1))
         second.append(slp.Second(a_self[:, jj], a_other[:, jj], ones * sb.lower["acceleration"][jj],
-                                 ones * sb.upper["acceleration"][jj]))
+                                 ones * sb.upper["acceleration"][jj], jj, "acceleration"))
     jj = _limited(sb.lower["jerk"], sb.upper["jerk"])
     if len(jj):
         coef = rows.jerk_terms(a_self, a_other)[..., jj]
-        third.append(slp.Third(coef, np.zeros(coef.shape[::2]), sb.lower["jerk"][jj], sb.upper["jerk"][jj]))
+        third.append(slp.Third(coef, np.zeros(coef.shape[::2]), sb.lower["jerk"][jj], sb.upper["jerk"][jj], jj,
+                               "jerk"))
         if boundary_jerk:
             first, last = rows.boundary_caps(a_self[:, jj], a_other[:, jj], delta, sb.lower["jerk"][jj],
                                              sb.upper["jerk"][jj])
@@ -113,12 +114,12 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool) -> slp.
         jj = _limited(sb.lower["torque"], sb.upper["torque"])
         if len(jj):
             second.append(slp.Second(t_self[:, jj], t_other[:, jj], sb.lower["torque"][jj] - g_scaled[:, jj],
-                                     sb.upper["torque"][jj] - g_scaled[:, jj]))
+                                     sb.upper["torque"][jj] - g_scaled[:, jj], jj, "torque"))
         jj = _limited(sb.lower["torque_rate"], sb.upper["torque_rate"])
         if len(jj):
             coef = rows.jerk_terms(t_self, t_other)[..., jj]
             third.append(slp.Third(coef, np.diff(g_scaled[:-1, jj], axis=0), sb.lower["torque_rate"][jj],
-                                   sb.upper["torque_rate"][jj]))
+                                   sb.upper["torque_rate"][jj], jj, "torque_rate"))
             first, last = rows.boundary_caps(t_self[:, jj], t_other[:, jj], delta, sb.lower["torque_rate"][jj],
                                              sb.upper["torque_rate"][jj], second_last=False)
             cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
@@ -194,6 +195,13 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot) -> tuple[_Batch, boo
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None) -> RetimeResult:
+    return solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
+                       max_iter=max_iter, backend=backend, workers=workers)[0]
+
+
+def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
+                bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
+                workers: int | None = None, duals: bool = False):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
@@ -231,7 +239,7 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
         p = _problem(batch, i, bounds, tau[i], boundary_jerk)
-        sol = slp.solve(p, backend, tol=tol, max_iter=max_iter)
+        sol = slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals)
         return (p, sol), *_status(sol, _gravity_note(batch, i, bounds, names))
 
     workers = workers or os.cpu_count() or 1
@@ -241,7 +249,31 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
             outs = list(pool.map(run, range(n)))
     else:
         outs = [run(i) for i in range(n)]
-    return _assemble(batch, outs, tau, single)
+    multipliers = _multipliers(batch, outs, tau, dof) if duals else None
+    return _assemble(batch, outs, tau, single), multipliers
+
+
+MULTIPLIER_SHAPES = {"cap": lambda n1, dof: (n1,), "acceleration": lambda n1, dof: (2, n1, dof),
+                     "torque": lambda n1, dof: (2, n1, dof), "jerk": lambda n1, dof: (2, n1 - 2, dof),
+                     "torque_rate": lambda n1, dof: (2, n1 - 2, dof)}
+
+
+def _multipliers(batch: _Batch, outs, tau, dof) -> dict:
+    """KKT multipliers in seconds, per kind, (B, ...) arrays shaped as MULTIPLIER_SHAPES; zero for paths that are
+    not OK (their gradient is then zero). A row written G <= 0 in scaled units equals tau^2 G in seconds and
+    T = tau T', hence multiplier = tau^3 x scaled multiplier."""
+    n1 = len(batch.s)
+    out = {k: np.zeros((len(outs),) + f(n1, dof)) for k, f in MULTIPLIER_SHAPES.items()}
+    for i, (solved, status, _) in enumerate(outs):
+        if solved is None or status != Status.OK or solved[1].duals is None:
+            continue
+        p, sol = solved
+        f3 = tau[i] ** 3
+        out["cap"][i] = f3 * sol.duals.cap
+        for fam, mult in zip(p.second + p.third, sol.duals.second + sol.duals.third):
+            out[fam.kind][i][0][:, fam.joints] = f3 * mult[0]
+            out[fam.kind][i][1][:, fam.joints] = f3 * mult[1]
+    return out
 
 
 def _check_sampled(p: path_mod.SampledPath):

@@ -36,7 +36,8 @@ def _power_cap(coef, lower, upper, power):
     xp = xp_of(coef, lower, upper)
     pos, neg = coef > 0, coef < 0
     bound = xp.where(pos, upper / xp.where(pos, coef, 1.0), xp.where(neg, lower / xp.where(neg, coef, -1.0), xp.inf))
-    return xp.min(bound ** (1.0 / power), axis=-1)
+    finite = xp.isfinite(bound)  # keep inf out of the power, so that derivatives stay finite
+    return xp.min(xp.where(finite, xp.where(finite, bound, 1.0) ** (1.0 / power), xp.inf), axis=-1)
 
 
 def velocity_cap(dq, lower, upper):

@@ -27,6 +27,10 @@ from scipy.optimize import brentq
 from . import timing
 from .backend import CSR, LPStatus
 
+# Interior nodes never rest: x_k >= X_MIN (nondimensional units, where x is of order one). At x_k = 0 the tangents
+# of dt and h are vertical, so an iterate at rest inside the path could not be linearised conservatively.
+X_MIN = 1e-9
+
 
 @dataclasses.dataclass(frozen=True)
 class Second:
@@ -36,6 +40,8 @@ class Second:
     other: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    joints: np.ndarray | None = None  # the path's joint index of each column (J,)
+    kind: str = ""
 
     def values(self, x):
         return self.self_ * x[:, None] + self.other * np.concatenate([x[1:], x[-2:-1]])[:, None]
@@ -49,6 +55,8 @@ class Third:
     offset: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    joints: np.ndarray | None = None
+    kind: str = ""
 
     def values(self, x):
         k = np.arange(len(x) - 2)
@@ -78,6 +86,18 @@ class Solution:
     iterations: int
     gap: float
     feasible: bool  # x satisfies every true row
+    duals: "Duals | None" = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Duals:
+    """KKT multipliers (>= 0) at x, in the problem's units, for constraints written G(x) <= 0:
+    cap (N+1,) for x_k - cap_k; per family (matching Problem.second / Problem.third) an (upper, lower) pair of
+    (rows, J) arrays for value - upper and lower - value (third order: value - upper h, lower h - value)."""
+
+    cap: np.ndarray
+    second: tuple
+    third: tuple
 
 
 def _violation(lower, value, upper, scale):
@@ -108,7 +128,9 @@ def _col(n: int) -> np.ndarray:
     return c
 
 
-def _second_rows(f: Second, col: np.ndarray) -> CSR:
+def _second_rows(f: Second, col: np.ndarray) -> tuple[CSR, np.ndarray]:
+    """The family's rows (rows with no free variable or no finite bound are left out) and, for each LP row, its
+    position in the flattened (N+1, J) array of the family."""
     n = len(col) - 1
     nodes = np.arange(n + 1)
     other = np.concatenate([nodes[1:], [n - 1]])
@@ -117,7 +139,8 @@ def _second_rows(f: Second, col: np.ndarray) -> CSR:
     vals = np.where(cols >= 0, vals, 0.0)
     lower, upper = f.lower.reshape(-1), f.upper.reshape(-1)
     keep = np.any(vals != 0, axis=1) & (np.isfinite(lower) | np.isfinite(upper))
-    return CSR.from_dense_band(lower[keep], upper[keep], np.where(vals != 0, cols, -1)[keep], vals[keep])
+    return (CSR.from_dense_band(lower[keep], upper[keep], np.where(vals != 0, cols, -1)[keep], vals[keep]),
+            np.flatnonzero(keep))
 
 
 def _third_rows(f: Third, col: np.ndarray, w0: int) -> CSR:
@@ -204,33 +227,37 @@ def _uniform_point(p: Problem):
     return _scaled_feasible(p, x, third=False)
 
 
-def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100) -> Solution:
-    """Runs the SLP on one path; returns the last feasible iterate (the best one found)."""
+def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals: bool = False) -> Solution:
+    """Runs the SLP on one path; returns the last feasible iterate (the best one found), and with `duals` the
+    KKT multipliers of a converged solution (see `_duals`)."""
     n = p.n
     col = _col(n)
     ny = n - 1
-    rows = [_second_rows(f, col) for f in p.second]
-    rows = CSR.concat(rows) if rows else CSR.empty()
+    built = [_second_rows(f, col) for f in p.second]
+    rows = CSR.concat([b[0] for b in built]) if built else CSR.empty()
     # The largest profile (a lattice maximum when the rows allow one) is the first linearisation point.
     weight = 0.5 * (p.delta[:-1] + p.delta[1:])
-    lp = backend.model(np.concatenate([-weight, np.zeros(n)]), np.zeros(ny + n),
+    x_min = np.minimum(X_MIN, 0.5 * p.x_cap[1:-1])
+    lp = backend.model(np.concatenate([-weight, np.zeros(n)]), np.concatenate([x_min, np.zeros(n)]),
                        np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), rows)
     status = lp.solve()
     if status != LPStatus.OPTIMAL:
         return Solution(np.zeros(n + 1), status, False, 1, np.inf, False)
-    xbar = np.concatenate([[0.0], np.clip(lp.primal()[:ny], 0.0, p.x_cap[1:-1]), [0.0]])
-    if np.any(xbar[1:-1] <= 0):
+    xbar = np.concatenate([[0.0], np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]), [0.0]])
+    if np.any(xbar[1:-1] <= 2 * x_min):
         # a vertex at rest inside the path has no finite tangent of dt there: move into the interior
         inner = _uniform_point(p)
         if inner is not None:
             xbar = 0.5 * (xbar + inner)
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
-    loop = _Loop(p, lp, col, tol, max_iter)
+    loop = _Loop(p, lp, col, tol, max_iter, x_min)
     loop.add_cut(xbar)
     xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
+    second_map = _second_map(built)
     if not (ok and p.third and n >= 2):
-        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, ok or not p.third)
-    link = _add_third(lp, p, col, ny + n)
+        mult = _duals(lp, p, xbar, second_map, None, None) if (duals and ok) else None
+        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, ok or not p.third, mult)
+    link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
     x_third, ok = loop.run(xbar, feasible=start_ok, link=link)
     if loop.status == LPStatus.INFEASIBLE and not start_ok:
@@ -243,14 +270,52 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100) -> Sol
     if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
         fallback = _scaled_feasible(p, x_third)
         x_third = fallback if fallback is not None else np.zeros(n + 1)
-    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible)
+    mult = _duals(lp, p, x_third, second_map, link, third_rows) if (duals and ok) else None
+    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult)
+
+
+def _second_map(built):
+    """(LP row indices, positions in the family's flattened array) per second-order family."""
+    out, start = [], 0
+    for rows, pos in built:
+        out.append((np.arange(start, start + rows.n_rows), pos))
+        start += rows.n_rows
+    return out
+
+
+def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows) -> Duals | None:
+    """Multipliers at x from one more (warm) LP: min grad T(x) . y over the rows, third-order rows linearised at
+    x. At a KKT point x solves it, and its duals are multipliers of the original problem (the cut model's duals
+    would not refer to T). HiGHS: row_dual = d objective / d active bound (< 0 at an upper bound)."""
+    ny, n = p.n - 1, p.n
+    lead, trail = timing.segment_time_partials(x, p.delta)
+    grad = (np.concatenate([lead, [0.0]]) + np.concatenate([[0.0], trail]))[1:-1]
+    lp.change_costs(np.arange(ny + n), np.concatenate([grad, np.zeros(n)]))
+    if link is not None:
+        _relinearise(lp, p, x, link)
+    if lp.solve() != LPStatus.OPTIMAL:
+        return None
+    rd, cd = lp.row_duals(), lp.col_duals()
+    cap = np.zeros(n + 1)
+    cap[1:-1] = np.maximum(-cd[:ny], 0.0)
+    second = []
+    for f, (rows, pos) in zip(p.second, second_map):
+        up, lo = np.zeros(f.self_.size), np.zeros(f.self_.size)
+        up[pos], lo[pos] = np.maximum(-rd[rows], 0.0), np.maximum(rd[rows], 0.0)
+        second.append((up.reshape(f.self_.shape), lo.reshape(f.self_.shape)))
+    third = []
+    for f, rows in zip(p.third, third_rows or ()):
+        size = f.offset.size
+        third.append((np.maximum(-rd[rows[:size]], 0.0).reshape(f.offset.shape),
+                      np.maximum(rd[rows[size:]], 0.0).reshape(f.offset.shape)))
+    return Duals(cap=cap, second=tuple(second), third=tuple(third))
 
 
 class _Loop:
     """LP step + line search + cuts, until the model gap closes or the iteration budget is spent."""
 
-    def __init__(self, p, lp, col, tol, max_iter):
-        self.p, self.lp, self.col, self.tol, self.max_iter = p, lp, col, tol, max_iter
+    def __init__(self, p, lp, col, tol, max_iter, x_min):
+        self.p, self.lp, self.col, self.tol, self.max_iter, self.x_min = p, lp, col, tol, max_iter, x_min
         self.iterations, self.status, self.gap, self.feasible = 1, LPStatus.OPTIMAL, np.inf, True
         self.cuts = []
 
@@ -274,7 +339,7 @@ class _Loop:
             self.status = lp.solve()
             if self.status != LPStatus.OPTIMAL:
                 return xbar, False
-            xlp = np.concatenate([[0.0], np.clip(lp.primal()[:ny], 0.0, p.x_cap[1:-1]), [0.0]])
+            xlp = np.concatenate([[0.0], np.clip(lp.primal()[:ny], self.x_min, p.x_cap[1:-1]), [0.0]])
             model = self.model(xlp)
             xbar = _line_search(p, xbar, xlp) if self.feasible else xlp
             self.feasible = True
@@ -297,9 +362,8 @@ def _add_third(lp, p: Problem, col: np.ndarray, w0: int):
     cols = np.concatenate([(w0 + k)[:, None], xcols], axis=1)
     vals = np.concatenate([np.ones((n - 1, 1)), np.where(xcols >= 0, 1.0, 0.0)], axis=1)
     rows = lp.add_rows(CSR.from_dense_band(np.zeros(n - 1), np.zeros(n - 1), np.where(vals != 0, cols, -1), vals))
-    for f in p.third:
-        lp.add_rows(_third_rows(f, col, w0))
-    return rows, xcols
+    third_rows = [lp.add_rows(_third_rows(f, col, w0)) for f in p.third]
+    return (rows, xcols), third_rows
 
 
 def _relinearise(lp, p: Problem, xbar: np.ndarray, link) -> None:

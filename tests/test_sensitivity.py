@@ -1,0 +1,119 @@
+"""motion_time gradients against central finite differences, under jit / vmap / grad of a batched sum."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jtotp
+from jtotp.examples import example_paths
+
+FD_TOL = 1e-11  # the FD evaluations converge tighter than the default, so that FD noise stays below 1e-6
+# T* is piecewise smooth: its active set changes at kinks. Steps of 1e-4 were seen to straddle one (path 9 of the
+# first test: one-sided FD -0.3972 / -0.5103 at 1e-4, -0.3970 / -0.3970 at 1e-5, analytic -0.39698), so steps
+# here are 1e-5 relative.
+EPS = 1e-5
+
+
+def fd_directional(f, x, d, eps):
+    return (f(x + eps * d) - f(x - eps * d)) / (2 * eps)
+
+
+def check(analytic, fd):
+    rel = np.abs(np.asarray(analytic) - np.asarray(fd)) / np.maximum(np.abs(np.asarray(fd)), 1e-8)
+    assert np.median(rel) <= 1e-4, rel
+    assert np.max(rel) <= 1e-2, rel
+    return rel
+
+
+KINEMATIC = [jtotp.Limits(velocity=2.0, acceleration=10.0), jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=100.0)]
+
+
+@pytest.mark.parametrize("limits", KINEMATIC, ids=["jerk-free", "jerk-100"])
+def test_waypoint_gradients_match_finite_differences(limits):
+    rng = np.random.default_rng(0)
+    wps = jnp.asarray(rng.uniform(-1, 1, (12, 5, 7)))
+    grad = jax.grad(lambda w: jtotp.motion_time(w, limits).sum())(wps)
+    d = jnp.asarray(rng.normal(size=wps.shape))
+    fd = fd_directional(lambda w: jtotp.motion_time(w, limits, tol=FD_TOL), wps, d, EPS)
+    check(jnp.sum(grad * d, axis=(1, 2)), fd)
+
+
+@pytest.mark.parametrize("kind", ["velocity", "acceleration", "jerk"])
+def test_limit_gradients_match_finite_differences(kind):
+    rng = np.random.default_rng(1)
+    wps = jnp.asarray(rng.uniform(-1, 1, (10, 5, 7)))
+    base = KINEMATIC[1]
+    value = jnp.asarray(rng.uniform(0.8, 1.2, 7)) * float(getattr(base, kind))
+    f = lambda v, **kw: jtotp.motion_time(wps, base.replace(**{kind: v}), **kw)
+    jac = jax.jacfwd(f)(value)  # (10, 7): forward mode works too
+    dv = jnp.asarray(rng.normal(size=7)) * value
+    check(jac @ dv, fd_directional(lambda v: f(v, tol=FD_TOL), value, dv, EPS))
+
+
+@pytest.fixture(scope="module")
+def panda():
+    robot = jtotp.Robot.default()
+    # every limit a (7,) array, so that all gradients below share one compilation of MJX's derivative
+    lim = robot.limits.replace(jerk=np.full(7, 200.0), torque=0.5 * np.asarray(robot.limits.torque),
+                               torque_rate=np.full(7, 300.0))
+    return robot, lim, jnp.asarray(example_paths()[:10])
+
+
+def test_gradients_with_torque_limits(panda):
+    robot, lim, wps = panda
+    rng = np.random.default_rng(2)
+    T, status = jtotp.motion_time(wps, lim, robot=robot, has_aux=True)
+    assert np.all(status == jtotp.Status.OK)
+    grad = jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot).sum())(wps)
+    d = jnp.asarray(rng.normal(size=wps.shape)) * 0.1
+    fd = fd_directional(lambda w: jtotp.motion_time(w, lim, robot=robot, tol=FD_TOL), wps, d, EPS)
+    check(jnp.sum(grad * d, axis=(1, 2)), fd)
+    for kind in ("velocity", "acceleration", "jerk", "torque", "torque_rate"):
+        value = jnp.asarray(getattr(lim, kind), jnp.float64)
+        f = lambda v, **kw: jtotp.motion_time(wps, lim.replace(**{kind: v}), robot=robot, **kw).sum()
+        g = jax.grad(f)(value)
+        dv = value * jnp.asarray(rng.uniform(0.5, 1.5, 7))
+        fd = fd_directional(lambda v: f(v, tol=FD_TOL), value, dv, EPS)
+        assert abs(float(g @ dv)) > 1e-6, kind  # each limit binds somewhere on these paths
+        check(g @ dv, fd)
+
+
+def test_jit_vmap_and_batched_sum_agree():
+    rng = np.random.default_rng(3)
+    wps = jnp.asarray(rng.uniform(-1, 1, (4, 5, 3)))
+    lim = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=jnp.asarray(100.0))
+    single = lambda w: jtotp.motion_time(w, lim)
+    g_sum = jax.grad(lambda w: jtotp.motion_time(w, lim).sum())(wps)
+    g_vmap = jax.vmap(jax.grad(single))(wps)
+    g_jit = jax.jit(jax.grad(lambda w: jtotp.motion_time(w, lim).sum()))(wps)
+    g_loop = jnp.stack([jax.grad(single)(w) for w in wps])
+    np.testing.assert_allclose(g_vmap, g_sum, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g_jit, g_sum, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g_loop, g_sum, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(jax.jit(single)(wps[0]), single(wps[0]), rtol=1e-12)
+    d = jnp.asarray(rng.normal(size=wps.shape))
+    check(jnp.sum(g_vmap * d, axis=(1, 2)),
+          fd_directional(lambda w: jtotp.motion_time(w, lim, tol=FD_TOL), wps, d, EPS))
+    # vmap over limits: each element has its own jerk limit
+    jerks = jnp.asarray([80.0, 100.0, 150.0])
+    per = jax.vmap(lambda j: jtotp.motion_time(wps[0], lim.replace(jerk=j)))(jerks)
+    for j, t in zip(jerks, per):
+        np.testing.assert_allclose(t, jtotp.motion_time(wps[0], lim.replace(jerk=j)), rtol=1e-12)
+
+
+def test_failed_paths_get_zero_gradient_and_a_status():
+    rng = np.random.default_rng(4)
+    wps = rng.uniform(-1, 1, (3, 5, 3))
+    wps[1, 2, 1] = np.nan
+    lim = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=100.0)
+    T, status = jtotp.motion_time(jnp.asarray(wps), lim, has_aux=True)
+    assert list(status) == [jtotp.Status.OK, jtotp.Status.INVALID_INPUT, jtotp.Status.OK]
+    g = jax.grad(lambda w: jtotp.motion_time(w, lim).sum())(jnp.asarray(wps))
+    assert np.all(np.isfinite(g)) and np.all(g[1] == 0) and np.any(g[0] != 0)
+
+
+def test_endpoint_gradients_are_included():
+    wp = jnp.asarray(np.random.default_rng(5).uniform(-1, 1, (4, 2)))
+    g = jax.grad(lambda w: jtotp.motion_time(w, jtotp.Limits(velocity=1.0, acceleration=3.0)))(wp)
+    assert np.all(np.abs(g[0]) > 0) and np.all(np.abs(g[-1]) > 0)
