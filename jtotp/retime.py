@@ -162,7 +162,18 @@ def _status(sol: slp.Solution, note: str) -> tuple[Status, str]:
     return Status.MAX_ITER, f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
 
 
-def _sample(waypoints, knots, n_grid, grid, bc_type, robot) -> tuple[_Batch, bool]:
+def _merge_repeated(w: np.ndarray, valid: np.ndarray):
+    """Drops consecutive repeated waypoints (zero-length chords would give repeated knots); paths keep their
+    geometry. Returns the paths grouped by their new waypoint count: {W': (indices, waypoints (n, W', dof))}."""
+    groups = {}
+    for i, path in enumerate(w):
+        keep = np.concatenate([[True], np.any(np.diff(path, axis=0) != 0, axis=1)]) if valid[i] else np.ones(len(path), bool)
+        merged = path[keep] if keep.sum() >= 2 else path[[0, -1]]  # all equal: a zero-length path
+        groups.setdefault(len(merged), []).append((i, merged))
+    return {n: (np.array([i for i, _ in g]), np.stack([m for _, m in g])) for n, g in groups.items()}
+
+
+def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Batch, bool]:
     if isinstance(waypoints, path_mod.SampledPath):
         s, q, dq, ddq, single = _check_sampled(waypoints)
         valid = np.ones(q.shape[0], bool)
@@ -182,9 +193,17 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot) -> tuple[_Batch, boo
                              f"{list(robot.joint_names)}; pass one column per retimed joint")
         s = _grid(n_grid, grid)
         k = _check_knots(knots, w.shape[1])
-        p = _sample_batch(jnp.asarray(np.where(valid[:, None, None], w, 0.0)), jnp.asarray(s),
-                          None if k is None else jnp.asarray(k), bc_type)
-        q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
+        w = np.where(valid[:, None, None], w, 0.0)
+        if k is None and not merge:
+            # repeated consecutive waypoints make repeated chord knots: such paths are invalid here
+            repeated = np.any(np.all(np.diff(w, axis=1) == 0, axis=2), axis=1) & ~np.all(w == w[:, :1], axis=(1, 2))
+            valid = valid & ~repeated
+            w = np.where(valid[:, None, None], w, np.linspace(0.0, 1.0, w.shape[1])[:, None])
+        groups = _merge_repeated(w, valid) if (k is None and merge) else {w.shape[1]: (np.arange(len(w)), w)}
+        q, dq, ddq = (np.zeros((len(w), len(s), w.shape[2])) for _ in range(3))
+        for idx, group in groups.values():
+            p = _sample_batch(jnp.asarray(group), jnp.asarray(s), None if k is None else jnp.asarray(k), bc_type)
+            q[idx], dq[idx], ddq[idx] = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
     if robot is not None and q.shape[-1] != robot.dof:
         raise ValueError(f"the path has {q.shape[-1]} joints but the robot retimes {robot.dof} joints "
                          f"{list(robot.joint_names)}")
@@ -196,20 +215,20 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None) -> RetimeResult:
     return solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
-                       max_iter=max_iter, backend=backend, workers=workers)[0]
+                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True)[0]
 
 
 def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
                 bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
-                workers: int | None = None, duals: bool = False):
+                workers: int | None = None, duals: bool = False, merge_repeated: bool = False):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
     Limits: see `Limits`; with a `robot` (`jtotp.Robot`), torque and torque-rate limits apply too, and
     `limits.torque=None` takes the model's own torque limits (`robot.torque_source` says from where).
     The path is `scipy.interpolate.CubicSpline(knots, waypoints, bc_type, axis=0)` with chord-length knots by
-    default; the grid is `n_grid` equal steps in s, or `grid`. With `boundary_jerk` the acceleration ramps from
-    and to zero at the ends within the jerk limit. `tol` is the relative model gap at which the SLP stops;
+    default (consecutive repeated waypoints are merged first); the grid is `n_grid` equal steps in s, or `grid`.
+    With `boundary_jerk` the acceleration ramps from and to zero at the ends within the jerk limit. `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
     """
     if bc_type not in path_mod.BC_TYPES:
@@ -218,7 +237,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         limits = limits.replace(torque=robot.limits.torque)
     backend = backend or HighsBackend()
     with jax.enable_x64(True):
-        batch, single = _sample(waypoints, knots, n_grid, grid, bc_type, robot)
+        batch, single = _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
     dof = batch.dq.shape[-1]
     bounds = normalise(limits, dof)
     if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):
@@ -226,13 +245,22 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                          "else the motion time is zero (the problem is unbounded)")
     if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
         raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
-    tau = _time_unit(batch, bounds)
+    invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
+                       "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
+    with np.errstate(all="ignore"):
+        tau = _time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
     def run(i):
+        try:
+            return solve_one(i)
+        except Exception as e:  # one path's failure must not take the batch down
+            return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
+
+    def solve_one(i):
         if not batch.valid[i]:
-            return None, Status.INVALID_INPUT, "waypoints contain NaN or inf"
+            return None, Status.INVALID_INPUT, invalid_message
         held = _holding_violation(batch, i, bounds, names)
         if held:
             return None, Status.INFEASIBLE, held

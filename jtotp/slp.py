@@ -256,7 +256,10 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     second_map = _second_map(built)
     if not (ok and p.third and n >= 2):
         mult = _duals(lp, p, xbar, second_map, None, None) if (duals and ok) else None
-        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, ok or not p.third, mult)
+        if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
+            scaled = _scaled_feasible(p, xbar)
+            xbar = scaled if scaled is not None else np.zeros(n + 1)
+        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult)
     link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
     x_third, ok = loop.run(xbar, feasible=start_ok, link=link)
