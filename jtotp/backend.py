@@ -127,10 +127,20 @@ class HighsModel:
         self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, np.float64), np.asarray(upper, np.float64))
 
     def solve(self) -> str:
-        """Runs the solver (releases the GIL); returns an `LPStatus`."""
+        """Runs the solver (releases the GIL); returns an `LPStatus`. When the warm simplex ends in numerical
+        trouble (status unknown), it retries from a cold start, then with the interior point method."""
         h, hs = self._h, self._hs
-        h.run()
-        status = h.getModelStatus()
+        for attempt in range(3):
+            if attempt == 1:
+                h.clearSolver()
+            elif attempt == 2:
+                h.setOptionValue("solver", "ipm")
+            h.run()
+            status = h.getModelStatus()
+            if status in (hs.HighsModelStatus.kOptimal, hs.HighsModelStatus.kInfeasible):
+                break
+        if attempt == 2:
+            h.setOptionValue("solver", "simplex")
         if status == hs.HighsModelStatus.kOptimal:
             return LPStatus.OPTIMAL
         if status == hs.HighsModelStatus.kInfeasible:

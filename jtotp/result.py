@@ -47,6 +47,22 @@ class RetimeResult:
     jerk_start: np.ndarray
     jerk_end: np.ndarray
     tau: np.ndarray | None = None  # joint torques at the nodes (N+1, dof), with a robot
+    knots: np.ndarray | None = None  # the spline (for sample/check): knots (W,), coefficients (W-1, 4, dof)
+    coeffs: np.ndarray | None = None
+    limits: object = None  # the Limits applied (torque filled in from the robot where it was None)
+    robot: object = None
+
+    def sample(self, rate_hz: float = 1000.0):
+        """Control-rate samples (`jtotp.trajectory.Trajectory`) of a single-path result."""
+        from .trajectory import sample
+
+        return sample(self, rate_hz)
+
+    def check(self, rate_hz: float = 1000.0) -> dict:
+        """Worst |value| / limit per limit kind over dense samples at `rate_hz`, with when and which joint."""
+        from .trajectory import check
+
+        return check(self, rate_hz)
 
     @property
     def ok(self):
@@ -67,6 +83,8 @@ class RetimeResult:
         if not self.batched:
             raise TypeError("a single-path RetimeResult cannot be indexed")
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        out = {k: (v if v is None or (k == "s" and np.ndim(v) == 1) else v[i]) for k, v in fields.items()}
+        shared = ("limits", "robot")
+        out = {k: (v if v is None or k in shared or (k == "s" and np.ndim(v) == 1) else v[i])
+               for k, v in fields.items()}
         out["status"] = Status(int(out["status"]))
         return RetimeResult(**out)

@@ -50,7 +50,13 @@ def _check_knots(knots, w: int):
 
 @functools.partial(jax.jit, static_argnames="bc_type")
 def _sample_batch(waypoints, s, knots, bc_type):
-    return jax.vmap(lambda w: path_mod.sample_spline(w, s, knots, bc_type))(waypoints)
+    """Knots (B, W), coefficients (B, W-1, 4, dof) and samples on s of each path's spline."""
+    def one(w):
+        k = path_mod.chord_knots(w) if knots is None else knots
+        c = path_mod.spline_coefficients(k, w, bc_type)
+        return k, c, path_mod.evaluate_spline(k, c, s)
+
+    return jax.vmap(one)(waypoints)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +69,8 @@ class _Batch:
     ddq: np.ndarray
     valid: np.ndarray
     dyn: tuple | None
+    knots: np.ndarray | None = None  # (B, W', dof) per path spline, when given as waypoints (padded: see coeffs)
+    coeffs: list | None = None
 
 
 def _time_unit(b: _Batch, bounds) -> np.ndarray:
@@ -174,6 +182,7 @@ def _merge_repeated(w: np.ndarray, valid: np.ndarray):
 
 
 def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Batch, bool]:
+    splines = None
     if isinstance(waypoints, path_mod.SampledPath):
         s, q, dq, ddq, single = _check_sampled(waypoints)
         valid = np.ones(q.shape[0], bool)
@@ -201,14 +210,18 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
             w = np.where(valid[:, None, None], w, np.linspace(0.0, 1.0, w.shape[1])[:, None])
         groups = _merge_repeated(w, valid) if (k is None and merge) else {w.shape[1]: (np.arange(len(w)), w)}
         q, dq, ddq = (np.zeros((len(w), len(s), w.shape[2])) for _ in range(3))
+        splines = [None] * len(w)
         for idx, group in groups.values():
-            p = _sample_batch(jnp.asarray(group), jnp.asarray(s), None if k is None else jnp.asarray(k), bc_type)
+            kn, co, p = _sample_batch(jnp.asarray(group), jnp.asarray(s), None if k is None else jnp.asarray(k),
+                                      bc_type)
             q[idx], dq[idx], ddq[idx] = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
+            for j, i in enumerate(idx):
+                splines[i] = (np.asarray(kn[j]), np.asarray(co[j]))
     if robot is not None and q.shape[-1] != robot.dof:
         raise ValueError(f"the path has {q.shape[-1]} joints but the robot retimes {robot.dof} joints "
                          f"{list(robot.joint_names)}")
     dyn = None if robot is None else robot.coefficients(q, dq, ddq)
-    return _Batch(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn), single
+    return _Batch(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn, coeffs=splines), single
 
 
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
@@ -278,7 +291,16 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     else:
         outs = [run(i) for i in range(n)]
     multipliers = _multipliers(batch, outs, tau, dof) if duals else None
-    return _assemble(batch, outs, tau, single), multipliers
+    res = _assemble(batch, outs, tau, single)
+    return dataclasses.replace(res, limits=limits, robot=robot, **_spline_fields(batch, single)), multipliers
+
+
+def _spline_fields(batch: _Batch, single: bool) -> dict:
+    """Knots/coefficients per path; merged paths have fewer waypoints, so a batch keeps them as tuples."""
+    if batch.coeffs is None:
+        return {}
+    knots, coeffs = tuple(c[0] for c in batch.coeffs), tuple(c[1] for c in batch.coeffs)
+    return dict(knots=knots[0], coeffs=coeffs[0]) if single else dict(knots=knots, coeffs=coeffs)
 
 
 MULTIPLIER_SHAPES = {"cap": lambda n1, dof: (n1,), "acceleration": lambda n1, dof: (2, n1, dof),

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 import jtotp
@@ -26,6 +26,8 @@ def problems(draw):
 
 
 @given(problems())
+# found by the nightly run: the warm simplex ended with status 'unknown' (the backend now retries cold, then IPM)
+@example((np.array([[0.23643249], [9.00927393], [-7.11680775]]), 0.1, 1.0, 1e4))
 def test_random_paths_satisfy_every_limit(problem):
     wp, v, a, j = problem
     res = jtotp.retime(wp, jtotp.Limits(velocity=v, acceleration=a, jerk=j), n_grid=50)
