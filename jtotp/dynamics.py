@@ -185,39 +185,36 @@ class Robot:
         with jax.enable_x64(True), jax.ensure_compile_time_eval():  # concrete, even if first needed under jit
             return jnp.asarray(self.qpos_index), jnp.asarray(self.dof_index), jnp.asarray(self.qpos_template)
 
+    def _data(self, q, v, a):
+        """MJX data of the full model with the retimed joints at (q, v, a) and the locked ones still."""
+        mjx, mx = _mjx(), self._mjx_model
+        qadr, vadr, template = self._constants
+        full = lambda values: jnp.zeros(self.mj_model.nv).at[vadr].set(values)
+        d = mjx.make_data(mx).replace(qpos=template.at[qadr].set(q), qvel=full(v), qacc=full(a))
+        return mjx.com_pos(mx, mjx.kinematics(mx, d))
+
     @functools.cached_property
     def _coefficients(self):
-        mjx = _mjx()
-        mx = self._mjx_model
-        qadr, vadr, template = self._constants
-        nv = self.mj_model.nv
+        mjx, mx = _mjx(), self._mjx_model
+        vadr = self._constants[1]
+        full = lambda values: jnp.zeros(self.mj_model.nv).at[vadr].set(values)
 
         def node(q, dq, ddq):
-            d = mjx.make_data(mx)
-            d = d.replace(qpos=template.at[qadr].set(q), qvel=jnp.zeros(nv).at[vadr].set(dq))
-            d = mjx.com_pos(mx, mjx.kinematics(mx, d))
-            d = mjx.crb(mx, d)
+            d = mjx.crb(mx, self._data(q, dq, jnp.zeros_like(dq)))
             bias = mjx.rne(mx, mjx.com_vel(mx, d)).qfrc_bias
-            still = d.replace(qvel=jnp.zeros(nv))
-            grav = mjx.rne(mx, mjx.com_vel(mx, still)).qfrc_bias
-            m_dq = mjx.mul_m(mx, d, jnp.zeros(nv).at[vadr].set(dq))
-            m_ddq = mjx.mul_m(mx, d, jnp.zeros(nv).at[vadr].set(ddq))
+            grav = mjx.rne(mx, mjx.com_vel(mx, d.replace(qvel=jnp.zeros_like(d.qvel)))).qfrc_bias
+            m_dq, m_ddq = mjx.mul_m(mx, d, full(dq)), mjx.mul_m(mx, d, full(ddq))
             return m_dq[vadr], (m_ddq + bias - grav)[vadr], grav[vadr]
 
         return jax.jit(jax.vmap(node))
 
     @functools.cached_property
     def _inverse(self):
-        mjx = _mjx()
-        mx = self._mjx_model
-        qadr, vadr, template = self._constants
-        nv = self.mj_model.nv
+        mjx, mx = _mjx(), self._mjx_model
+        vadr = self._constants[1]
 
         def node(q, v, a):
-            d = mjx.make_data(mx)
-            d = d.replace(qpos=template.at[qadr].set(q), qvel=jnp.zeros(nv).at[vadr].set(v),
-                          qacc=jnp.zeros(nv).at[vadr].set(a))
-            d = mjx.com_vel(mx, mjx.com_pos(mx, mjx.kinematics(mx, d)))
+            d = mjx.com_vel(mx, self._data(q, v, a))
             return mjx.rne(mx, d, flg_acc=True).qfrc_bias[vadr]
 
         return jax.jit(jax.vmap(node))
