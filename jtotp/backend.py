@@ -91,6 +91,8 @@ class HighsModel:
         h.setOptionValue("output_flag", False)
         for key, value in options.items():
             h.setOptionValue(key, value)
+        value = lambda key: (lambda v: v[1] if isinstance(v, tuple) else v)(h.getOptionValue(key))  # (status, value)
+        self._defaults = {key: value(key) for opts in self.RETRIES for key, _ in opts}
         h.addVars(len(cost), np.asarray(col_lower, np.float64), np.asarray(col_upper, np.float64))
         h.changeColsCost(len(cost), np.arange(len(cost), dtype=np.int32), np.asarray(cost, np.float64))
         self.n_rows = 0
@@ -126,21 +128,26 @@ class HighsModel:
         rows = np.asarray(rows, np.int32)
         self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, np.float64), np.asarray(upper, np.float64))
 
+    # on numerical trouble (status unknown): a cold start, then another scaling, then the interior point method
+    RETRIES = ((), (("simplex_scale_strategy", 4),), (("solver", "ipm"),))
+
     def solve(self) -> str:
-        """Runs the solver (releases the GIL); returns an `LPStatus`. When the warm simplex ends in numerical
-        trouble (status unknown), it retries from a cold start, then with the interior point method."""
+        """Runs the solver (releases the GIL); returns an `LPStatus`. A warm simplex that ends in numerical
+        trouble is retried cold with the options of `RETRIES` in turn (then the defaults are restored)."""
         h, hs = self._h, self._hs
-        for attempt in range(3):
-            if attempt == 1:
-                h.clearSolver()
-            elif attempt == 2:
-                h.setOptionValue("solver", "ipm")
+        done = (hs.HighsModelStatus.kOptimal, hs.HighsModelStatus.kInfeasible)
+        h.run()
+        status = h.getModelStatus()
+        for options in self.RETRIES:
+            if status in done:
+                break
+            h.clearSolver()
+            for key, value in options:
+                h.setOptionValue(key, value)
             h.run()
             status = h.getModelStatus()
-            if status in (hs.HighsModelStatus.kOptimal, hs.HighsModelStatus.kInfeasible):
-                break
-        if attempt == 2:
-            h.setOptionValue("solver", "simplex")
+            for key, value in options:
+                h.setOptionValue(key, self._defaults[key])
         if status == hs.HighsModelStatus.kOptimal:
             return LPStatus.OPTIMAL
         if status == hs.HighsModelStatus.kInfeasible:

@@ -28,6 +28,8 @@ def problems(draw):
 @given(problems())
 # found by the nightly run: the warm simplex ended with status 'unknown' (the backend now retries cold, then IPM)
 @example((np.array([[0.23643249], [9.00927393], [-7.11680775]]), 0.1, 1.0, 1e4))
+@example((np.array([0.23643249, 9.00927393, -7.11680775, 8.97298894, -3.76337096, -1.53347102, 6.55405188,
+                    -1.81601727, 0.99187375, -9.44881774])[:, None], 0.1, 10.0, 100.0))  # needed another scaling
 def test_random_paths_satisfy_every_limit(problem):
     wp, v, a, j = problem
     res = jtotp.retime(wp, jtotp.Limits(velocity=v, acceleration=a, jerk=j), n_grid=50)
