@@ -220,13 +220,9 @@ class Robot:
         return jax.jit(jax.vmap(node))
 
     def inverse_function(self, q, v, a):
-        """Joint torques M(q) a + C(q, v) v + g(q) for (n, dof) jax arrays, traceable and differentiable: one RNE
-        pass, cheaper to differentiate than the coefficients when x and u are fixed (the sensitivity)."""
+        """Joint torques M(q) a + C(q, v) v + g(q) for (n, dof) jax arrays, traceable and differentiable (one RNE
+        pass per node; the sensitivity uses it with x and u fixed)."""
         return self._inverse(q, v, a)
-
-    def coefficient_function(self, q, dq, ddq):
-        """(m, c, g) for (n, dof) jax arrays, traceable and differentiable (used inside JAX computations)."""
-        return self._coefficients(q, dq, ddq)
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""
