@@ -112,8 +112,8 @@ def _retime(args) -> int:
     if args.rate:
         trajs = [r.sample(args.rate) for r in items if r.ok]
     else:  # the grid points themselves
-        trajs = [trajectory.Trajectory(t=r.t, s=r.s, sdot=r.sdot, sddot=np.zeros_like(r.s), q=r.q, qd=r.qd,
-                                       qdd=r.qdd, jerk=np.zeros_like(r.q), tau=r.tau, torque_rate=None,
+        trajs = [trajectory.Trajectory(t=r.t, s=r.s, sdot=r.sdot, sddot=None, q=r.q, qd=r.qd,
+                                       qdd=r.qdd, jerk=None, tau=r.tau, torque_rate=None,
                                        joint_names=robot.joint_names if robot else tuple(f"q{j}" for j in range(r.q.shape[1])),
                                        position_ok=None) for r in items if r.ok]
     if trajs:
@@ -190,8 +190,6 @@ def main(argv=None) -> int:
     pl.add_argument("--out", help="PNG file (default: next to the result)")
     pl.set_defaults(func=_plot)
     args = parser.parse_args(argv)
-    if getattr(args, "torque-rate", None) is not None:
-        args.torque_rate = getattr(args, "torque-rate")
     try:
         return args.func(args)
     except (InputError, ValueError, FileNotFoundError) as e:

@@ -134,30 +134,18 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool) -> slp.
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
-def _holding_violation(b: _Batch, i: int, bounds, joint_names):
-    """A message if gravity alone exceeds the torque limit at either end node (the robot cannot hold still)."""
+def _gravity_excess(b: _Batch, i: int, bounds, nodes=None):
+    """(node, joint, limit) of the first node (of `nodes`, default all) where gravity alone exceeds the torque
+    limit of path i, or None."""
     if b.dyn is None:
         return None
-    g = b.dyn[2][i]
-    for node in (0, len(b.s) - 1):
-        over = np.flatnonzero((g[node] > bounds.upper["torque"]) | (g[node] < bounds.lower["torque"]))
-        if len(over):
-            j = over[0]
-            lim = bounds.upper["torque"][j] if g[node, j] > 0 else bounds.lower["torque"][j]
-            return (f"the robot cannot hold still at node {node} (s = {b.s[node]:g}): gravity torque "
-                    f"{g[node, j]:.4g} at joint {joint_names[j]!r} exceeds its limit {lim:.4g}")
-    return None
-
-
-def _gravity_note(b: _Batch, i: int, bounds, joint_names) -> str:
-    g = b.dyn[2][i] if b.dyn is not None else None
-    if g is None:
-        return ""
+    g = b.dyn[2][i] if nodes is None else b.dyn[2][i][nodes]
     over = np.argwhere((g > bounds.upper["torque"]) | (g < bounds.lower["torque"]))
     if not len(over):
-        return ""
-    node, j = over[0]
-    return f"; gravity torque {g[node, j]:.4g} at joint {joint_names[j]!r}, node {node} exceeds its limit"
+        return None
+    k, j = over[0]
+    node = int(k) if nodes is None else nodes[k]
+    return node, j, (bounds.upper if g[k, j] > 0 else bounds.lower)["torque"][j]
 
 
 def _status(sol: slp.Solution, note: str) -> tuple[Status, str]:
@@ -260,8 +248,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
     invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
                        "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
-    with np.errstate(all="ignore"):
-        tau = _time_unit(batch, bounds)
+    tau = _time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
@@ -274,14 +261,20 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     def solve_one(i):
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
-        held = _holding_violation(batch, i, bounds, names)
+        held = _gravity_excess(batch, i, bounds, nodes=[0, len(batch.s) - 1])
         if held:
-            return None, Status.INFEASIBLE, held
+            node, j, lim = held
+            return None, Status.INFEASIBLE, (
+                f"the robot cannot hold still at node {node} (s = {batch.s[node]:g}): gravity torque "
+                f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
         p = _problem(batch, i, bounds, tau[i], boundary_jerk)
         sol = slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals)
-        return (p, sol), *_status(sol, _gravity_note(batch, i, bounds, names))
+        excess = _gravity_excess(batch, i, bounds)
+        note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
+                                          f"{names[excess[1]]!r}, node {excess[0]} exceeds its limit")
+        return (p, sol), *_status(sol, note)
 
     workers = workers or os.cpu_count() or 1
     n = len(batch.valid)

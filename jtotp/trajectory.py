@@ -22,8 +22,8 @@ from .limits import normalise
 
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
-    """Samples on a uniform time grid (M,): s, sdot, sddot and q, qd, qdd, jerk (M, dof); tau (M, dof) with a
-    robot; torque_rate (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else
+    """Samples on a uniform time grid (M,): s, sdot, sddot and q, qd, qdd, jerk (M, dof) (sddot and jerk are
+    None for the grid points themselves, whose sddot is two-valued); tau (M, dof) with a robot; torque_rate (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else
     whether every sample lies inside it (the spline may overshoot between waypoints)."""
 
     t: np.ndarray
