@@ -58,38 +58,50 @@ def _demo(args) -> int:
     robot = jtotp.Robot.default()
     paths = example_paths()
     full = robot.limits  # data sheet: velocity, acceleration, jerk, torque, torque rate
-    rows = []
-    for label, limits in (("no jerk / torque-rate limit", full.replace(jerk=None, torque_rate=None)),
-                          ("jerk + torque-rate limited", full)):
-        jtotp.retime(paths, limits, n_grid=args.n_grid, robot=robot)  # compile the JAX stage outside the timing
+    runs = []
+    for label, limits, dense in (("no jerk / torque-rate limit", full.replace(jerk=None, torque_rate=None), None),
+                                 ("jerk + torque-rate limited", full, None),
+                                 ("jerk + torque-rate + dense check", full, 1000.0)):
+        if not runs:  # compile the JAX stage outside the timing
+            jtotp.retime(paths, limits, n_grid=args.n_grid, robot=robot)
         t0 = time.perf_counter()
-        res = jtotp.retime(paths, limits, n_grid=args.n_grid, robot=robot)
-        rows.append((label, res, time.perf_counter() - t0))
-    print(f"{len(paths)} bundled paths on the bundled Franka Panda (7 joints), data-sheet limits "
-          f"(velocity, acceleration, torque; then jerk and torque rate too), N = {args.n_grid}")
-    print(f"{'path':>4}  {'T 2nd order [s]':>15}  {'T 3rd order [s]':>15}  {'+%':>6}  {'status':>6}  {'LPs':>4}  "
-          f"{'max |tau|/limit':>15}")
-    free, jerk = rows[0][1], rows[1][1]
+        res = jtotp.retime(paths, limits, n_grid=args.n_grid, robot=robot, dense_check=dense, progress=True)
+        runs.append((label, res, time.perf_counter() - t0))
+    free, jerk, dense = (r for _, r, _ in runs)
+    before = [max(v["ratio"] for v in jerk[b].check(1000.0).values()) for b in range(len(paths))]
+    print(f"{len(paths)} bundled paths on the bundled Franka Panda (7 joints), data-sheet limits, N = {args.n_grid}: "
+          "T2 velocity/acceleration/torque; T3 also jerk and torque rate; T3d also the dense check "
+          "(every limit within 0.1% at 1 kHz); dense = worst value/limit over 1 kHz samples")
+    print(f"{'path':>4}  {'T2 [s]':>8}  {'T3 [s]':>8}  {'T3d [s]':>8}  {'T3/T2':>6}  {'T3d/T3':>6}  {'status':>8}  "
+          f"{'LPs':>4}  {'dense T3':>8}  {'dense T3d':>9}")
     for b in range(len(paths)):
-        rise = 100 * (jerk.duration[b] / free.duration[b] - 1)
-        load = np.max(np.abs(jerk.tau[b]) / np.asarray(full.torque))
-        print(f"{b:4d}  {free.duration[b]:15.4f}  {jerk.duration[b]:15.4f}  {rise:6.2f}  "
-              f"{jtotp.Status(jerk.status[b]).name:>6}  {jerk.iterations[b]:4d}  {load:15.3f}")
-    for label, res, elapsed in rows:
+        print(f"{b:4d}  {free.duration[b]:8.4f}  {jerk.duration[b]:8.4f}  {dense.duration[b]:8.4f}  "
+              f"{jerk.duration[b] / free.duration[b]:6.3f}  {dense.duration[b] / jerk.duration[b]:6.3f}  "
+              f"{jtotp.Status(dense.status[b]).name:>8}  {jerk.iterations[b]:4d}  {before[b]:8.3f}  "
+              f"{dense.dense_ratio[b]:9.4f}")
+    for label, res, elapsed in runs:
         print(f"{label}: {len(paths) / elapsed:.1f} paths/s ({1e3 * elapsed / len(paths):.2f} ms per path), "
               f"{int(np.sum(res.ok))}/{len(paths)} OK")
     if args.out:
         out = pathlib.Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        _save_result(jerk, out / "demo_result.npz")
+        _save_result(dense, out / "demo_result.npz", free)
         print(f"results: {out / 'demo_result.npz'} (plot one with: jtotp plot {out / 'demo_result.npz'} --index 0)")
-    return 0 if all(np.all(r.ok) for _, r, _ in rows) else 1
+    return 0 if all(np.all(r.ok) for _, r, _ in runs) else 1
 
 
-def _save_result(res, path):
+def _save_result(res, path, free=None):
+    """The grid-point profile, the limits (lower_/upper_KIND, (dof,)) and, for the plot, a jerk-free run's sdot."""
+    from jtotp.limits import normalise
+
     fields = {k: getattr(res, k) for k in ("duration", "status", "s", "x", "sdot", "t", "q", "qd", "qdd", "jerk")}
     if res.tau is not None:
         fields["tau"] = res.tau
+    if free is not None:
+        fields["free_sdot"] = free.sdot
+    bounds = normalise(res.limits, np.shape(res.q)[-1])
+    for kind in bounds.lower:
+        fields[f"lower_{kind}"], fields[f"upper_{kind}"] = bounds.lower[kind], bounds.upper[kind]
     np.savez(path, message=np.array(res.message), **fields)
 
 
@@ -104,7 +116,9 @@ def _retime(args) -> int:
     base = robot.limits if robot is not None else jtotp.Limits()
     given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
     limits = base.replace(**{k: v for k, v in given.items() if v is not None})
-    res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot)
+    dense = (args.rate or 1000.0) if args.dense_check else None
+    res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense,
+                       progress=np.ndim(wps) == 3 and len(wps) >= 32)
     single = not res.batched
     items = [res] if single else [res[i] for i in range(len(res))]
     out = pathlib.Path(args.out)
@@ -121,6 +135,11 @@ def _retime(args) -> int:
     failed = [i for i, r in enumerate(items) if not r.ok]
     print(f"{len(items) - len(failed)}/{len(items)} paths OK; motion time "
           f"{' '.join(f'{float(r.duration):.4f}' for r in items)} s; written to {out} ({args.format})")
+    if dense:
+        ok = [r for r in items if r.ok]
+        cost = [float(r.duration / r.grid_duration - 1) for r in ok if r.grid_duration > 0]
+        print(f"dense check at {dense:g} Hz: worst value/limit {max((float(r.dense_ratio) for r in ok), default=0):.4f}; "
+              f"motion time +{100 * max(cost, default=0):.2f}% at most (mean +{100 * np.mean(cost or [0]):.2f}%)")
     for i in failed:
         print(f"path {i}: {jtotp.Status(int(items[i].status)).name}: {items[i].message}")
     return 1 if failed else 0
@@ -143,16 +162,25 @@ def _plot(args) -> int:
         raise InputError(f"--index {args.index} is out of range: the result holds {n} path(s)")
     pick = (lambda k: data[k][args.index]) if batched else (lambda k: data[k])
     t, s, sdot = pick("t"), data["s"] if data["s"].ndim == 1 else pick("s"), pick("sdot")
-    panels = [("qd", "velocity [rad/s]"), ("qdd", "acceleration [rad/s^2]"), ("jerk", "jerk [rad/s^3]")]
+    panels = [("qd", "velocity", "velocity [rad/s]"), ("qdd", "acceleration", "acceleration [rad/s^2]"),
+              ("jerk", "jerk", "jerk [rad/s^3]")]
     if "tau" in data:
-        panels.append(("tau", "torque [Nm]"))
+        panels.append(("tau", "torque", "torque [Nm]"))
     fig, ax = plt.subplots(1 + len(panels), 1, figsize=(8, 2.6 * (1 + len(panels))))
-    ax[0].plot(s, sdot)
+    if "free_sdot" in data:
+        ax[0].plot(s, pick("free_sdot"), "--", color="gray", label="without jerk / torque-rate limits")
+    ax[0].plot(s, sdot, color="C0", label="with them")
+    ax[0].legend(fontsize=8)
     ax[0].set(xlabel="s", ylabel="sdot [1/s]", title=f"phase plane, path {args.index}, T = {t[-1]:.4f} s")
-    for a, (key, label) in zip(ax[1:], panels):
+    for a, (key, kind, label) in zip(ax[1:], panels):
         values = pick(key)
         tt = t if len(values) == len(t) else t[1:len(values) + 1]
-        a.plot(tt, values)
+        for j in range(values.shape[1]):
+            a.plot(tt, values[:, j], color=f"C{j}", lw=1.2)
+            for side in ("lower", "upper"):  # each joint's limit in its colour
+                lim = data.get(f"{side}_{kind}")
+                if lim is not None and np.isfinite(lim[j]):
+                    a.axhline(lim[j], color=f"C{j}", ls=":", lw=0.8)
         a.set(xlabel="t [s]", ylabel=label)
     fig.tight_layout()
     out = args.out or str(p.with_suffix("")) + f"_{args.index}.png"
@@ -179,6 +207,9 @@ def main(argv=None) -> int:
         rt.add_argument(f"--{name}", help=f"{name} limit: one number or one per joint, comma-separated")
     rt.add_argument("--n-grid", type=int, default=100, help="grid segments in s (default 100)")
     rt.add_argument("--rate", type=float, help="sample the trajectories at this rate [Hz]; default: the grid")
+    rt.add_argument("--dense-check", action=argparse.BooleanOptionalAction, default=True,
+                    help="re-solve until samples at --rate (default 1000 Hz) are within 0.1%% of every limit "
+                         "(default: on; --no-dense-check checks the limits at the grid points only)")
     rt.add_argument("--out", required=True, help="output file")
     rt.add_argument("--format", choices=("npz", "json", "csv"), default="npz")
     rt.set_defaults(func=_retime)

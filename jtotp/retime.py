@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import path as path_mod
-from . import rows, slp, timing
+from . import rows, slp, timing, trajectory
 from .backend import HighsBackend, LPStatus
 from .limits import Limits, normalise
 from .result import RetimeResult, Status
@@ -94,43 +94,52 @@ def _limited(lower, upper):
     return np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
 
 
-def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool) -> slp.Problem:
-    """Path i's rows in its own time unit."""
+def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=None) -> slp.Problem:
+    """Path i's rows in its own time unit. `derate` (optional) maps a limit kind to per-node factors (N+1, dof)
+    in (0, 1] on its bounds (the dense-check repair); third-order rows k and the ramps use the factors of the
+    node where the acceleration jumps (k + 1; 0 and N - 1 for the ramps)."""
     sb = bounds.scaled(tau)
+    n1 = len(b.s)
+    lo = lambda kind: sb.lower[kind] * (1.0 if derate is None or kind not in derate else derate[kind])
+    hi = lambda kind: sb.upper[kind] * (1.0 if derate is None or kind not in derate else derate[kind])
+    node = lambda v: np.broadcast_to(v, (n1, len(sb.lower["velocity"])))  # (N+1, dof) per-node bounds
     delta = np.diff(b.s)
     a_self, a_other = rows.acceleration_terms(b.dq[i], b.ddq[i], delta)
-    cap = rows.velocity_cap(b.dq[i], sb.lower["velocity"], sb.upper["velocity"])
+    cap = rows.power_cap(b.dq[i], node(lo("velocity")), node(hi("velocity")), 0.5)
     second, third = [], []
+
+    def ramps(t_self, t_other, kind, jj, second_last):
+        lower, upper = node(lo(kind))[:, jj], node(hi(kind))[:, jj]
+        first, _ = rows.boundary_caps(t_self, t_other, delta, lower[0], upper[0], second_last)
+        _, last = rows.boundary_caps(t_self, t_other, delta, np.maximum(lower[-2], lower[-1]),
+                                     np.minimum(upper[-2], upper[-1]), second_last)
+        cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
+
     jj = _limited(sb.lower["acceleration"], sb.upper["acceleration"])
     if len(jj):
-        ones = np.ones((len(b.s), 1))
-        second.append(slp.Second(a_self[:, jj], a_other[:, jj], ones * sb.lower["acceleration"][jj],
-                                 ones * sb.upper["acceleration"][jj], jj, "acceleration"))
+        second.append(slp.Second(a_self[:, jj], a_other[:, jj], node(lo("acceleration"))[:, jj],
+                                 node(hi("acceleration"))[:, jj], jj, "acceleration"))
     jj = _limited(sb.lower["jerk"], sb.upper["jerk"])
     if len(jj):
         coef = rows.jerk_terms(a_self, a_other)[..., jj]
-        third.append(slp.Third(coef, np.zeros(coef.shape[::2]), sb.lower["jerk"][jj], sb.upper["jerk"][jj], jj,
-                               "jerk"))
+        third.append(slp.Third(coef, np.zeros(coef.shape[::2]), node(lo("jerk"))[1:-1, jj],
+                               node(hi("jerk"))[1:-1, jj], jj, "jerk"))
         if boundary_jerk:
-            first, last = rows.boundary_caps(a_self[:, jj], a_other[:, jj], delta, sb.lower["jerk"][jj],
-                                             sb.upper["jerk"][jj])
-            cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
+            ramps(a_self[:, jj], a_other[:, jj], "jerk", jj, True)
     if b.dyn is not None:
         m, c, g = (d[i] for d in b.dyn)
         t_self, t_other = rows.acceleration_terms(m, c, delta)
         g_scaled = g * tau**2  # tau - g = (t_self x + t_other x_next) / tau^2 in scaled units
         jj = _limited(sb.lower["torque"], sb.upper["torque"])
         if len(jj):
-            second.append(slp.Second(t_self[:, jj], t_other[:, jj], sb.lower["torque"][jj] - g_scaled[:, jj],
-                                     sb.upper["torque"][jj] - g_scaled[:, jj], jj, "torque"))
+            second.append(slp.Second(t_self[:, jj], t_other[:, jj], node(lo("torque"))[:, jj] - g_scaled[:, jj],
+                                     node(hi("torque"))[:, jj] - g_scaled[:, jj], jj, "torque"))
         jj = _limited(sb.lower["torque_rate"], sb.upper["torque_rate"])
         if len(jj):
             coef = rows.jerk_terms(t_self, t_other)[..., jj]
-            third.append(slp.Third(coef, np.diff(g_scaled[:-1, jj], axis=0), sb.lower["torque_rate"][jj],
-                                   sb.upper["torque_rate"][jj], jj, "torque_rate"))
-            first, last = rows.boundary_caps(t_self[:, jj], t_other[:, jj], delta, sb.lower["torque_rate"][jj],
-                                             sb.upper["torque_rate"][jj], second_last=False)
-            cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
+            third.append(slp.Third(coef, np.diff(g_scaled[:-1, jj], axis=0), node(lo("torque_rate"))[1:-1, jj],
+                                   node(hi("torque_rate"))[1:-1, jj], jj, "torque_rate"))
+            ramps(t_self[:, jj], t_other[:, jj], "torque_rate", jj, False)
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
@@ -214,14 +223,19 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
 
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
-           workers: int | None = None) -> RetimeResult:
+           workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
+           dense_rounds: int = 20, progress: bool = False) -> RetimeResult:
     return solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
-                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True)[0]
+                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
+                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
+                       progress=progress)[0]
 
 
 def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
                 bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
-                workers: int | None = None, duals: bool = False, merge_repeated: bool = False):
+                workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
+                dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 20,
+                progress: bool = False):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
@@ -231,7 +245,19 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     default (consecutive repeated waypoints are merged first); the grid is `n_grid` equal steps in s, or `grid`.
     With `boundary_jerk` the acceleration ramps from and to zero at the ends within the jerk limit. `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
+
+    `dense_check=rate_hz` makes the sampled trajectories (`res[i].sample(rate_hz)`) respect every limit to
+    `dense_tol`: a path whose dense samples exceed a limit by more is re-solved with that limit's bounds shrunk
+    at the nodes next to the excess, by the measured ratio, up to `dense_rounds` times (then MAX_ITER).
+    `res.grid_duration` is the motion time before, `res.dense_ratio` the final worst ratio.
+    `progress` shows a progress bar (tqdm, on stderr when it is a terminal).
     """
+    if dense_check is not None:
+        if isinstance(waypoints, path_mod.SampledPath):
+            raise ValueError("dense_check needs the spline: pass waypoints, not a SampledPath")
+        if not dense_check > 0 or not dense_tol > 0 or int(dense_rounds) != dense_rounds or dense_rounds < 0:
+            raise ValueError(f"dense_check (rate in Hz) and dense_tol must be positive and dense_rounds a "
+                             f"non-negative integer, got {dense_check!r}, {dense_tol!r}, {dense_rounds!r}")
     if bc_type not in path_mod.BC_TYPES:
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
     if robot is not None and limits is not None and isinstance(limits, Limits) and limits.torque is None:
@@ -252,13 +278,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
-    def run(i):
+    def run(i, derate=None):
         try:
-            return solve_one(i)
+            return solve_one(i, derate)
         except Exception as e:  # one path's failure must not take the batch down
             return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
 
-    def solve_one(i):
+    def solve_one(i, derate):
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
         held = _gravity_excess(batch, i, bounds, nodes=[0, len(batch.s) - 1])
@@ -269,7 +295,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
-        p = _problem(batch, i, bounds, tau[i], boundary_jerk)
+        p = _problem(batch, i, bounds, tau[i], boundary_jerk, derate)
         sol = slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals)
         excess = _gravity_excess(batch, i, bounds)
         note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
@@ -277,15 +303,78 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         return (p, sol), *_status(sol, note)
 
     workers = workers or os.cpu_count() or 1
-    n = len(batch.valid)
-    if workers > 1 and n > 1:
-        with concurrent.futures.ThreadPoolExecutor(min(workers, n)) as pool:
-            outs = list(pool.map(run, range(n)))
-    else:
-        outs = [run(i) for i in range(n)]
+    pool = concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 and len(batch.valid) > 1 else None
+    try:
+        def solve_all(items, desc="retime"):
+            outs = pool.map(lambda a: run(*a), items) if pool else (run(*a) for a in items)
+            if progress:
+                import tqdm
+
+                outs = tqdm.tqdm(outs, total=len(items), desc=desc, unit="path", leave=False, disable=None)
+            return list(outs)
+
+        outs = solve_all([(i,) for i in range(len(batch.valid))])
+        finish = lambda outs: dataclasses.replace(_assemble(batch, outs, tau, single), limits=limits, robot=robot,
+                                                  **_spline_fields(batch, single))
+        res = finish(outs)
+        if dense_check is not None:
+            outs, res = _dense_repair(res, outs, solve_all, finish, single, dense_check, dense_tol, dense_rounds)
+    finally:
+        if pool:
+            pool.shutdown()
     multipliers = _multipliers(batch, outs, tau, dof) if duals else None
-    res = _assemble(batch, outs, tau, single)
-    return dataclasses.replace(res, limits=limits, robot=robot, **_spline_fields(batch, single)), multipliers
+    return res, multipliers
+
+
+def _dense_repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
+    """Re-solves the paths whose dense samples exceed a limit by more than `tol`, with that limit's bounds shrunk
+    at the nodes next to each excess by the measured ratio (cumulatively), until every dense ratio <= 1 + tol."""
+    n = len(outs)
+    item = (lambda r, i: r) if single else (lambda r, i: r[i])
+    derate = [{} for _ in range(n)]
+    ratio, used = np.full(n, np.nan), np.zeros(n, dtype=np.int64)
+    grid_duration = np.array(res.duration, dtype=np.float64, ndmin=1)
+    notes = [""] * n
+    pending = [i for i, o in enumerate(outs) if o[1] == Status.OK and o[0] is not None]
+    for round_ in range(rounds + 1):
+        redo = []
+        for i in pending:
+            nodes = trajectory.node_ratios(item(res, i), rate_hz)
+            ratio[i] = max((float(v.max()) for v in nodes.values()), default=0.0)
+            if ratio[i] <= 1 + tol:
+                continue
+            if round_ == rounds:
+                outs[i] = (outs[i][0], Status.MAX_ITER, f"dense check: worst ratio {ratio[i]:.4f} after {rounds} "
+                                                       "rounds of shrinking the limits; last profile kept")
+                continue
+            for kind, v in nodes.items():
+                f = derate[i].get(kind, np.ones_like(v))
+                over = v > 1 + tol
+                # shrink by the excess; where a bound was shrunk before and still fails, by its square (the
+                # excess there is partly caused by neighbouring rows, so the plain ratio converges slowly)
+                power = np.where(f < 1, 2.0, 1.0)
+                derate[i][kind] = np.where(over, f / (v * (1 + tol)) ** power, f)
+            redo.append(i)
+        if not redo:
+            break
+        for i, out in zip(redo, solve_all([(i, derate[i]) for i in redo], f"dense check, round {round_ + 1}")):
+            used[i] += 1
+            if out[1] != Status.OK:
+                out = (out[0], out[1], f"{out[2]} (after shrinking the limits for the dense check, round {used[i]})")
+                pending.remove(i)
+            outs[i] = out
+        pending = [i for i in pending if i in redo]
+        res = finish(outs)
+    for i, (solved, status, msg) in enumerate(outs):
+        if status == Status.OK and np.isfinite(ratio[i]):
+            cost = 100 * (float(np.atleast_1d(res.duration)[i]) / grid_duration[i] - 1) if grid_duration[i] > 0 else 0.0
+            outs[i] = (solved, status, f"{msg}; dense check at {rate_hz:g} Hz: worst ratio {ratio[i]:.4f} after "
+                                       f"{used[i]} re-solves, motion time +{cost:.2f}%")
+    res = finish(outs)
+    extra = dict(grid_duration=grid_duration, dense_ratio=ratio, dense_rounds=used)
+    if single:
+        extra = {k: v[0] for k, v in extra.items()}
+    return outs, dataclasses.replace(res, **extra)
 
 
 def _spline_fields(batch: _Batch, single: bool) -> dict:

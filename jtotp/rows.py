@@ -31,7 +31,7 @@ def jerk_terms(a_self, a_other):
                     axis=-2)
 
 
-def _power_cap(coef, lower, upper, power):
+def power_cap(coef, lower, upper, power):
     """Largest x >= 0 with lower <= coef * x**power <= upper (lower < 0 < upper); min over joints (last axis)."""
     xp = xp_of(coef, lower, upper)
     pos, neg = coef > 0, coef < 0
@@ -42,7 +42,7 @@ def _power_cap(coef, lower, upper, power):
 
 def velocity_cap(dq, lower, upper):
     """x_k <= cap_k from lower <= q'_k sdot_k <= upper: (..., N+1)."""
-    return _power_cap(dq, lower[..., None, :], upper[..., None, :], 0.5)
+    return power_cap(dq, lower[..., None, :], upper[..., None, :], 0.5)
 
 
 def boundary_caps(a_self, a_other, delta, lower, upper, second_last=True):
@@ -54,8 +54,8 @@ def boundary_caps(a_self, a_other, delta, lower, upper, second_last=True):
     torque rows (m u at the end nodes) give |m_0 u_0|, |m_N u_{N-1}| <= r dt / 2.
     """
     xp = xp_of(a_self, a_other)
-    first = _power_cap(a_other[..., 0, :] / delta[0], lower, upper, 1.5)
-    last = _power_cap(a_other[..., -1, :] / delta[-1], lower, upper, 1.5)
+    first = power_cap(a_other[..., 0, :] / delta[0], lower, upper, 1.5)
+    last = power_cap(a_other[..., -1, :] / delta[-1], lower, upper, 1.5)
     if second_last:
-        last = xp.minimum(last, _power_cap(a_self[..., -2, :] / delta[-1], lower, upper, 1.5))
+        last = xp.minimum(last, power_cap(a_self[..., -2, :] / delta[-1], lower, upper, 1.5))
     return first, last

@@ -1,9 +1,15 @@
 """Executable trajectories: control-rate samples along the geometric path, a dense limit check, exports.
 
-s(t) between grid points is a quintic Hermite in time on each segment: it matches s and sdot at both nodes and
-sddot = the mean of the two one-sided values u_{k-1}, u_k at interior nodes (zero at both ends, so the motion
-starts and stops with zero acceleration). s(t) is then C2, and joint jerk q''' sdot^3 + 3 q'' sdot sddot +
-q' sdddot is finite everywhere, including the ramps from and to rest. q = path(s(t)) stays on the spline.
+The discrete profile has a constant sddot u_k on each segment, jumping at the nodes. The time law s(t) keeps the
+node times and makes sddot(t) piecewise linear: each jump from u_{k-1} to u_k becomes a linear ramp over a window
+centred on node k (half-width min(dt_{k-1}, dt_k) / 2), which keeps the speed gained across the node, so that its
+jerk is close to the discrete jerk (u_k - u_{k-1}) / mean step. The motion starts and stops with ramps over dt/2
+from and to zero acceleration (as the boundary rows assume), at 4/3 of the end segments' u so that they gain and
+lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
+shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths; s is
+rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees the
+result. s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
+the spline.
 """
 
 from __future__ import annotations
@@ -40,29 +46,38 @@ class Trajectory:
     position_ok: bool | None
 
 
-def _quintic(h, s0, v0, a0, s1, v1, a1):
-    ds = s1 - s0
-    c3 = (20 * ds - (8 * v1 + 12 * v0) * h - (3 * a0 - a1) * h**2) / (2 * h**3)
-    c4 = (-30 * ds + (14 * v1 + 16 * v0) * h + (3 * a0 - 2 * a1) * h**2) / (2 * h**4)
-    c5 = (12 * ds - 6 * (v1 + v0) * h - (a0 - a1) * h**2) / (2 * h**5)
-    return c3, c4, c5
+def _breakpoints(res):
+    """The time law's sddot as a piecewise-linear function of t: breakpoint times and values (see module doc)."""
+    t, dt = res.t, np.diff(res.t)
+    u = np.diff(res.x) / (2 * np.diff(res.s))
+    if len(u) == 1:  # one segment: ramp up and down at once
+        return np.array([0.0, 0.5 * dt[0], t[-1]]), np.array([0.0, 2 * u[0], 0.0])
+    # the ramps from and to rest take dt/2 (as the boundary rows assume); the level keeps the segment's speed gain
+    level = np.concatenate([[u[0] * 4 / 3], u[1:-1], [u[-1] * 4 / 3]])
+    half = 0.5 * np.minimum(dt[:-1], dt[1:])  # window half-widths at the interior nodes
+    times = np.concatenate([[0.0, 0.5 * dt[0]], np.stack([t[1:-1] - half, t[1:-1] + half], axis=1).reshape(-1),
+                            [t[-1] - 0.5 * dt[-1], t[-1]]])
+    values = np.concatenate([[0.0, level[0]], np.stack([level[:-1], level[1:]], axis=1).reshape(-1),
+                             [level[-1], 0.0]])
+    return times, values
 
 
 def time_law(res, t):
     """s, sdot, sddot, sdddot at the times t (M,) of a single-path result."""
-    s, sdot, nodes_t = res.s, res.sdot, res.t
-    delta = np.diff(s)
-    u = np.diff(res.x) / (2 * delta)
-    acc = np.concatenate([[0.0], 0.5 * (u[:-1] + u[1:]), [0.0]])
-    h = np.diff(nodes_t)
-    k = np.clip(np.searchsorted(nodes_t, t, side="right") - 1, 0, len(h) - 1)
-    tau = np.clip(t - nodes_t[k], 0.0, h[k])
-    c3, c4, c5 = _quintic(h[k], s[k], sdot[k], acc[k], s[k + 1], sdot[k + 1], acc[k + 1])
-    pos = s[k] + sdot[k] * tau + acc[k] / 2 * tau**2 + c3 * tau**3 + c4 * tau**4 + c5 * tau**5
-    vel = sdot[k] + acc[k] * tau + 3 * c3 * tau**2 + 4 * c4 * tau**3 + 5 * c5 * tau**4
-    accel = acc[k] + 6 * c3 * tau + 12 * c4 * tau**2 + 20 * c5 * tau**3
-    jerk = 6 * c3 + 24 * c4 * tau + 60 * c5 * tau**2
-    return np.clip(pos, 0.0, 1.0), np.maximum(vel, 0.0), accel, jerk
+    bt, bv = _breakpoints(res)
+    width = np.diff(bt)
+    slope = np.divide(np.diff(bv), width, out=np.zeros_like(width), where=width > 0)
+    # exact integration piece by piece: sdot and s at the breakpoints
+    v = np.concatenate([[0.0], np.cumsum(0.5 * (bv[:-1] + bv[1:]) * width)])
+    pos = np.concatenate([[0.0], np.cumsum(v[:-1] * width + bv[:-1] * width**2 / 2 + slope * width**3 / 6)])
+    scale = 1.0 / pos[-1]  # ends exactly at s = 1 (see the module doc)
+    i = np.clip(np.searchsorted(bt, t, side="right") - 1, 0, len(width) - 1)
+    d = np.clip(t - bt[i], 0.0, width[i])
+    jerk = slope[i]
+    acc = bv[i] + jerk * d
+    vel = v[i] + bv[i] * d + jerk * d**2 / 2
+    s = pos[i] + v[i] * d + bv[i] * d**2 / 2 + jerk * d**3 / 6
+    return np.clip(s * scale, 0.0, 1.0), np.maximum(vel * scale, 0.0), acc * scale, jerk * scale
 
 
 def sample(res, rate_hz: float = 1000.0) -> Trajectory:
@@ -77,8 +92,9 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
     t = np.append(np.arange(0.0, T, 1.0 / rate_hz), T) if T > 0 else np.zeros(1)
     s, sd, sdd, sddd = time_law(res, t) if T > 0 else (np.zeros(1),) * 4
     with jax.enable_x64(True):
-        p = path_mod.evaluate_spline(jnp.asarray(res.knots), jnp.asarray(res.coeffs), jnp.asarray(s))
-        q, d1, d2, d3 = (np.asarray(a) for a in (p.q, p.dq, p.ddq, p.dddq))
+        padded = np.pad(s, (0, -len(s) % 1024), mode="edge")  # a few sample counts: few compiled shapes
+        p = path_mod.evaluate_spline(jnp.asarray(res.knots), jnp.asarray(res.coeffs), jnp.asarray(padded))
+        q, d1, d2, d3 = (np.asarray(a)[:len(s)] for a in (p.q, p.dq, p.ddq, p.dddq))
     col = lambda a: a[:, None]
     qd = d1 * col(sd)
     qdd = d2 * col(sd**2) + d1 * col(sdd)
@@ -95,9 +111,9 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
                       joint_names=names, position_ok=position_ok)
 
 
-def check(res, rate_hz: float = 1000.0) -> dict:
-    """For each limited kind, {'ratio': worst value / limit over the dense samples, 't': when, 'joint': which}."""
-    traj = sample(res, rate_hz)
+def _ratios(res, traj: Trajectory) -> dict:
+    """{kind: (value / limit (M', dof), sample times (M',))} for each limited kind; torque rate, a difference of
+    samples, is placed at the first sample of each pair."""
     bounds = normalise(res.limits, traj.q.shape[1])
     values = {"velocity": traj.qd, "acceleration": traj.qdd, "jerk": traj.jerk, "torque": traj.tau,
               "torque_rate": traj.torque_rate}
@@ -107,10 +123,32 @@ def check(res, rate_hz: float = 1000.0) -> dict:
             continue
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(v >= 0, v / bounds.upper[kind], v / bounds.lower[kind])
-        ratio = np.where(np.isfinite(ratio), ratio, 0.0)
+        out[kind] = np.where(np.isfinite(ratio), ratio, 0.0), traj.t[:len(v)]
+    return out
+
+
+def check(res, rate_hz: float = 1000.0) -> dict:
+    """For each limited kind, {'ratio': worst value / limit over the dense samples, 't': when, 'joint': which}."""
+    traj = sample(res, rate_hz)
+    out = {}
+    for kind, (ratio, t) in _ratios(res, traj).items():
         i, j = np.unravel_index(np.argmax(ratio), ratio.shape)
-        out[kind] = {"ratio": float(ratio[i, j]), "t": float(traj.t[min(i, len(traj.t) - 1)]),
-                     "joint": traj.joint_names[j]}
+        out[kind] = {"ratio": float(ratio[i, j]), "t": float(t[i]), "joint": traj.joint_names[j]}
+    return out
+
+
+def node_ratios(res, rate_hz: float = 1000.0) -> dict:
+    """{kind: (N+1, dof)}: the worst dense value / limit over the samples in the segments next to each node (a
+    sample in segment k counts for nodes k and k + 1), for the dense-check repair."""
+    traj = sample(res, rate_hz)
+    n1 = len(res.s)
+    out = {}
+    for kind, (ratio, t) in _ratios(res, traj).items():
+        seg = np.clip(np.searchsorted(res.t, t, side="right") - 1, 0, n1 - 2)
+        worst = np.zeros((n1, ratio.shape[1]))
+        np.maximum.at(worst, seg, ratio)
+        np.maximum.at(worst, seg + 1, ratio)
+        out[kind] = worst
     return out
 
 

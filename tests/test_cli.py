@@ -46,7 +46,8 @@ def test_json_output_reads_back_into_the_same_numbers(inputs):
     data = json.load(open(out))
     traj = data["trajectories"][0]
     wp = np.array(json.loads((inputs / "one.json").read_text())["waypoints"])
-    ref = jtotp.retime(wp, jtotp.Limits(velocity=2.0, acceleration=np.array([10.0, 8.0]), jerk=100.0)).sample(500)
+    ref = jtotp.retime(wp, jtotp.Limits(velocity=2.0, acceleration=np.array([10.0, 8.0]), jerk=100.0),
+                       dense_check=500.0).sample(500)  # the CLI default
     assert traj["joint_names"] == ["q0", "q1"]
     np.testing.assert_array_equal([p["time_from_start"] for p in traj["points"]], ref.t)
     np.testing.assert_array_equal([p["positions"] for p in traj["points"]], ref.q)

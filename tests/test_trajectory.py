@@ -1,0 +1,90 @@
+"""Control-rate output: the time law, and the dense-check option checked on samples against independent references
+(scipy's spline at s(t), finite differences, MuJoCo C inverse dynamics)."""
+
+import importlib.resources
+
+import mujoco
+import numpy as np
+import pytest
+import scipy.interpolate as si
+
+import jtotp
+from jtotp.examples import example_paths
+from reference import chord, mujoco_inverse
+
+RATE = 1000.0
+LIMITS = jtotp.Limits(velocity=1.5, acceleration=(np.array([-6.0, -8.0, -7.0]), np.array([9.0, 5.0, 7.0])),
+                      jerk=150.0)
+
+
+@pytest.fixture(scope="module")
+def paths():
+    return np.random.default_rng(3).uniform(-1.5, 1.5, (3, 5, 3))
+
+
+def test_samples_stay_on_the_spline_and_start_and_end_at_rest(paths):
+    res = jtotp.retime(paths, LIMITS, n_grid=60)
+    for b in range(len(paths)):
+        r = res[b]
+        tr = r.sample(RATE)
+        cs = si.CubicSpline(chord(paths[b]), paths[b], axis=0)
+        np.testing.assert_allclose(tr.q, cs(tr.s), atol=1e-12)
+        np.testing.assert_allclose(tr.qd, cs(tr.s, 1) * tr.sdot[:, None], atol=1e-12)
+        assert tr.t[-1] == r.duration and tr.s[0] == 0 and tr.s[-1] == 1
+        assert tr.sdot[0] == 0 and abs(tr.sdot[-1]) < 1e-12 and tr.sddot[0] == 0 and abs(tr.sddot[-1]) < 1e-9
+        # s(t) follows the profile: close to the grid's s at the node times, and monotone
+        assert np.all(np.diff(tr.s) >= 0)
+        np.testing.assert_allclose(np.interp(r.t, tr.t, tr.s), r.s, atol=1e-2)  # lag ~0.45 / N
+        # qd, qdd, jerk are the derivatives of the samples (central differences, 1 ms)
+        h = 1 / RATE
+        inner = slice(1, -2)
+        fd_v = (tr.q[2:] - tr.q[:-2]) / (2 * h)
+        fd_a = (tr.q[2:] - 2 * tr.q[1:-1] + tr.q[:-2]) / h**2
+        np.testing.assert_allclose(fd_v[:-1], tr.qd[inner], atol=1e-4)
+        np.testing.assert_allclose(fd_a[:-1], tr.qdd[inner], atol=0.05 * 9)
+        fd_j, mean_j = np.diff(tr.qdd, axis=0)[:-1] / h, 0.5 * (tr.jerk[:-2] + tr.jerk[1:-1])
+        smooth = np.abs(np.diff(tr.jerk, axis=0)[:-1]) < 1.0  # sdddot is piecewise constant: skip its jumps
+        err = np.abs(fd_j - mean_j)[smooth]  # (a ramp window may also start and end between two samples)
+        assert smooth.mean() > 0.9 and np.quantile(err, 0.99) <= 1e-4 * 150 and err.max() <= 0.05 * 150
+
+
+def test_dense_check_makes_every_sampled_limit_hold(paths):
+    plain = jtotp.retime(paths, LIMITS, n_grid=60)
+    res = jtotp.retime(paths, LIMITS, n_grid=60, dense_check=RATE)
+    assert np.all(res.ok), res.message
+    lo, hi = (np.asarray(v) for v in LIMITS.acceleration)
+    worst_plain = 0.0
+    for b in range(len(paths)):
+        for r, dense in ((plain[b], False), (res[b], True)):
+            tr = r.sample(RATE)
+            acc = np.max(np.where(tr.qdd >= 0, tr.qdd / hi, tr.qdd / lo))
+            ratio = max(np.max(np.abs(tr.qd)) / 1.5, acc, np.max(np.abs(tr.jerk)) / 150.0)
+            if dense:
+                assert ratio <= 1 + 1e-3 and abs(ratio - res.dense_ratio[b]) < 1e-12
+            else:
+                worst_plain = max(worst_plain, ratio)
+    assert worst_plain > 1.01  # without the option the samples exceed the limits: the test can fail
+    np.testing.assert_array_equal(res.grid_duration, plain.duration)
+    assert np.all(res.duration >= plain.duration) and np.all(res.dense_rounds >= 1)
+    assert "dense check" in res.message[0] and plain.dense_ratio is None
+
+
+def test_dense_check_with_torque_and_torque_rate_against_mujoco():
+    robot = jtotp.Robot.default()
+    model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
+    res = jtotp.retime(example_paths()[0], robot.limits, n_grid=50, robot=robot, dense_check=RATE)
+    assert res.ok, res.message
+    tr = res.sample(RATE)
+    tau = np.stack([mujoco_inverse(model, q, qd, qdd) for q, qd, qdd in zip(tr.q, tr.qd, tr.qdd)])
+    np.testing.assert_allclose(tr.tau, tau, atol=1e-8)
+    torque, rate = np.asarray(robot.limits.torque), np.asarray(robot.limits.torque_rate)
+    assert np.max(np.abs(tau) / torque) <= 1 + 1e-3
+    assert np.max(np.abs(np.diff(tau, axis=0)) / np.diff(tr.t)[:, None] / rate) <= 1 + 1e-3
+    for kind in ("velocity", "acceleration", "jerk"):
+        assert np.max(np.abs(getattr(tr, {"velocity": "qd", "acceleration": "qdd", "jerk": "jerk"}[kind]))
+                      / np.asarray(getattr(robot.limits, kind))) <= 1 + 1e-3
+
+
+def test_dense_check_arguments_are_checked(paths):
+    with pytest.raises(ValueError, match="dense_check"):
+        jtotp.retime(paths, LIMITS, dense_check=-1.0)
