@@ -80,14 +80,14 @@ def copp_solve(s, q, dq, ddq, dddq, lim):
         t0 = time.perf_counter()
         try:
             prof = mod.solve(mod.Problem(robot.constraints, a2, idx_s_start=0))
+            elapsed = time.perf_counter() - t0 + t_ra  # TOPP3 needs the TOPP2 profile first
+            prof.force_positive_a(s)
+            T, t_s = copp.interpolation.s_to_t_topp3(s, prof)
+            t = uniform_times(T)
+            st = copp.interpolation.t_to_s_topp3_samples(s, prof, t_s, t[t <= T])
         except Exception as e:  # a peer's failure is reported, not fatal
-            out[name] = dict(seconds=time.perf_counter() - t0, error=f"{type(e).__name__}: {e}")
+            out[name] = dict(seconds=time.perf_counter() - t0, error=f"{type(e).__name__}: {str(e).splitlines()[0]}")
             continue
-        elapsed = time.perf_counter() - t0 + t_ra  # TOPP3 needs the TOPP2 profile first
-        prof.force_positive_a(s)
-        T, t_s = copp.interpolation.s_to_t_topp3(s, prof)
-        t = uniform_times(T)
-        st = copp.interpolation.t_to_s_topp3_samples(s, prof, t_s, t[t <= T])
         st = np.concatenate([st, np.ones(np.sum(t > T))])  # at rest at the end after T
         out[name] = dict(seconds=elapsed, duration=float(T), s_of_t=np.nan_to_num(st, nan=1.0))
     return out

@@ -12,12 +12,13 @@ _xla.configure()
 
 from .backend import HighsBackend
 from .dynamics import Robot, RobotModelError
+from .ipm import IpmBackend
 from .limits import Limits
 from .path import SampledPath, chord_knots, sample_spline
 from .result import RetimeResult, Status
 from .retime import retime
 from .sensitivity import motion_time
 
-__all__ = ["HighsBackend", "Limits", "RetimeResult", "Robot", "RobotModelError", "SampledPath", "Status", "chord_knots", "motion_time", "retime",
+__all__ = ["HighsBackend", "IpmBackend", "Limits", "RetimeResult", "Robot", "RobotModelError", "SampledPath", "Status", "chord_knots", "motion_time", "retime",
            "sample_spline"]
 __version__ = "0.1.0"

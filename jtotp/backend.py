@@ -124,6 +124,10 @@ class HighsModel:
         for r, c, v in zip(np.asarray(rows).tolist(), np.asarray(cols).tolist(), np.asarray(values).tolist()):
             change(r, c, v)
 
+    def change_col_bounds(self, cols, lower, upper) -> None:
+        cols = np.asarray(cols, dtype=np.int32)
+        self._h.changeColsBounds(len(cols), cols, np.asarray(lower, np.float64), np.asarray(upper, np.float64))
+
     def change_row_bounds(self, rows, lower, upper) -> None:
         rows = np.asarray(rows, np.int32)
         self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, np.float64), np.asarray(upper, np.float64))

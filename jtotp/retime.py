@@ -143,6 +143,19 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
+def _backend(backend):
+    """A backend strategy object from None / "highs" / "ipm" / an instance."""
+    from .ipm import IpmBackend
+
+    if backend is None or backend == "highs":
+        return HighsBackend()
+    if backend == "ipm":
+        return IpmBackend()
+    if isinstance(backend, str):
+        raise ValueError(f"backend: expected 'highs', 'ipm' or a backend object, got {backend!r}")
+    return backend
+
+
 def _gravity_excess(b: _Batch, i: int, bounds, nodes=None):
     """(node, joint, limit) of the first node (of `nodes`, default all) where gravity alone exceeds the torque
     limit of path i, or None."""
@@ -224,18 +237,18 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
-           dense_rounds: int = 20, progress: bool = False) -> RetimeResult:
+           dense_rounds: int = 50, progress: bool = False, third_order: str = "slp") -> RetimeResult:
     return solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                        max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                        dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
-                       progress=progress)[0]
+                       progress=progress, third_order=third_order)[0]
 
 
 def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
                 bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
                 workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
-                dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 20,
-                progress: bool = False):
+                dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
+                progress: bool = False, third_order: str = "slp"):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
@@ -250,8 +263,11 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     `dense_tol`: a path whose dense samples exceed a limit by more is re-solved with that limit's bounds shrunk
     at the nodes next to the excess, by the measured ratio, up to `dense_rounds` times (then MAX_ITER).
     `res.grid_duration` is the motion time before, `res.dense_ratio` the final worst ratio.
-    `progress` shows a progress bar (tqdm, on stderr when it is a terminal).
+    `progress` shows a progress bar (tqdm, on stderr when it is a terminal). `third_order` = "tangent" or
+    "pseudo" replaces the method by a one-shot baseline of the paper's evaluation (see `slp.solve`).
     """
+    if third_order not in slp.THIRD_ORDER:
+        raise ValueError(f"third_order: expected one of {slp.THIRD_ORDER}, got {third_order!r}")
     if dense_check is not None:
         if isinstance(waypoints, path_mod.SampledPath):
             raise ValueError("dense_check needs the spline: pass waypoints, not a SampledPath")
@@ -262,7 +278,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
     if robot is not None and limits is not None and isinstance(limits, Limits) and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
-    backend = backend or HighsBackend()
+    backend = _backend(backend)
+    if getattr(backend, "batched", False) and third_order != "slp":
+        raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")
     with jax.enable_x64(True):
         batch, single = _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
     dof = batch.dq.shape[-1]
@@ -278,13 +296,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
-    def run(i, derate=None):
-        try:
-            return solve_one(i, derate)
-        except Exception as e:  # one path's failure must not take the batch down
-            return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
-
-    def solve_one(i, derate):
+    def prepare(i, derate=None):
+        """Path i's Problem, or its final (None, status, message) when there is nothing to solve."""
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
         held = _gravity_excess(batch, i, bounds, nodes=[0, len(batch.s) - 1])
@@ -295,17 +308,38 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
-        p = _problem(batch, i, bounds, tau[i], boundary_jerk, derate)
-        sol = slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals)
+        return _problem(batch, i, bounds, tau[i], boundary_jerk, derate)
+
+    def finish_one(i, p, sol):
         excess = _gravity_excess(batch, i, bounds)
         note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
                                           f"{names[excess[1]]!r}, node {excess[0]} exceeds its limit")
         return (p, sol), *_status(sol, note)
 
+    def guarded(f):
+        def run(*args):
+            try:
+                return f(*args)
+            except Exception as e:  # one path's failure must not take the batch down
+                return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
+        return run
+
+    def solve_one(i, derate=None):
+        p = prepare(i, derate)
+        if isinstance(p, tuple):
+            return p
+        return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
+                                          third_order=third_order))
+
     workers = workers or os.cpu_count() or 1
-    pool = concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 and len(batch.valid) > 1 else None
+    batched = getattr(backend, "batched", False)
+    pool = (concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 and len(batch.valid) > 1 and not batched
+            else None)
     try:
         def solve_all(items, desc="retime"):
+            if batched:  # every path's problem in one call of the backend
+                return _solve_batched(items, guarded(prepare), guarded(finish_one), backend, duals)
+            run = guarded(solve_one)
             outs = pool.map(lambda a: run(*a), items) if pool else (run(*a) for a in items)
             if progress:
                 import tqdm
@@ -326,15 +360,24 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     return res, multipliers
 
 
+def _solve_batched(items, prepare, finish_one, backend, duals):
+    """Solves the items' problems in one call of a batched backend (e.g. `IpmBackend`)."""
+    prepared = [prepare(*item) for item in items]
+    todo = [k for k, p in enumerate(prepared) if not isinstance(p, tuple)]
+    sols = backend.solve_batch([prepared[k] for k in todo], duals=duals) if todo else []
+    for k, sol in zip(todo, sols):
+        prepared[k] = finish_one(items[k][0], prepared[k], sol)
+    return prepared
+
+
 def _dense_repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
     """Re-solves the paths whose dense samples exceed a limit by more than `tol`, with that limit's bounds shrunk
     at the nodes next to each excess by the measured ratio (cumulatively), until every dense ratio <= 1 + tol."""
     n = len(outs)
     item = (lambda r, i: r) if single else (lambda r, i: r[i])
-    derate = [{} for _ in range(n)]
+    derate, hits = [{} for _ in range(n)], [{} for _ in range(n)]
     ratio, used = np.full(n, np.nan), np.zeros(n, dtype=np.int64)
     grid_duration = np.array(res.duration, dtype=np.float64, ndmin=1)
-    notes = [""] * n
     pending = [i for i, o in enumerate(outs) if o[1] == Status.OK and o[0] is not None]
     for round_ in range(rounds + 1):
         redo = []
@@ -348,12 +391,12 @@ def _dense_repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
                                                        "rounds of shrinking the limits; last profile kept")
                 continue
             for kind, v in nodes.items():
-                f = derate[i].get(kind, np.ones_like(v))
+                f, n_hit = derate[i].get(kind, np.ones_like(v)), hits[i].get(kind, np.zeros_like(v))
                 over = v > 1 + tol
-                # shrink by the excess; where a bound was shrunk before and still fails, by its square (the
-                # excess there is partly caused by neighbouring rows, so the plain ratio converges slowly)
-                power = np.where(f < 1, 2.0, 1.0)
-                derate[i][kind] = np.where(over, f / (v * (1 + tol)) ** power, f)
+                # shrink by the excess; where a bound was shrunk before and still fails, by a growing power of it
+                # (the excess there is partly caused by neighbouring rows, so the plain ratio converges slowly)
+                derate[i][kind] = np.where(over, f / (v * (1 + tol)) ** (1 + n_hit), f)
+                hits[i][kind] = n_hit + over
             redo.append(i)
         if not redo:
             break
@@ -427,7 +470,7 @@ def _check_sampled(p: path_mod.SampledPath):
 
 
 def _assemble(batch: _Batch, outs, tau, single) -> RetimeResult:
-    n1, dof = len(batch.s), batch.dq.shape[-1]
+    n1 = len(batch.s)
     delta = np.diff(batch.s)
     fields = {k: [] for k in ("duration", "status", "message", "iterations", "gap", "x", "sdot", "t", "qd", "qdd",
                               "jerk", "jerk_start", "jerk_end", "tau")}

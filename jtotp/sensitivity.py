@@ -210,7 +210,7 @@ def _active_nodes(w, ok):
 
 def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int = 100, boundary_jerk: bool = True,
                 *, grid=None, bc_type: str = "not-a-knot", has_aux: bool = False, tol: float = 1e-9,
-                max_iter: int = 100, workers: int | None = None):
+                max_iter: int = 100, workers: int | None = None, backend=None):
     """The optimal motion time T, () for one path (W, dof) or (B,) for a batch, differentiable in the waypoints
     (all of them, endpoints included) and in the limits (array fields of `limits`).
 
@@ -219,6 +219,7 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     convex and x* is a local KKT point: the gradient is that of the local optimum found. Default knots are the
     chord length of the waypoints and are differentiated with them. A path that is not OK has gradient 0;
     with `has_aux=True` the per-path `Status` codes come too: `(T, status)`. Needs `jax_enable_x64`.
+    `backend` ("highs", "ipm" or a backend object) solves the forward problems and gives the multipliers.
     """
     if not jax.config.jax_enable_x64:
         raise ValueError("motion_time needs float64: call jax.config.update('jax_enable_x64', True) first")
@@ -241,7 +242,7 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
               {k: jax.ShapeDtypeStruct(batch + f(n1, dof), jnp.float64) for k, f in MULTIPLIER_SHAPES.items()})
     host = _Host(wp.ndim, [leaf.ndim for leaf in leaves], treedef, dict(
         knots=knots, n_grid=n_grid, grid=grid, boundary_jerk=boundary_jerk, bc_type=bc_type, robot=robot, tol=tol,
-        max_iter=max_iter, workers=workers))
+        max_iter=max_iter, workers=workers, backend=backend))
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
                                          *[jax.lax.stop_gradient(leaf) for leaf in leaves], vmap_method="expand_dims")
     ok = status == int(Status.OK)

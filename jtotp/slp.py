@@ -227,9 +227,19 @@ def _uniform_point(p: Problem):
     return _scaled_feasible(p, x, third=False)
 
 
-def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals: bool = False) -> Solution:
+THIRD_ORDER = ("slp", "tangent", "pseudo")
+
+
+def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals: bool = False,
+          third_order: str = "slp") -> Solution:
     """Runs the SLP on one path; returns the last feasible iterate (the best one found), and with `duals` the
-    KKT multipliers of a converged solution (see `_duals`)."""
+    KKT multipliers of a converged solution (see `_duals`).
+
+    `third_order` picks how the third-order rows are handled: "slp" (re-linearised at every iterate: the
+    method), or two one-shot baselines from the paper's evaluation, each solved to optimality as a convex problem:
+    "tangent" (the tangent plane of h at the jerk-free optimum x0, i.e. a single SLP linearisation) and
+    "pseudo" (h held at its value at x0, conservative only with x <= x0, which is added; the pseudo-jerk method
+    of Zhang, Li and Gao 2013 adapted to jerk)."""
     n = p.n
     col = _col(n)
     ny = n - 1
@@ -262,6 +272,11 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult)
     link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
+    if third_order != "slp":
+        _relinearise(lp, p, xbar, link, fixed=third_order == "pseudo")
+        if third_order == "pseudo":
+            lp.change_col_bounds(np.arange(ny), x_min, np.maximum(xbar[1:-1], x_min))
+        link = None  # the rows stay as they are: a convex problem that the cut loop solves exactly
     x_third, ok = loop.run(xbar, feasible=start_ok, link=link)
     if loop.status == LPStatus.INFEASIBLE and not start_ok:
         # The LP linearised at the infeasible start is empty: restart from a truly feasible scaled-down profile.
@@ -369,12 +384,15 @@ def _add_third(lp, p: Problem, col: np.ndarray, w0: int):
     return (rows, xcols), third_rows
 
 
-def _relinearise(lp, p: Problem, xbar: np.ndarray, link) -> None:
-    """w_k - grad h_k(xbar) . x = h_k(xbar) - grad h_k(xbar) . xbar (the tangent plane of h_k at xbar)."""
+def _relinearise(lp, p: Problem, xbar: np.ndarray, link, fixed: bool = False) -> None:
+    """w_k - grad h_k(xbar) . x = h_k(xbar) - grad h_k(xbar) . xbar (the tangent plane of h_k at xbar); with
+    `fixed`, w_k = h_k(xbar)."""
     rows, xcols = link
     dt = timing.segment_times(xbar, p.delta)
     lead, trail = timing.segment_time_partials(xbar, p.delta)
     grad = timing.mean_step_partials(lead, trail)  # (N-1, 3)
+    if fixed:
+        grad = np.zeros_like(grad)
     k = np.arange(p.n - 1)
     xs = np.stack([xbar[k], xbar[k + 1], xbar[k + 2]], axis=1)
     const = timing.mean_steps(dt) - np.sum(grad * xs, axis=1)

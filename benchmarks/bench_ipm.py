@@ -1,0 +1,137 @@
+"""The batched interior-point backend (`jtotp.IpmBackend`) against the HiGHS backend, and the JAX stage alone.
+
+Paths: the bundled candidates with per-path noise (normal, 0.05 rad on every waypoint); the bundled Panda's
+data-sheet velocity, acceleration and torque limits and jerk 100 or 1000 rad/s^3; N = 100.
+- `--highs`: both backends on the same B paths in one process (ms per path, ratio, agreement of T).
+- the IPM stage alone (rows already built): paths/s for each B, with compile time apart (first call minus
+  a second call). For B above `--distinct`, `--distinct` problems are tiled (the same per-path work).
+- `--jax-stage B`: spline sampling and MJX dynamics coefficients for B paths (the JAX stage of `retime`).
+Run here: python benchmarks/bench_ipm.py --highs 256 1024 --ipm 1000 --jax-stage 4096
+Run on a GPU (see benchmarks/README.md): the same script, --ipm 1000 10000 100000.
+Writes results/ipm_<device>.json (or into --out).
+"""
+
+import argparse
+import importlib
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jtotp
+from jtotp import ipm
+from jtotp.examples import example_paths
+from jtotp.limits import normalise
+
+rt = importlib.import_module("jtotp.retime")
+
+
+def candidate_paths(b, seed=0):
+    rng = np.random.default_rng(seed)
+    base = example_paths()
+    return base[rng.integers(0, len(base), b)] + rng.normal(0.0, 0.05, (b,) + base.shape[1:])
+
+
+def problems(paths, limits, robot, n_grid=100):
+    with jax.enable_x64(True):
+        batch, _ = rt._sample(paths, None, n_grid, None, "not-a-knot", robot, True)
+    bounds = normalise(limits, paths.shape[-1])
+    tau = rt._time_unit(batch, bounds)
+    return [rt._problem(batch, i, bounds, tau[i], True) for i in range(len(paths))]
+
+
+def timed(f):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(f())
+    return out, time.perf_counter() - t0
+
+
+def ipm_stage(robot, jerk, sizes, distinct, chunk):
+    lim = robot.limits.replace(torque_rate=None, jerk=jerk)
+    n_distinct = min(max(sizes), distinct)
+    t0 = time.perf_counter()
+    packed = ipm.pack(problems(candidate_paths(n_distinct), lim, robot))
+    build = time.perf_counter() - t0
+    rows = []
+    with jax.enable_x64(True):
+        base = {k: jnp.asarray(v) for k, v in packed.arrays.items()}
+        for b in sizes:
+            reps = -(-b // n_distinct)
+            arrays = {k: jnp.concatenate([v] * reps)[:b] for k, v in base.items()}
+            run = lambda: ipm._solve(arrays, 200, 30, 1e-10, chunk=chunk)
+            _, first = timed(run)
+            out, second = timed(run)
+            ok = np.asarray(out["ok"])
+            rows.append(dict(jerk=jerk, B=b, distinct=min(b, n_distinct), compile_s=first - second, run_s=second,
+                             paths_per_s=b / second, ok=int(ok.sum()), newton_mean=float(np.mean(out["newton"])),
+                             newton_max=int(np.max(out["newton"])), outer_max=int(np.max(out["outer"]))))
+            print(rows[-1], flush=True)
+    return rows, build
+
+
+def versus_highs(robot, jerk, b):
+    lim = robot.limits.replace(torque_rate=None, jerk=jerk)
+    paths = candidate_paths(b, seed=1)
+    out = {}
+    for name in ("highs", "ipm"):
+        jtotp.retime(paths[:32] if name == "highs" else paths, lim, robot=robot, backend=name)  # compile
+        t0 = time.perf_counter()
+        res = jtotp.retime(paths, lim, robot=robot, backend=name)
+        out[name] = (res, time.perf_counter() - t0)
+    (h, th), (p, tp) = out["highs"], out["ipm"]
+    both = h.ok & p.ok
+    row = dict(jerk=jerk, B=b, highs_ms_per_path=1e3 * th / b, ipm_ms_per_path=1e3 * tp / b, speedup=th / tp,
+               highs_ok=int(h.ok.sum()), ipm_ok=int(p.ok.sum()),
+               max_rel_diff_T=float(np.max(np.abs(p.duration[both] / h.duration[both] - 1))) if both.any() else None)
+    print(row, flush=True)
+    return row
+
+
+def jax_stage(robot, b):
+    paths = candidate_paths(b)
+    s = np.linspace(0.0, 1.0, 101)
+    with jax.enable_x64(True):
+        def run():
+            kn, co, p = rt._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, "not-a-knot")
+            q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
+            return robot.coefficients(q, dq, ddq)
+        _, first = timed(run)
+        _, second = timed(run)
+    row = dict(B=b, N=100, states=b * 101, compile_s=first - second, run_s=second, states_per_s=b * 101 / second)
+    print(row, flush=True)
+    return row
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--highs", type=int, nargs="*", default=[])
+    ap.add_argument("--ipm", type=int, nargs="*", default=[])
+    ap.add_argument("--jax-stage", type=int, nargs="*", default=[])
+    ap.add_argument("--jerks", type=float, nargs="*", default=[1000.0, 100.0])
+    ap.add_argument("--distinct", type=int, default=10000)
+    ap.add_argument("--chunk", type=int, default=None)
+    ap.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
+    args = ap.parse_args()
+    robot = jtotp.Robot.default()
+    device = jax.devices()[0].device_kind.replace(" ", "_")
+    chunk = args.chunk or (ipm.CHUNK if jax.default_backend() == "cpu" else 10000)
+    result = dict(device=device, backend=jax.default_backend(), chunk=chunk, versus_highs=[], ipm=[], jax_stage=[])
+    for jerk in args.jerks:
+        for b in args.highs:
+            result["versus_highs"].append(versus_highs(robot, jerk, b))
+        if args.ipm:
+            rows, build = ipm_stage(robot, jerk, args.ipm, args.distinct, chunk)
+            result["ipm"] += rows
+            result["row_build_s"] = build
+    for b in args.jax_stage:
+        result["jax_stage"].append(jax_stage(robot, b))
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"ipm_{device}.json").write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""The batched interior-point backend against the HiGHS backend: the same motion times (1e-7), the same
+independent node checks, the same statuses on infeasible inputs, and the same gradients."""
+
+import importlib.resources
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import jtotp
+from jtotp.examples import example_paths
+from reference import joint_torques, worst_ratios
+
+KIN = [jtotp.Limits(velocity=2.0, acceleration=10.0),
+       jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=100.0),
+       jtotp.Limits(velocity=(np.full(7, -1.5), np.full(7, 2.0)), acceleration=(np.full(7, -8.0), np.full(7, 10.0)),
+                    jerk=1000.0)]
+
+
+@pytest.mark.parametrize("limits", KIN, ids=["jerk-free", "jerk 100", "asymmetric, jerk 1000"])
+def test_same_times_and_limits_hold_at_every_node(limits):
+    wps = np.random.default_rng(5).uniform(-2, 2, (12, 5, 7))
+    h = jtotp.retime(wps, limits, n_grid=80)
+    p = jtotp.retime(wps, limits, n_grid=80, backend="ipm")
+    assert np.all(h.ok) and np.all(p.ok), p.message
+    np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
+    v = 2.0 if limits.velocity == 2.0 else 2.0
+    for b in range(len(wps)):
+        worst, _ = worst_ratios(wps[b], p.s, p.x[b], v=v, a=10.0, j=None if limits.jerk is None else limits.jerk)
+        assert all(r <= 1 + 1e-6 for r in worst.values()), worst
+
+
+def test_same_times_with_the_bundled_robot():
+    robot = jtotp.Robot.default()
+    model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
+    paths = example_paths()[:8]
+    torque = np.asarray(robot.limits.torque)
+    for limits in (robot.limits.replace(jerk=None, torque_rate=None), robot.limits):
+        h = jtotp.retime(paths, limits, robot=robot)
+        p = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend())
+        assert np.all(h.ok) and np.all(p.ok), p.message
+        np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
+        for b in range(len(paths)):  # torques recomputed with MuJoCo C hold at every node
+            tau = joint_torques(model, paths[b], p.s, p.x[b], robot.qpos_index, robot.dof_index)
+            assert np.max(np.abs(tau) / torque) <= 1 + 1e-6
+
+
+def test_statuses_agree_on_bad_and_infeasible_inputs():
+    robot = jtotp.Robot.default()
+    paths = example_paths()[:3].copy()
+    paths[1, 2, 0] = np.nan
+    weak = robot.limits.replace(torque=0.05 * np.asarray(robot.limits.torque))  # cannot hold against gravity
+    for limits in (robot.limits, weak):
+        h = jtotp.retime(paths, limits, robot=robot)
+        p = jtotp.retime(paths, limits, robot=robot, backend="ipm")
+        np.testing.assert_array_equal(p.status, h.status)
+
+
+def test_gradients_agree():
+    jax.config.update("jax_enable_x64", True)
+    wps = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (3, 4, 3)))
+    limits = jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=80.0)
+    f = lambda w, backend: jtotp.motion_time(w, limits, n_grid=60, backend=backend).sum()
+    gh = jax.grad(f)(wps, "highs")
+    gp = jax.grad(f)(wps, "ipm")
+    np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
+
+
+def test_unknown_backend_is_an_error():
+    with pytest.raises(ValueError, match="backend"):
+        jtotp.retime(np.zeros((2, 2)) + [[0, 0], [1, 1]], KIN[0], backend="gurobi")
