@@ -289,34 +289,40 @@ def _centre(x, G, b, a, xmin, tol, budget):
         return jnp.min(jnp.where(live & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
 
     def step(state):
-        x, s, z, k, done = state
+        x, s, z, k, done, primal = state
         mu = jnp.sum(jnp.where(live, s * z, 0.0)) / m
-        dx, ds, dz, rd = newton(x, s, z, -s * z)  # affine (predictor)
-        a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds), max_step(z, dz)))
-        mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds) * (z + a_aff * dz), 0.0)) / m
+        # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
+        # which always does; otherwise Mehrotra's predictor and corrector
+        z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
+        dx1, ds1, dz1, _ = newton(x, s, z1, jnp.where(primal, 0.0, -s * z))
+        a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
+        mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
         sigma = (mu_aff / mu) ** 3
-        dx, ds, dz, _ = newton(x, s, z, -s * z - ds * dz + sigma * mu)  # corrector
-        alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(z, dz)))
-        # T is far from quadratic near rest: backtrack on the merit T - sigma mu sum log s (Armijo)
-        target = sigma * mu
+        dx2, ds2, dz2, _ = newton(x, s, z, -s * z - ds1 * dz1 + sigma * mu)
+        pick = lambda u, v: jnp.where(primal, u, v)
+        dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
+        target = pick(0.5 * mu, sigma * mu)
+        alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
+        # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
         merit = lambda al: jnp.sum(_times(x + al * dx, delta)) - target * jnp.sum(
             jnp.where(live, jnp.log(jnp.maximum(s + al * ds, 1e-300)), 0.0))
         slope = jnp.dot(_time_derivatives(x, delta)[0], dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
         f0 = merit(0.0)
-        worse = lambda ls: (ls[1] > f0 + ARMIJO * ls[0] * slope) & (ls[2] < STEPS) & (slope < 0)
+        worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0)) & (ls[2] < STEPS)
         alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
                                          (alpha, merit(alpha), 0))
-        x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, z + alpha * dz, 0.0)
+        x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, zb + alpha * dz, 0.0)
         T = jnp.sum(_times(x_n, delta))
         gT = _time_derivatives(x_n, delta)[0]
         rd_n = _fix_ends(gT + gt(z_n))
         finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
             jnp.max(jnp.abs(rd_n)) <= 1e-9 * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
         keep = lambda old, new: jnp.where(done, old, new)
-        return keep(x, x_n), keep(s, s_n), keep(z, z_n), k + jnp.where(done, 0, 1), done | finished
+        return (keep(x, x_n), keep(s, s_n), keep(z, z_n), k + jnp.where(done, 0, 1), done | finished,
+                (slope >= 0) | (alpha < 1e-8))
 
-    x, s, z, k, done = jax.lax.while_loop(lambda st: (st[3] < budget) & ~st[4], step,
-                                          (x, s, z, jnp.asarray(0), jnp.asarray(False)))
+    x, s, z, k, done, _ = jax.lax.while_loop(lambda st: (st[3] < budget) & ~st[4], step,
+                                             (x, s, z, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
     return x, k, done, z[:-2], z[-2]
 
 

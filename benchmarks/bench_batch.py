@@ -1,0 +1,183 @@
+"""Batch throughput (the batch-engine issue): jtotp against toppra on the same paths, stage times, scaling in N.
+
+Case 1 (paper-like): the bundled Panda, B in {1, 16, 64, 256, 1024} candidate paths (the bundled ones with
+normal noise of 0.05 rad per waypoint), N = 100, velocity/acceleration/torque limits from the model, jerk 1000.
+jtotp (HiGHS backend, `--workers` threads; and the IPM backend) against toppra (second order only: velocity,
+acceleration, and torque through its inverse-dynamics constraint with MuJoCo C's mj_rne) in the same process.
+Stage times come from a single-thread profile of B = 64 (cProfile, by function). Peak memory is the process's
+maximum resident set size.
+Case 3: time per path against N in {50, ..., 2000} (16 paths, kinematic v/a/j limits of the core issue, jerk
+1000), and the fitted exponent of time per path ~ N^p.
+
+Run: python benchmarks/bench_batch.py [--sizes 1 16 64 256 1024] [--grids 50 100 200 400 1000 2000]
+Writes results/batch.json and batch.md.
+"""
+
+import argparse
+import cProfile
+import importlib
+import json
+import pathlib
+import pstats
+import resource
+import time
+
+import jax
+import numpy as np
+
+import jtotp
+from jtotp.examples import example_paths
+
+rt = importlib.import_module("jtotp.retime")
+
+
+def candidate_paths(b, seed=0):
+    rng = np.random.default_rng(seed)
+    base = example_paths()
+    return base[rng.integers(0, len(base), b)] + rng.normal(0.0, 0.05, (b,) + base.shape[1:])
+
+
+def toppra_time(robot, paths, limits, n_grid):
+    import mujoco
+    import toppra
+    import toppra.algorithm as ta
+    import toppra.constraint as tc
+
+    model, data = robot.mj_model, mujoco.MjData(robot.mj_model)
+    qi, vi = robot.qpos_index, robot.dof_index
+
+    def inv_dyn(q, qd, qdd):
+        data.qpos[qi], data.qvel[vi], data.qacc[vi] = q, qd, qdd
+        mujoco.mj_fwdPosition(model, data)
+        mujoco.mj_fwdVelocity(model, data)
+        out = np.zeros(model.nv)
+        mujoco.mj_rne(model, data, 1, out)
+        return out[vi]
+
+    v, a, t = (np.asarray(getattr(limits, k)) for k in ("velocity", "acceleration", "torque"))
+    s = np.linspace(0, 1, n_grid + 1)
+    durations = []
+    t0 = time.perf_counter()
+    for wp in paths:
+        knots = np.asarray(jtotp.chord_knots(wp))
+        cons = [tc.JointVelocityConstraint(np.stack([-v, v], axis=1)),
+                tc.JointAccelerationConstraint(np.stack([-a, a], axis=1),
+                                               discretization_scheme=tc.DiscretizationType.Interpolation),
+                tc.JointTorqueConstraint(inv_dyn, np.stack([-t, t], axis=1), np.zeros(len(v)),
+                                         discretization_scheme=tc.DiscretizationType.Interpolation)]
+        algo = ta.TOPPRA(cons, toppra.SplineInterpolator(knots, wp), gridpoints=s, solver_wrapper="seidel")
+        traj = algo.compute_trajectory(0, 0)
+        durations.append(traj.duration if traj is not None else np.nan)
+    return time.perf_counter() - t0, np.array(durations)
+
+
+STAGES = {"LP solve (HiGHS run)": ("highspy._core.run",),
+          "LP assembly": ("highspy._core.addRows", "highspy._core.addVars", "highspy._core.changeColsCost"),
+          "line search": ("_line_search",), "JAX stage (spline, MJX)": ("_sample",)}
+# plus the cumulative time of the numpy-side row building and in-place updates (they call no other stage)
+ASSEMBLY_CUM = ("_problem", "_second_rows", "_third_rows", "_cut_rows", "_relinearise")
+
+
+def stage_profile(robot, limits, b):
+    paths = candidate_paths(b, seed=3)
+    jtotp.retime(paths, limits, robot=robot, workers=1)
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.runcall(jtotp.retime, paths, limits, robot=robot, workers=1)
+    total = time.perf_counter() - t0
+    stats = pstats.Stats(prof).stats
+    out = {}
+    match = lambda name, names: any(n in name for n in names)
+    for stage, names in STAGES.items():
+        # tottime of the HiGHS calls; cumtime for the stage entry points, which contain no other stage
+        key = "cum" if stage in ("line search", "JAX stage (spline, MJX)") else "tot"
+        out[stage] = sum((v[3] if key == "cum" else v[2]) for (f, _, name), v in stats.items() if match(name, names))
+    out["LP assembly"] += sum(v[3] for (f, _, name), v in stats.items() if name in ASSEMBLY_CUM)
+    out["other (loop, cuts, results)"] = total - sum(out.values())
+    return {k: 1e3 * v / b for k, v in out.items()}, 1e3 * total / b
+
+
+def case1(robot, sizes, workers):
+    limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
+    free = limits.replace(jerk=None)
+    rows = []
+    toppra_time(robot, candidate_paths(1), free, 100)  # imports and warms toppra outside the timings
+    for b in sizes:
+        paths = candidate_paths(b)
+        jtotp.retime(paths, limits, robot=robot, workers=workers)  # compiles the JAX stage for this B
+        t0 = time.perf_counter()
+        res = jtotp.retime(paths, limits, robot=robot, workers=workers)
+        t_jtotp = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res_free = jtotp.retime(paths, free, robot=robot, workers=workers)
+        t_free = time.perf_counter() - t0
+        jtotp.retime(paths, limits, robot=robot, backend="ipm")  # compile for this B
+        t0 = time.perf_counter()
+        res_ipm = jtotp.retime(paths, limits, robot=robot, backend="ipm")
+        t_ipm = time.perf_counter() - t0
+        t_toppra, d_toppra = toppra_time(robot, paths, free, 100)
+        rows.append(dict(B=b, jtotp_ms=1e3 * t_jtotp / b, jtotp_jerk_free_ms=1e3 * t_free / b,
+                         ipm_ms=1e3 * t_ipm / b, toppra_ms=1e3 * t_toppra / b,
+                         throughput_vs_toppra=t_toppra / t_jtotp, ipm_throughput_vs_toppra=t_toppra / t_ipm,
+                         ok=int(res.ok.sum()), ipm_ok=int(res_ipm.ok.sum()), lps_mean=float(res.iterations.mean()),
+                         lps_max=int(res.iterations.max()),
+                         T_jerk_over_toppra=float(np.nanmean(res.duration / d_toppra)),
+                         T_free_over_toppra=float(np.nanmean(res_free.duration / d_toppra)),
+                         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024))
+        print(rows[-1], flush=True)
+    return rows
+
+
+def case3(grids):
+    limits = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=1000.0)
+    wps = np.random.default_rng(0).uniform(-2, 2, (16, 5, 7))
+    rows = []
+    for n in grids:
+        jtotp.retime(wps, limits, n_grid=n, workers=1)  # compiles the spline sampling for this N
+        t0 = time.perf_counter()
+        res = jtotp.retime(wps, limits, n_grid=n, workers=1)
+        rows.append(dict(N=n, ms_per_path=1e3 * (time.perf_counter() - t0) / len(wps), ok=int(res.ok.sum()),
+                         lps_mean=float(res.iterations.mean())))
+        print(rows[-1], flush=True)
+    ns, ms = np.array([r["N"] for r in rows]), np.array([r["ms_per_path"] for r in rows])
+    exponent = float(np.polyfit(np.log(ns), np.log(ms), 1)[0])
+    return rows, exponent
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="*", default=[1, 16, 64, 256, 1024])
+    ap.add_argument("--grids", type=int, nargs="*", default=[50, 100, 200, 400, 1000, 2000])
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
+    args = ap.parse_args()
+    jax.config.update("jax_enable_x64", True)
+    robot = jtotp.Robot.default()
+    limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
+    stages, total = stage_profile(robot, limits, 64)
+    print("stages (ms per path, 1 thread, B = 64):", stages, flush=True)
+    rows1 = case1(robot, args.sizes, args.workers)
+    rows3, exponent = case3(args.grids)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "batch.json").write_text(json.dumps(dict(case1=rows1, stages_ms_per_path=stages, stages_total=total,
+                                                    case3=rows3, exponent=exponent), indent=1))
+    lines = ["# Batch throughput on this 2-core machine", "",
+             "Case 1: bundled Panda, N = 100, model v/a/torque limits, jerk 1000; toppra: second order only.", "",
+             "| B | jtotp HiGHS ms/path | jtotp IPM ms/path | jerk-free HiGHS ms/path | toppra ms/path | "
+             "throughput vs toppra (HiGHS / IPM) | LPs mean/max | peak RSS MB |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows1:
+        lines.append(f"| {r['B']} | {r['jtotp_ms']:.2f} | {r['ipm_ms']:.2f} | {r['jtotp_jerk_free_ms']:.2f} | "
+                     f"{r['toppra_ms']:.2f} | {r['throughput_vs_toppra']:.2f}x / {r['ipm_throughput_vs_toppra']:.2f}x | "
+                     f"{r['lps_mean']:.1f}/{r['lps_max']} | {r['peak_rss_mb']:.0f} |")
+    lines += ["", "Stages (single thread, B = 64, ms per path, from a profile): " +
+              ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + f"; total {total:.2f}", "",
+              f"Case 3: kinematic v/a/j, 16 paths, 1 thread; fitted exponent of ms/path ~ N^p: p = {exponent:.2f}", "",
+              "| N | ms/path | LPs mean |", "|---|---|---|"]
+    lines += [f"| {r['N']} | {r['ms_per_path']:.1f} | {r['lps_mean']:.1f} |" for r in rows3]
+    (out / "batch.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
