@@ -6,7 +6,8 @@ data-sheet velocity, acceleration and torque limits and jerk 100 or 1000 rad/s^3
 - the IPM stage alone (rows already built): paths/s for each B, with compile time apart (first call minus
   a second call). For B above `--distinct`, `--distinct` problems are tiled (the same per-path work).
 - `--jax-stage B`: spline sampling and MJX dynamics coefficients for B paths (the JAX stage of `retime`).
-Run here: python benchmarks/bench_ipm.py --highs 256 1024 --ipm 1000 --jax-stage 4096
+- `--grids N...`: the IPM stage's time per path against N (kinematic v/a/j limits, jerk 1000), fitted exponent.
+Run here: python benchmarks/bench_ipm.py --highs 256 1024 --ipm 1000 --jax-stage 4096 --grids 50 100 200 400 1000 2000
 Run on a GPU (see benchmarks/README.md): the same script, --ipm 1000 10000 100000.
 Writes results/ipm_<device>.json (or into --out).
 """
@@ -72,6 +73,24 @@ def ipm_stage(robot, jerk, sizes, distinct, chunk):
     return rows, build
 
 
+def ipm_scaling(grids, b, chunk):
+    """Time per path of the IPM stage against N (kinematic v/a/j limits of the core issue, jerk 1000)."""
+    limits = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=1000.0)
+    wps = np.random.default_rng(0).uniform(-2, 2, (b, 5, 7))
+    rows = []
+    with jax.enable_x64(True):
+        for n in grids:
+            arrays = {k: jnp.asarray(v) for k, v in ipm.pack(problems(wps, limits, None, n)).arrays.items()}
+            run = lambda: ipm._solve(arrays, 200, 30, 1e-10, chunk=chunk)
+            _, first = timed(run)
+            out, second = timed(run)
+            rows.append(dict(N=n, B=b, ms_per_path=1e3 * second / b, compile_s=first - second,
+                             ok=int(np.sum(out["ok"])), newton_mean=float(np.mean(out["newton"]))))
+            print(rows[-1], flush=True)
+    ns, ms = np.array([r["N"] for r in rows]), np.array([r["ms_per_path"] for r in rows])
+    return rows, float(np.polyfit(np.log(ns), np.log(ms), 1)[0]) if len(rows) > 1 else None
+
+
 def versus_highs(robot, jerk, b):
     lim = robot.limits.replace(torque_rate=None, jerk=jerk)
     paths = candidate_paths(b, seed=1)
@@ -111,6 +130,8 @@ def main():
     ap.add_argument("--ipm", type=int, nargs="*", default=[])
     ap.add_argument("--jax-stage", type=int, nargs="*", default=[])
     ap.add_argument("--jerks", type=float, nargs="*", default=[1000.0, 100.0])
+    ap.add_argument("--grids", type=int, nargs="*", default=[], help="IPM scaling in N (B = --scaling-paths)")
+    ap.add_argument("--scaling-paths", type=int, default=64)
     ap.add_argument("--distinct", type=int, default=10000)
     ap.add_argument("--chunk", type=int, default=None)
     ap.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
@@ -128,6 +149,8 @@ def main():
             result["row_build_s"] = build
     for b in args.jax_stage:
         result["jax_stage"].append(jax_stage(robot, b))
+    if args.grids:
+        result["scaling"], result["scaling_exponent"] = ipm_scaling(args.grids, args.scaling_paths, chunk)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / f"ipm_{device}.json").write_text(json.dumps(result, indent=1))

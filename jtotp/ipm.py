@@ -21,8 +21,10 @@ is MAX_ITER.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
@@ -46,17 +48,31 @@ class IpmBackend:
     outer: int = 30
     tol: float = 1e-10
     chunk: int | None = None  # paths vmapped together (None: 16 on a CPU, where cache matters, 10000 on a GPU)
+    workers: int | None = None  # CPU threads (None: all cores)
 
     batched = True
 
     def solve_batch(self, problems: list, duals: bool = False) -> list:
-        """One `slp.Solution` per problem (problems of one batch share N and their row families)."""
+        """One `slp.Solution` per problem (problems of one batch share N and their row families). On a CPU the
+        batch is split over `workers` threads (default: all cores; XLA releases the GIL)."""
         packed = pack(problems)
-        with jax.enable_x64(True):
-            chunk = self.chunk or (CHUNK if jax.default_backend() == "cpu" else 10000)
-            out = _solve({k: jnp.asarray(v) for k, v in packed.arrays.items()}, self.newton, self.outer, self.tol,
-                         chunk=chunk)
-            out = jax.tree_util.tree_map(np.asarray, out)
+        cpu = jax.default_backend() == "cpu"
+        chunk = self.chunk or (CHUNK if cpu else 10000)
+        workers = (self.workers or os.cpu_count() or 1) if cpu else 1
+        parts = np.array_split(np.arange(len(problems)), min(workers, max(1, len(problems) // chunk)))
+
+        def run(idx):
+            with jax.enable_x64(True):  # a thread-local setting
+                arrays = {k: jnp.asarray(v[idx]) for k, v in packed.arrays.items()}
+                return jax.tree_util.tree_map(np.asarray, _solve(arrays, self.newton, self.outer, self.tol,
+                                                                 chunk=chunk))
+
+        if len(parts) > 1:
+            with concurrent.futures.ThreadPoolExecutor(len(parts)) as pool:
+                outs = list(pool.map(run, parts))
+            out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+        else:
+            out = run(parts[0])
         return unpack(packed, out, problems, duals)
 
 
@@ -213,39 +229,46 @@ def _shift_sum(v):
     return v[:, 1] + jnp.concatenate([v[1:, 0], z]) + jnp.concatenate([z, v[:-1, 2]])
 
 
-def _band_solve(diag, off1, off2, rhs):
-    """Solves the symmetric positive-definite pentadiagonal system by a banded Cholesky factorisation (scans)."""
+def _band_factor(diag, off1, off2):
+    """Banded Cholesky factor L (rows: L[i,i], L[i,i-1], L[i,i-2]) of a symmetric positive-definite pentadiagonal
+    matrix (diag (n,), off1[i] = H[i,i+1] (n-1,), off2[i] = H[i,i+2] (n-2,)), by a scan over the rows."""
     o1 = jnp.concatenate([jnp.zeros(1), off1])  # o1[i] = H[i, i-1]
     o2 = jnp.concatenate([jnp.zeros(2), off2])  # o2[i] = H[i, i-2]
 
-    def factor(carry, row):
-        (l11, l10), (l00,) = carry  # previous row: L[i-1,i-1], L[i-1,i-2]; L[i-2,i-2]
-        d, a1, a2 = row
-        c2 = a2 / l00  # L[i, i-2]
-        c1 = (a1 - c2 * l10) / l11  # L[i, i-1]
+    def row(carry, h):
+        (l11, l10), l00 = carry  # previous row: L[i-1,i-1], L[i-1,i-2]; and L[i-2,i-2]
+        d, a1, a2 = h
+        c2 = a2 / l00
+        c1 = (a1 - c2 * l10) / l11
         c0 = jnp.sqrt(jnp.maximum(d - c1**2 - c2**2, 1e-300))
-        return ((c0, c1), (l11,)), (c0, c1, c2)
+        return ((c0, c1), l11), (c0, c1, c2)
 
-    _, (l0, l1, l2) = jax.lax.scan(factor, ((1.0, 0.0), (1.0,)), (diag, o1, o2))
+    return jax.lax.scan(row, ((1.0, 0.0), 1.0), (diag, o1, o2))[1]
 
-    def forward(carry, row):
-        z1, z2 = carry  # z[i-1], z[i-2]
-        c0, c1, c2, r = row
-        z = (r - c1 * z1 - c2 * z2) / c0
+
+def _band_apply(factor, rhs):
+    """Solves L L^T y = rhs for every row of rhs (k, n), by forward and backward substitution scans."""
+    l0, l1, l2 = factor
+    zero = jnp.zeros(rhs.shape[:1])
+
+    def forward(carry, r):
+        z1, z2 = carry
+        c0, c1, c2, ri = r
+        z = (ri - c1 * z1 - c2 * z2) / c0
         return (z, z1), z
 
-    _, z = jax.lax.scan(forward, (0.0, 0.0), (l0, l1, l2, rhs))
+    _, z = jax.lax.scan(forward, (zero, zero), (l0, l1, l2, rhs.T))
     l1n = jnp.concatenate([l1[1:], jnp.zeros(1)])  # L[i+1, i]
     l2n = jnp.concatenate([l2[2:], jnp.zeros(2)])  # L[i+2, i]
 
-    def backward(carry, row):
-        y1, y2 = carry  # y[i+1], y[i+2]
-        c0, d1, d2, zi = row
+    def backward(carry, r):
+        y1, y2 = carry
+        c0, d1, d2, zi = r
         y = (zi - d1 * y1 - d2 * y2) / c0
         return (y, y1), y
 
-    _, y = jax.lax.scan(backward, (0.0, 0.0), (l0, l1n, l2n, z), reverse=True)
-    return y
+    _, y = jax.lax.scan(backward, (zero, zero), (l0, l1n, l2n, z), reverse=True)
+    return y.T
 
 
 def _centre(x, G, b, a, xmin, tol, budget):
@@ -268,8 +291,8 @@ def _centre(x, G, b, a, xmin, tol, budget):
     T0 = jnp.sum(_times(x, delta))
     z = jnp.where(live, T0 / m / s, 0.0)
 
-    def newton(x, s, z, rc):
-        """(dx, ds, dz) for complementarity target rc (S, N+1) at primal-feasible (x, s)."""
+    def system(x, s, z):
+        """The factorised Newton matrix in x at (x, s, z) and the dual residual."""
         gT, dT, oT = _time_derivatives(x, delta)
         rd = _fix_ends(gT + gt(z))
         w = jnp.where(live, z / s, 0.0)
@@ -279,11 +302,15 @@ def _centre(x, G, b, a, xmin, tol, budget):
                          jnp.concatenate([zero, gg(2, 2)[:-1]]), 1.0)
         off1 = (oT + gg(1, 2)[:-1] + gg(0, 1)[1:]).at[0].set(0.0).at[-1].set(0.0)
         off2 = gg(0, 2)[1:-1].at[0].set(0.0).at[-1].set(0.0)
-        rhs = _fix_ends(-rd - gt(jnp.where(live, rc / s, 0.0)))
-        dx = _fix_ends(_band_solve(diag, off1, off2, rhs))
-        ds = jnp.where(live, -gx(dx), 0.0)
-        dz = jnp.where(live, (rc - z * ds) / s, 0.0)
-        return dx, ds, dz, rd
+        return _band_factor(diag, off1, off2), rd
+
+    def directions(factor, rd, s, z, rcs):
+        """(dx, ds, dz) for each complementarity target rc in rcs (k, S, N+1), at primal-feasible (x, s)."""
+        rhs = jax.vmap(lambda rc: _fix_ends(-rd - gt(jnp.where(live, rc / s, 0.0))))(rcs)
+        dx = jax.vmap(_fix_ends)(_band_apply(factor, rhs))
+        ds = jax.vmap(lambda d: jnp.where(live, -gx(d), 0.0))(dx)
+        dz = jnp.where(live, (rcs - z * ds) / s, 0.0)
+        return dx, ds, dz
 
     def max_step(v, dv):
         return jnp.min(jnp.where(live & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
@@ -294,11 +321,12 @@ def _centre(x, G, b, a, xmin, tol, budget):
         # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
         # which always does; otherwise Mehrotra's predictor and corrector
         z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
-        dx1, ds1, dz1, _ = newton(x, s, z1, jnp.where(primal, 0.0, -s * z))
+        factor, rd = system(x, s, z1)
+        (dx1,), (ds1,), (dz1,) = directions(factor, rd, s, z1, jnp.where(primal, 0.0, -s * z)[None])
         a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
         mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
         sigma = (mu_aff / mu) ** 3
-        dx2, ds2, dz2, _ = newton(x, s, z, -s * z - ds1 * dz1 + sigma * mu)
+        (dx2,), (ds2,), (dz2,) = directions(factor, rd, s, z, (-s * z - ds1 * dz1 + sigma * mu)[None])
         pick = lambda u, v: jnp.where(primal, u, v)
         dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
         target = pick(0.5 * mu, sigma * mu)
