@@ -33,6 +33,7 @@ import numpy as np
 from . import slp
 
 ARMIJO = 1e-4
+RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 
 
@@ -344,13 +345,20 @@ def _centre(x, G, b, a, xmin, tol, budget):
         gT = _time_derivatives(x_n, delta)[0]
         rd_n = _fix_ends(gT + gt(z_n))
         finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
-            jnp.max(jnp.abs(rd_n)) <= 1e-9 * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
-        keep = lambda old, new: jnp.where(done, old, new)
-        return (keep(x, x_n), keep(s, s_n), keep(z, z_n), k + jnp.where(done, 0, 1), done | finished,
+            jnp.max(jnp.abs(rd_n)) <= RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
+        # past full accuracy the Newton systems lose precision: never step into NaN, stop where we are
+        broken = ~(jnp.isfinite(T) & jnp.all(jnp.isfinite(z_n)))
+        freeze = done | broken
+        keep = lambda old, new: jnp.where(freeze, old, new)
+        return (keep(x, x_n), keep(s, s_n), keep(z, z_n), k + jnp.where(done, 0, 1), done | finished | broken,
                 (slope >= 0) | (alpha < 1e-8))
 
-    x, s, z, k, done, _ = jax.lax.while_loop(lambda st: (st[3] < budget) & ~st[4], step,
-                                             (x, s, z, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
+    x, s, z, k, stopped, _ = jax.lax.while_loop(lambda st: (st[3] < budget) & ~st[4], step,
+                                                (x, s, z, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
+    # converged: complementarity and dual residual small at the final iterate
+    gT = _time_derivatives(x, delta)[0]
+    done = stopped & (jnp.sum(jnp.where(live, s * z, 0.0)) <= 10 * tol * jnp.sum(_times(x, delta))) & (
+        jnp.max(jnp.abs(_fix_ends(gT + gt(z)))) <= 10 * RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
     return x, k, done, z[:-2], z[-2]
 
 
