@@ -15,7 +15,6 @@ Writes results/batch.json and batch.md.
 
 import argparse
 import cProfile
-import importlib
 import json
 import pathlib
 import pstats
@@ -26,15 +25,7 @@ import jax
 import numpy as np
 
 import jtotp
-from jtotp.examples import example_paths
-
-rt = importlib.import_module("jtotp.retime")
-
-
-def candidate_paths(b, seed=0):
-    rng = np.random.default_rng(seed)
-    base = example_paths()
-    return base[rng.integers(0, len(base), b)] + rng.normal(0.0, 0.05, (b,) + base.shape[1:])
+from bench_ipm import candidate_paths  # the same candidate paths in both benchmarks
 
 
 def toppra_time(robot, paths, limits, n_grid):

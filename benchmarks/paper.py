@@ -16,6 +16,7 @@ Writes benchmarks/results/paper.json, paper.md and paper_*.png (or into --out).
 """
 
 import argparse
+import functools
 import importlib.resources
 import json
 import pathlib
@@ -80,7 +81,6 @@ def simulate(robot, traj):
     import mujoco
 
     model = _plant()
-    model.opt.timestep = 1.0 / (1000.0 * SUBSTEPS)
     data = mujoco.MjData(model)
     qi, vi = robot.qpos_index, robot.dof_index
     data.qpos[qi], data.qvel[vi] = traj.q[0], 0.0
@@ -97,6 +97,7 @@ def simulate(robot, traj):
     return tau, q, qd
 
 
+@functools.lru_cache(maxsize=1)
 def _plant():
     """The bundled model with rotor inertia (ARMATURE) and an unmodelled box (PAYLOAD_KG, 10 cm cube) held
     16 cm beyond the hand."""
@@ -108,7 +109,9 @@ def _plant():
     hand = spec.body("hand")
     box = hand.add_body(name="payload", pos=[0, 0, 0.16])
     box.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.05], mass=PAYLOAD_KG, contype=0, conaffinity=0)
-    return spec.compile()
+    model = spec.compile()
+    model.opt.timestep = 1.0 / (1000.0 * SUBSTEPS)
+    return model
 
 
 def tracking_metrics(traj, tau, q, qd):

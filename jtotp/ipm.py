@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import slp
+from . import slp, timing
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
@@ -96,11 +96,11 @@ def pack(problems: list) -> Packed:
         layout.append(("second", slice(sets, sets + J), J))
         sets += J
         coef = np.zeros((len(problems), J, n + 1, 3))
-        for i, p in enumerate(problems):
-            g = p.second[fi]
-            coef[i, :, :, 1] = g.self_.T
-            coef[i, :, :-1, 2] = g.other[:-1].T
-            coef[i, :, -1, 0] = g.other[-1]  # node N: `other` multiplies x_{N-1}
+        self_ = np.stack([p.second[fi].self_ for p in problems]).transpose(0, 2, 1)  # (B, J, N+1)
+        other = np.stack([p.second[fi].other for p in problems]).transpose(0, 2, 1)
+        coef[..., 1] = self_
+        coef[..., :-1, 2] = other[..., :-1]
+        coef[..., -1, 0] = other[..., -1]  # node N: `other` multiplies x_{N-1}
         a2.append(coef)
         lo2.append(np.stack([np.broadcast_to(p.second[fi].lower, (n + 1, J)).T for p in problems]))
         hi2.append(np.stack([np.broadcast_to(p.second[fi].upper, (n + 1, J)).T for p in problems]))
@@ -148,11 +148,6 @@ def unpack(packed: Packed, out: dict, problems: list, duals: bool) -> list:
 
 # ---- one path (vmapped below) ---------------------------------------------------------------------------------
 
-def _times(x, delta):
-    r = jnp.sqrt(jnp.maximum(x, 0.0))
-    return 2 * delta / (r[:-1] + r[1:])
-
-
 def _time_derivatives(x, delta):
     """Gradient (N+1,) and tridiagonal Hessian (diag (N+1,), off (N,)) of T; zero at the fixed end nodes."""
     r = jnp.sqrt(jnp.maximum(x, 1e-300))
@@ -178,13 +173,8 @@ def _neighbours(x):
 
 def _mean_step_tangent(xbar, delta):
     """h(xbar) and its partials on (x_{c-1}, x_c, x_{c+1}), centred at c = 1..N-1: (N+1,), (N+1, 3), padded."""
-    r = jnp.sqrt(jnp.maximum(xbar, 1e-300))
-    s = r[:-1] + r[1:]
-    dt = 2 * delta / s
-    lead, trail = -delta / (s**2 * r[:-1]), -delta / (s**2 * r[1:])
-    lead, trail = lead.at[0].set(0.0), trail.at[-1].set(0.0)  # the fixed end nodes are never differentiated
-    h = 0.5 * (dt[:-1] + dt[1:])
-    grad = 0.5 * jnp.stack([lead[:-1], trail[:-1] + lead[1:], trail[1:]], axis=-1)
+    h = timing.mean_steps(timing.segment_times(xbar, delta))
+    grad = timing.mean_step_partials(*timing.segment_time_partials(xbar, delta))
     one, three = jnp.ones(1), jnp.zeros((1, 3))
     return jnp.concatenate([one, h, one]), jnp.concatenate([three, grad, three])
 
@@ -208,20 +198,18 @@ def _rows(a, xbar, third_on):
     return jnp.concatenate([g2, gu, gl]), jnp.concatenate([b2, bu, bl])
 
 
-def _slacks(x, G, b, cap, xmin):
-    live = jnp.isfinite(b)
-    s = jnp.where(live, b - jnp.sum(G * _neighbours(x)[None], axis=-1), 1.0)
-    inner = (jnp.arange(x.shape[0]) > 0) & (jnp.arange(x.shape[0]) < x.shape[0] - 1)
-    su = jnp.where(inner & jnp.isfinite(cap), cap - x, 1.0)
-    sl = jnp.where(inner, x - xmin, 1.0)
-    return live, s, su, sl
+def _with_bounds(G, b, cap, xmin):
+    """Appends the bounds x <= cap and x >= xmin of the interior nodes as two more row sets (the last two)."""
+    n1 = cap.shape[0]
+    inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
+    unit = jnp.zeros((1, n1, 3)).at[..., 1].set(1.0)
+    return (jnp.concatenate([G, unit, -unit]),
+            jnp.concatenate([b, jnp.where(inner & jnp.isfinite(cap), cap, jnp.inf)[None],
+                             jnp.where(inner, -xmin, jnp.inf)[None]]))
 
 
-def _barrier_value(x, G, b, cap, xmin):
-    live, s, su, sl = _slacks(x, G, b, cap, xmin)
-    ok = jnp.all(s > 0) & jnp.all(su > 0) & jnp.all(sl > 0)
-    log = lambda v: jnp.log(jnp.maximum(v, 1e-300))
-    return jnp.where(ok, -jnp.sum(jnp.where(live, log(s), 0.0)) - jnp.sum(log(su)) - jnp.sum(log(sl)), jnp.inf)
+def _strictly_inside(x, G, b):
+    return jnp.all(jnp.where(jnp.isfinite(b), b - jnp.sum(G * _neighbours(x)[None], axis=-1) > 0, True))
 
 
 def _shift_sum(v):
@@ -272,24 +260,18 @@ def _band_apply(factor, rhs):
     return y.T
 
 
-def _centre(x, G, b, a, xmin, tol, budget):
-    """Primal-dual interior-point solve (Mehrotra predictor-corrector) of min T(x) s.t. G x <= b, xmin <= x <=
-    cap, from a strictly interior x; the bounds are row sets too. Stops when the complementarity s.z is below
+def _centre(x, G, b, a, tol, budget):
+    """Primal-dual interior-point solve (Mehrotra predictor-corrector) of min T(x) s.t. G x <= b (the bounds
+    included, see `_with_bounds`), from a strictly interior x. Stops when the complementarity s.z is below
     tol T and the dual residual is small, or when the budget is spent. Returns x, steps, done, and the
     multipliers z (row sets, cap bounds)."""
-    delta, cap = a["delta"], a["cap"]
-    n1 = x.shape[0]
-    inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
-    unit = jnp.zeros((1, n1, 3)).at[..., 1].set(1.0)
-    G = jnp.concatenate([G, unit, -unit])
-    b = jnp.concatenate([b, jnp.where(inner & jnp.isfinite(cap), cap, jnp.inf)[None],
-                         jnp.where(inner, -xmin, jnp.inf)[None]])
+    delta = a["delta"]
     live = jnp.isfinite(b)
     m = jnp.sum(live)
     gx = lambda y: jnp.sum(G * _neighbours(y)[None], axis=-1)
     gt = lambda z: _shift_sum(jnp.sum(G * z[..., None], axis=0))  # G^T z
     s = jnp.where(live, b - gx(x), 1.0)
-    T0 = jnp.sum(_times(x, delta))
+    T0 = jnp.sum(timing.segment_times(x, delta))
     z = jnp.where(live, T0 / m / s, 0.0)
 
     def system(x, s, z):
@@ -333,7 +315,7 @@ def _centre(x, G, b, a, xmin, tol, budget):
         target = pick(0.5 * mu, sigma * mu)
         alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
         # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
-        merit = lambda al: jnp.sum(_times(x + al * dx, delta)) - target * jnp.sum(
+        merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(
             jnp.where(live, jnp.log(jnp.maximum(s + al * ds, 1e-300)), 0.0))
         slope = jnp.dot(_time_derivatives(x, delta)[0], dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
         f0 = merit(0.0)
@@ -341,7 +323,7 @@ def _centre(x, G, b, a, xmin, tol, budget):
         alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
                                          (alpha, merit(alpha), 0))
         x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, zb + alpha * dz, 0.0)
-        T = jnp.sum(_times(x_n, delta))
+        T = jnp.sum(timing.segment_times(x_n, delta))
         gT = _time_derivatives(x_n, delta)[0]
         rd_n = _fix_ends(gT + gt(z_n))
         finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
@@ -357,13 +339,13 @@ def _centre(x, G, b, a, xmin, tol, budget):
                                                 (x, s, z, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
     # converged: complementarity and dual residual small at the final iterate
     gT = _time_derivatives(x, delta)[0]
-    done = stopped & (jnp.sum(jnp.where(live, s * z, 0.0)) <= 10 * tol * jnp.sum(_times(x, delta))) & (
+    done = stopped & (jnp.sum(jnp.where(live, s * z, 0.0)) <= 10 * tol * jnp.sum(timing.segment_times(x, delta))) & (
         jnp.max(jnp.abs(_fix_ends(gT + gt(z)))) <= 10 * RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
     return x, k, done, z[:-2], z[-2]
 
 
 def _interior_start(xbar, G, b, a, xmin):
-    """A strictly interior point: the fastest of theta * xbar (theta = 0.99, 0.9, 0.5) and a ladder of uniform
+    """For rows G, b with the bounds: a strictly interior point: the fastest of theta * xbar (theta = 0.99, 0.9, 0.5) and a ladder of uniform
     profiles c * min(cap) (c = 0.5^j) that satisfy every row strictly; found=False if none does."""
     cap = a["cap"]
     n1 = xbar.shape[0]
@@ -373,8 +355,8 @@ def _interior_start(xbar, G, b, a, xmin):
     cands = jnp.concatenate([jnp.array([0.99, 0.9, 0.5])[:, None] * xbar[None],
                              (0.5 ** jnp.arange(1, 40))[:, None] * uniform[None]])
     cands = jnp.where(inner, jnp.maximum(cands, xmin * 1.5), 0.0)
-    ok = jax.vmap(lambda y: jnp.isfinite(_barrier_value(y, G, b, cap, xmin)))(cands)
-    times = jnp.where(ok, jax.vmap(lambda y: jnp.sum(_times(y, a["delta"])))(cands), jnp.inf)
+    ok = jax.vmap(lambda y: _strictly_inside(y, G, b))(cands)
+    times = jnp.where(ok, jax.vmap(lambda y: jnp.sum(timing.segment_times(y, a["delta"])))(cands), jnp.inf)
     return cands[jnp.argmin(times)], jnp.any(ok)
 
 
@@ -396,7 +378,7 @@ def _line_search(xbar, xnew, delta):
 
 def _true_feasible(x, a, rtol=1e-9):
     """Do the true (nonlinear) third-order rows hold at x (second-order rows are exact in every model)?"""
-    dt = _times(x, a["delta"])
+    dt = timing.segment_times(x, a["delta"])
     one = jnp.ones(1)
     h = jnp.concatenate([one, 0.5 * (dt[:-1] + dt[1:]), one])
     v = jnp.sum(a["c3"] * _neighbours(x)[None], axis=-1) + a["o3"]
@@ -412,18 +394,18 @@ def _one(a, newton, outer, tol):
     xmin = jnp.where(inner, jnp.minimum(slp.X_MIN, 0.5 * a["cap"]), 0.0)
     n_second = 2 * a["a2"].shape[0]
     # phase 1: the jerk-free optimum (third-order rows off)
-    G, b = _rows(a, jnp.where(inner, 1.0, 0.0), False)
+    G, b = _with_bounds(*_rows(a, jnp.where(inner, 1.0, 0.0), False), a["cap"], xmin)
     x0, found = _interior_start(jnp.zeros(n1), G, b, a, xmin)
-    x, steps, done, mu, mu_cap = _centre(x0, G, b, a, xmin, tol, newton)
+    x, steps, done, mu, mu_cap = _centre(x0, G, b, a, tol, newton)
     ok, infeasible = done & found, ~found
     if a["c3"].shape[0]:
         def body(state):
             xbar, feas, it, steps, ok, infeasible, mu, mu_cap, t_old, stop = state
-            G, b = _rows(a, xbar, True)
+            G, b = _with_bounds(*_rows(a, xbar, True), a["cap"], xmin)
             y0, found = _interior_start(xbar, G, b, a, xmin)
-            y, k, done, mu_n, mu_cap_n = _centre(y0, G, b, a, xmin, tol, newton)
+            y, k, done, mu_n, mu_cap_n = _centre(y0, G, b, a, tol, newton)
             x_next = jnp.where(feas, _line_search(xbar, y, a["delta"]), y)
-            t_new = jnp.sum(_times(x_next, a["delta"]))
+            t_new = jnp.sum(timing.segment_times(x_next, a["delta"]))
             stop_n = ~found | ~done | (feas & ((t_old - t_new) / t_new <= tol))
             return (jnp.where(found, x_next, xbar), feas | found, it + 1, steps + k, ok & done & found,
                     infeasible | (~found & ~feas), mu_n, mu_cap_n, t_new, stop_n)

@@ -20,6 +20,7 @@ import numpy as np
 from . import path as path_mod
 from . import rows, slp, timing, trajectory
 from .backend import HighsBackend, LPStatus
+from .ipm import IpmBackend
 from .limits import Limits, normalise
 from .result import RetimeResult, Status
 
@@ -145,8 +146,6 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
 
 def _backend(backend):
     """A backend strategy object from None / "highs" / "ipm" / an instance."""
-    from .ipm import IpmBackend
-
     if backend is None or backend == "highs":
         return HighsBackend()
     if backend == "ipm":
@@ -364,7 +363,12 @@ def _solve_batched(items, prepare, finish_one, backend, duals):
     """Solves the items' problems in one call of a batched backend (e.g. `IpmBackend`)."""
     prepared = [prepare(*item) for item in items]
     todo = [k for k, p in enumerate(prepared) if not isinstance(p, tuple)]
-    sols = backend.solve_batch([prepared[k] for k in todo], duals=duals) if todo else []
+    try:
+        sols = backend.solve_batch([prepared[k] for k in todo], duals=duals) if todo else []
+    except Exception as e:  # the batch's failure is each path's status, not an exception out of retime
+        for k in todo:
+            prepared[k] = None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
+        return prepared
     for k, sol in zip(todo, sols):
         prepared[k] = finish_one(items[k][0], prepared[k], sol)
     return prepared
@@ -404,9 +408,8 @@ def _dense_repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
             used[i] += 1
             if out[1] != Status.OK:
                 out = (out[0], out[1], f"{out[2]} (after shrinking the limits for the dense check, round {used[i]})")
-                pending.remove(i)
             outs[i] = out
-        pending = [i for i in pending if i in redo]
+        pending = [i for i in redo if outs[i][1] == Status.OK]
         res = finish(outs)
     for i, (solved, status, msg) in enumerate(outs):
         if status == Status.OK and np.isfinite(ratio[i]):

@@ -49,7 +49,8 @@ class Second:
 
 @dataclasses.dataclass(frozen=True)
 class Third:
-    """Rows lower h_k <= coef_k . (x_k, x_{k+1}, x_{k+2}) + offset_k <= upper h_k, k = 0..N-2 (coef (N-1, 3, J))."""
+    """Rows lower h_k <= coef_k . (x_k, x_{k+1}, x_{k+2}) + offset_k <= upper h_k, k = 0..N-2 (coef (N-1, 3, J));
+    lower/upper (J,), or (N-1, J) where the dense-check repair shrinks them per node."""
 
     coef: np.ndarray
     offset: np.ndarray
