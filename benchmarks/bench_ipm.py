@@ -57,19 +57,17 @@ def ipm_stage(robot, jerk, sizes, distinct, chunk):
     packed = ipm.pack(problems(candidate_paths(n_distinct), lim, robot))
     build = time.perf_counter() - t0
     rows = []
-    with jax.enable_x64(True):
-        base = {k: jnp.asarray(v) for k, v in packed.arrays.items()}
-        for b in sizes:
-            reps = -(-b // n_distinct)
-            arrays = {k: jnp.concatenate([v] * reps)[:b] for k, v in base.items()}
-            run = lambda: ipm._solve(arrays, 200, 30, 1e-10, chunk=chunk)
-            _, first = timed(run)
-            out, second = timed(run)
-            ok = np.asarray(out["ok"])
-            rows.append(dict(jerk=jerk, B=b, distinct=min(b, n_distinct), compile_s=first - second, run_s=second,
-                             paths_per_s=b / second, ok=int(ok.sum()), newton_mean=float(np.mean(out["newton"])),
-                             newton_max=int(np.max(out["newton"])), outer_max=int(np.max(out["outer"]))))
-            print(rows[-1], flush=True)
+    backend = ipm.IpmBackend(chunk=chunk)
+    for b in sizes:
+        reps = -(-b // n_distinct)
+        arrays = {k: np.concatenate([v] * reps)[:b] for k, v in packed.arrays.items()}
+        run = lambda: backend.solve_packed(arrays)
+        _, first = timed(run)
+        out, second = timed(run)
+        rows.append(dict(jerk=jerk, B=b, distinct=min(b, n_distinct), compile_s=first - second, run_s=second,
+                         paths_per_s=b / second, ok=int(out["ok"].sum()), newton_mean=float(np.mean(out["newton"])),
+                         newton_max=int(np.max(out["newton"])), outer_max=int(np.max(out["outer"]))))
+        print(rows[-1], flush=True)
     return rows, build
 
 
@@ -78,15 +76,15 @@ def ipm_scaling(grids, b, chunk):
     limits = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=1000.0)
     wps = np.random.default_rng(0).uniform(-2, 2, (b, 5, 7))
     rows = []
-    with jax.enable_x64(True):
-        for n in grids:
-            arrays = {k: jnp.asarray(v) for k, v in ipm.pack(problems(wps, limits, None, n)).arrays.items()}
-            run = lambda: ipm._solve(arrays, 200, 30, 1e-10, chunk=chunk)
-            _, first = timed(run)
-            out, second = timed(run)
-            rows.append(dict(N=n, B=b, ms_per_path=1e3 * second / b, compile_s=first - second,
-                             ok=int(np.sum(out["ok"])), newton_mean=float(np.mean(out["newton"]))))
-            print(rows[-1], flush=True)
+    backend = ipm.IpmBackend(chunk=chunk)
+    for n in grids:
+        arrays = ipm.pack(problems(wps, limits, None, n)).arrays
+        run = lambda: backend.solve_packed(arrays)
+        _, first = timed(run)
+        out, second = timed(run)
+        rows.append(dict(N=n, B=b, ms_per_path=1e3 * second / b, compile_s=first - second,
+                         ok=int(np.sum(out["ok"])), newton_mean=float(np.mean(out["newton"]))))
+        print(rows[-1], flush=True)
     ns, ms = np.array([r["N"] for r in rows]), np.array([r["ms_per_path"] for r in rows])
     return rows, float(np.polyfit(np.log(ns), np.log(ms), 1)[0]) if len(rows) > 1 else None
 
@@ -138,7 +136,7 @@ def main():
     args = ap.parse_args()
     robot = jtotp.Robot.default()
     device = jax.devices()[0].device_kind.replace(" ", "_")
-    chunk = args.chunk or (ipm.CHUNK if jax.default_backend() == "cpu" else 10000)
+    chunk = args.chunk or (1 if jax.default_backend() == "cpu" else ipm.GPU_CHUNK)
     result = dict(device=device, backend=jax.default_backend(), chunk=chunk, versus_highs=[], ipm=[], jax_stage=[])
     for jerk in args.jerks:
         for b in args.highs:

@@ -1,22 +1,27 @@
-"""A batched interior-point backend in JAX: every path's subproblem solved at once (vmapped, CPU or GPU).
+"""A batched interior-point backend in JAX: every path's subproblem solved by one jitted computation (CPU or GPU).
 
 Each path's problem is the HiGHS backend's (`slp.Problem`, from the same row builder), packed into arrays of one
-shape per batch. In x = sdot^2 on the nodes (x_0 = x_N = 0 fixed) every row is one-sided and centred on a node c,
-g . (x_{c-1}, x_c, x_{c+1}) <= b: second-order rows (acceleration, torque) touch two nodes, linearised
-third-order rows (jerk, torque rate) three, bounds one. Each subproblem min T(x) s.t. G x <= b is solved by a
-primal-dual interior-point method (Mehrotra predictor-corrector, with an Armijo backtracking on the barrier merit
-because T is far from quadratic near rest). Its Newton system in x, Hessian of T (tridiagonal) plus
-G^T diag(z/s) G, is pentadiagonal: it is factorised by a banded Cholesky in a `lax.scan` over the nodes, never as
-a dense N x N matrix. A fixed iteration budget with a per-path mask keeps shapes static: nothing recompiles as
-paths finish.
+shape per batch. In x = sdot^2 on the nodes (x_0 = x_N = 0 fixed) every row is centred on a node c,
+lo <= g . (x_{c-1}, x_c, x_{c+1}) <= hi: second-order rows (acceleration, torque) touch two nodes, linearised
+third-order rows (jerk, torque rate) three, bounds one. Rows are stored as row sets (one row per node, one set
+per family, joint and side), coefficient-major (3, sets, N+1), so the node axis is the contiguous one. Each
+subproblem min T(x) s.t. lo <= G x <= hi is solved by a primal-dual interior-point method (Mehrotra
+predictor-corrector, with an Armijo backtracking on the barrier merit because T is far from quadratic near rest).
+Its Newton system in x, Hessian of T (tridiagonal) plus G^T diag(z/s) G, is pentadiagonal: it is factorised by a
+banded Cholesky in a `lax.scan` over the nodes, never as a dense N x N matrix. A fixed iteration budget with a
+per-path mask keeps shapes static: nothing recompiles as paths finish.
 
 Third-order rows use the globalised loop of `slp`: the jerk-free optimum x0 first (third-order rows off), then
 the rows are linearised at the iterate xbar (the tangent of the convex mean step h: conservative), the
 subproblem is solved from a strictly interior start, and an exact line search on the true time along [xbar, x]
 gives the next feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`.
+Lazy rows: at most two rows per node bind at these optima, so each third-order subproblem keeps only the
+`rows_per_node` rows of least slack at xbar in its Newton systems, swaps in whatever the solution violates and
+re-solves; paths whose reduced problems do not settle are solved again with every row.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
 strictly interior start (e.g. gravity beyond the torque limits) is INFEASIBLE; one that runs out of its budget
-is MAX_ITER.
+is MAX_ITER. On a CPU each path is one call (no path waits for a slower one in its vmapped chunk), spread over
+threads; on a GPU the paths are vmapped in chunks of 10000.
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ from . import slp, timing
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
+ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
+ROWS_PER_NODE = 8  # third-order phase: rows per node in the Newton systems (0: all); see `_lazy_centre`
+LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
+VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 
 
@@ -42,39 +51,58 @@ class IpmBackend:
     """All paths of a batch at once: a batched barrier method in JAX (CPU or GPU, float64).
 
     newton: Newton-step budget per barrier solve; outer: re-linearisations of the third-order rows;
-    tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress.
+    tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress;
+    rows_per_node: rows per node in the third-order phase's Newton systems (0: all; see `_lazy_centre`);
+    chunk: paths vmapped together (None: 1 on a CPU, one path per call, so that no path waits for the slowest of
+    its chunk; 10000 on a GPU); workers: CPU threads (None: all cores).
     """
 
     newton: int = 200
     outer: int = 30
-    tol: float = 1e-10
-    chunk: int | None = None  # paths vmapped together (None: 16 on a CPU, where cache matters, 10000 on a GPU)
-    workers: int | None = None  # CPU threads (None: all cores)
+    tol: float = 1e-9
+    rows_per_node: int = ROWS_PER_NODE
+    chunk: int | None = None
+    workers: int | None = None
 
     batched = True
 
     def solve_batch(self, problems: list, duals: bool = False) -> list:
         """One `slp.Solution` per problem (problems of one batch share N and their row families). On a CPU the
-        batch is split over `workers` threads (default: all cores; XLA releases the GIL)."""
+        paths are spread over `workers` threads (XLA releases the GIL). Paths whose reduced (lazy-row) problems
+        did not settle are solved again with every row."""
         packed = pack(problems)
+        return unpack(packed, self.solve_packed(packed.arrays), problems, duals)
+
+    def solve_packed(self, arrays: dict) -> dict:
+        """The solver's raw outputs (numpy, per path) for packed arrays (`pack(problems).arrays`)."""
+        out = self._run(arrays, self.rows_per_node)
+        retry = np.flatnonzero(~out["ok"] & ~out["infeasible"])
+        if self.rows_per_node and retry.size:
+            again = self._run({k: v[retry] for k, v in arrays.items()}, 0)
+            for k in out:
+                out[k][retry] = again[k]
+        return out
+
+    def _run(self, arrays: dict, rows_per_node: int) -> dict:
         cpu = jax.default_backend() == "cpu"
-        chunk = self.chunk or (CHUNK if cpu else 10000)
+        chunk = self.chunk or (1 if cpu else GPU_CHUNK)
         workers = (self.workers or os.cpu_count() or 1) if cpu else 1
-        parts = np.array_split(np.arange(len(problems)), min(workers, max(1, len(problems) // chunk)))
+        b = len(arrays["delta"])
+        opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node)
 
         def run(idx):
             with jax.enable_x64(True):  # a thread-local setting
-                arrays = {k: jnp.asarray(v[idx]) for k, v in packed.arrays.items()}
-                return jax.tree_util.tree_map(np.asarray, _solve(arrays, self.newton, self.outer, self.tol,
-                                                                 chunk=chunk))
+                if chunk == 1:
+                    out = _path({k: jnp.asarray(v[idx]) for k, v in arrays.items()}, **opts)
+                else:
+                    out = _solve({k: jnp.asarray(v[idx]) for k, v in arrays.items()}, chunk=chunk, **opts)
+                return {k: np.array(v) for k, v in out.items()}
 
-        if len(parts) > 1:
-            with concurrent.futures.ThreadPoolExecutor(len(parts)) as pool:
-                outs = list(pool.map(run, parts))
-            out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-        else:
-            out = run(parts[0])
-        return unpack(packed, out, problems, duals)
+        tasks = list(range(b)) if chunk == 1 else np.array_split(np.arange(b), min(workers, max(1, b // chunk)))
+        with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
+            outs = list(pool.map(run, tasks))
+        join = np.stack if chunk == 1 else np.concatenate
+        return {k: join([o[k] for o in outs]) for k in outs[0]}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,9 +113,9 @@ class Packed:
 
 def pack(problems: list) -> Packed:
     """Stacks the problems' rows as row sets centred on the nodes: a row set holds one row per node c = 0..N,
-    with coefficients (3,) on (x_{c-1}, x_c, x_{c+1}) (x_{-1} = x_{N+1} = 0), one set per family and joint.
-    Second-order rows at node k are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are
-    padding, with no bounds)."""
+    with coefficients on (x_{c-1}, x_c, x_{c+1}) (x_{-1} = x_{N+1} = 0), one set per family and joint, stored
+    coefficient-major, (3, sets, N+1), so that the node axis is the contiguous one. Second-order rows at node k
+    are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are padding, with no bounds)."""
     n = problems[0].n
     layout, sets = [], 0
     a2, lo2, hi2, c3, o3, lo3, hi3 = ([] for _ in range(7))
@@ -95,12 +123,12 @@ def pack(problems: list) -> Packed:
         J = f.self_.shape[1]
         layout.append(("second", slice(sets, sets + J), J))
         sets += J
-        coef = np.zeros((len(problems), J, n + 1, 3))
+        coef = np.zeros((len(problems), 3, J, n + 1))
         self_ = np.stack([p.second[fi].self_ for p in problems]).transpose(0, 2, 1)  # (B, J, N+1)
         other = np.stack([p.second[fi].other for p in problems]).transpose(0, 2, 1)
-        coef[..., 1] = self_
-        coef[..., :-1, 2] = other[..., :-1]
-        coef[..., -1, 0] = other[..., -1]  # node N: `other` multiplies x_{N-1}
+        coef[:, 1] = self_
+        coef[:, 2, :, :-1] = other[..., :-1]
+        coef[:, 0, :, -1] = other[..., -1]  # node N: `other` multiplies x_{N-1}
         a2.append(coef)
         lo2.append(np.stack([np.broadcast_to(p.second[fi].lower, (n + 1, J)).T for p in problems]))
         hi2.append(np.stack([np.broadcast_to(p.second[fi].upper, (n + 1, J)).T for p in problems]))
@@ -110,16 +138,17 @@ def pack(problems: list) -> Packed:
         layout.append(("third", slice(sets3, sets3 + J), J))
         sets3 += J
         pad = lambda v, fill: np.concatenate([np.full((1,) + v.shape[1:], fill), v, np.full((1,) + v.shape[1:], fill)])
-        c3.append(np.stack([np.moveaxis(pad(p.third[fi].coef, 0.0), 2, 0) for p in problems]))  # (J, N+1, 3)
+        c3.append(np.stack([pad(p.third[fi].coef, 0.0).transpose(1, 2, 0) for p in problems]))
         o3.append(np.stack([pad(p.third[fi].offset, 0.0).T for p in problems]))
         side = lambda p, name, fill: pad(np.broadcast_to(getattr(p.third[fi], name), p.third[fi].offset.shape), fill).T
         lo3.append(np.stack([side(p, "lower", -np.inf) for p in problems]))
         hi3.append(np.stack([side(p, "upper", np.inf) for p in problems]))
     b = len(problems)
-    cat = lambda parts, shape: np.concatenate(parts, axis=1) if parts else np.zeros((b, 0, n + 1) + shape)
+    cat = lambda parts, axis, shape: np.concatenate(parts, axis=axis) if parts else np.zeros((b,) + shape)
     arrays = dict(delta=np.stack([p.delta for p in problems]), cap=np.stack([p.x_cap for p in problems]),
-                  a2=cat(a2, (3,)), lo2=cat(lo2, ()), hi2=cat(hi2, ()),
-                  c3=cat(c3, (3,)), o3=cat(o3, ()), lo3=cat(lo3, ()), hi3=cat(hi3, ()))
+                  a2=cat(a2, 2, (3, 0, n + 1)), lo2=cat(lo2, 1, (0, n + 1)), hi2=cat(hi2, 1, (0, n + 1)),
+                  c3=cat(c3, 2, (3, 0, n + 1)), o3=cat(o3, 1, (0, n + 1)), lo3=cat(lo3, 1, (0, n + 1)),
+                  hi3=cat(hi3, 1, (0, n + 1)))
     return Packed(arrays, tuple(layout))
 
 
@@ -166,56 +195,65 @@ def _fix_ends(v, value=0.0):
 
 
 def _neighbours(x):
-    """(x_{c-1}, x_c, x_{c+1}) for every node c, (N+1, 3), with zeros beyond the ends."""
+    """(x_{c-1}, x_c, x_{c+1}) for every node c, (3, N+1), with zeros beyond the ends."""
     z = jnp.zeros(1)
-    return jnp.stack([jnp.concatenate([z, x[:-1]]), x, jnp.concatenate([x[1:], z])], axis=-1)
+    return jnp.stack([jnp.concatenate([z, x[:-1]]), x, jnp.concatenate([x[1:], z])])
+
+
+def _apply(G, x):
+    """The row values G x of every row set: (S, N+1) for G (3, S, N+1)."""
+    nb = _neighbours(x)
+    return G[0] * nb[0] + G[1] * nb[1] + G[2] * nb[2]
+
+
+def _apply_t(G, v):
+    """G^T v (N+1,) for row weights v (S, N+1): each node's (left, centre, right) parts go to c-1, c, c+1."""
+    t = jnp.sum(G * v[None], axis=1)
+    z = jnp.zeros(1)
+    return t[1] + jnp.concatenate([t[0, 1:], z]) + jnp.concatenate([z, t[2, :-1]])
 
 
 def _mean_step_tangent(xbar, delta):
-    """h(xbar) and its partials on (x_{c-1}, x_c, x_{c+1}), centred at c = 1..N-1: (N+1,), (N+1, 3), padded."""
+    """h(xbar) and its partials on (x_{c-1}, x_c, x_{c+1}), centred at c = 1..N-1: (N+1,), (3, N+1), padded."""
     h = timing.mean_steps(timing.segment_times(xbar, delta))
-    grad = timing.mean_step_partials(*timing.segment_time_partials(xbar, delta))
-    one, three = jnp.ones(1), jnp.zeros((1, 3))
-    return jnp.concatenate([one, h, one]), jnp.concatenate([three, grad, three])
+    grad = timing.mean_step_partials(*timing.segment_time_partials(xbar, delta)).T
+    one, three = jnp.ones(1), jnp.zeros((3, 1))
+    return jnp.concatenate([one, h, one]), jnp.concatenate([three, grad, three], axis=1)
 
 
-def _rows(a, xbar, third_on):
-    """All one-sided rows g . (x_{c-1}, x_c, x_{c+1}) <= b at the linearisation point xbar, as row sets:
-    G (S, N+1, 3), b (S, N+1) (b = inf: no row)."""
-    g2 = jnp.concatenate([a["a2"], -a["a2"]])
-    b2 = jnp.concatenate([a["hi2"], -a["lo2"]])
-    if a["c3"].shape[0] == 0:
-        return g2, b2
-    h, dh = _mean_step_tangent(xbar, a["delta"])
-    const = h - jnp.sum(dh * _neighbours(xbar), axis=-1)  # tangent: h ~ const + dh . x3
-    # upper: coef.x3 + off <= U (const + dh.x3);  lower: coef.x3 + off >= L (const + dh.x3)
-    fu, fl = jnp.isfinite(a["hi3"]), jnp.isfinite(a["lo3"])  # a joint may be limited on one side only
-    hi3, lo3 = jnp.where(fu, a["hi3"], 0.0), jnp.where(fl, a["lo3"], 0.0)
-    gu = a["c3"] - hi3[..., None] * dh
-    gl = -(a["c3"] - lo3[..., None] * dh)
-    bu = jnp.where(fu & third_on, hi3 * const - a["o3"], jnp.inf)
-    bl = jnp.where(fl & third_on, -(lo3 * const - a["o3"]), jnp.inf)
-    return jnp.concatenate([g2, gu, gl]), jnp.concatenate([b2, bu, bl])
-
-
-def _with_bounds(G, b, cap, xmin):
-    """Appends the bounds x <= cap and x >= xmin of the interior nodes as two more row sets (the last two)."""
-    n1 = cap.shape[0]
+def _rows(a, xbar, third_on, xmin):
+    """All rows lo <= G x <= hi at the linearisation point xbar as row sets, G (3, S, N+1), lo and hi (S, N+1)
+    (an infinite side is no row): the second-order rows (two-sided), the linearised third-order rows (an upper
+    and a lower set per joint, whose coefficients differ through the tangent of h), and last the bounds
+    xmin <= x <= cap of the interior nodes."""
+    n1 = a["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
-    unit = jnp.zeros((1, n1, 3)).at[..., 1].set(1.0)
-    return (jnp.concatenate([G, unit, -unit]),
-            jnp.concatenate([b, jnp.where(inner & jnp.isfinite(cap), cap, jnp.inf)[None],
-                             jnp.where(inner, -xmin, jnp.inf)[None]]))
+    unit = jnp.zeros((3, 1, n1)).at[1].set(1.0)
+    G, lo, hi = [a["a2"]], [a["lo2"]], [a["hi2"]]
+    if third_on and a["c3"].shape[1]:
+        h, dh = _mean_step_tangent(xbar, a["delta"])
+        const = h - jnp.sum(dh * _neighbours(xbar), axis=0)  # tangent: h ~ const + dh . x
+        # upper: c3.x + o3 <= U (const + dh.x);  lower: c3.x + o3 >= L (const + dh.x)
+        fu, fl = jnp.isfinite(a["hi3"]), jnp.isfinite(a["lo3"])  # a joint may be limited on one side only
+        hi3, lo3 = jnp.where(fu, a["hi3"], 0.0), jnp.where(fl, a["lo3"], 0.0)
+        none = jnp.full_like(hi3, jnp.inf)
+        G += [a["c3"] - hi3[None] * dh[:, None], a["c3"] - lo3[None] * dh[:, None]]
+        lo += [-none, jnp.where(fl, lo3 * const - a["o3"], -jnp.inf)]
+        hi += [jnp.where(fu, hi3 * const - a["o3"], jnp.inf), none]
+    G.append(unit)
+    lo.append(jnp.where(inner, xmin, -jnp.inf)[None])
+    hi.append(jnp.where(inner & jnp.isfinite(a["cap"]), a["cap"], jnp.inf)[None])
+    return jnp.concatenate(G, axis=1), jnp.concatenate(lo), jnp.concatenate(hi)
 
 
-def _strictly_inside(x, G, b):
-    return jnp.all(jnp.where(jnp.isfinite(b), b - jnp.sum(G * _neighbours(x)[None], axis=-1) > 0, True))
+def _slacks(G, lo, hi, x):
+    """Slacks (2, S, N+1) of the upper and the lower side of every row (1 where a side is no row)."""
+    gx = _apply(G, x)
+    return jnp.where(jnp.isfinite(jnp.stack([hi, lo])), jnp.stack([hi - gx, gx - lo]), 1.0)
 
 
-def _shift_sum(v):
-    """Adds each node's (left, centre, right) contributions v (N+1, 3) to nodes c-1, c, c+1."""
-    z = jnp.zeros(1)
-    return v[:, 1] + jnp.concatenate([v[1:, 0], z]) + jnp.concatenate([z, v[:-1, 2]])
+def _strictly_inside(x, G, lo, hi):
+    return jnp.all(_slacks(G, lo, hi, x) > 0)
 
 
 def _band_factor(diag, off1, off2):
@@ -260,56 +298,60 @@ def _band_apply(factor, rhs):
     return y.T
 
 
-def _centre(x, G, b, a, tol, budget):
-    """Primal-dual interior-point solve (Mehrotra predictor-corrector) of min T(x) s.t. G x <= b (the bounds
-    included, see `_with_bounds`), from a strictly interior x. Stops when the complementarity s.z is below
-    tol T and the dual residual is small, or when the budget is spent. Returns x, steps, done, and the
-    multipliers z (row sets, cap bounds)."""
-    delta = a["delta"]
-    live = jnp.isfinite(b)
+def _centre(x, G, lo, hi, delta, tol, budget):
+    """Primal-dual interior-point solve (Mehrotra predictor-corrector) of min T(x) s.t. lo <= G x <= hi, from a
+    strictly interior x. Each row set has an upper and a lower side, with slacks and duals (2, S, N+1); both sides
+    share G, so the Newton matrix needs G's products once per set, weighted by the sum of both sides' z / s.
+    Stops when the complementarity s.z is below tol T and the dual residual is small, or when the budget is
+    spent. Returns x, steps, done, and the duals z (2, S, N+1)."""
+    live = jnp.isfinite(jnp.stack([hi, lo]))
     m = jnp.sum(live)
-    gx = lambda y: jnp.sum(G * _neighbours(y)[None], axis=-1)
-    gt = lambda z: _shift_sum(jnp.sum(G * z[..., None], axis=0))  # G^T z
-    s = jnp.where(live, b - gx(x), 1.0)
+    ds_of = lambda d: (lambda gd: jnp.where(live, jnp.stack([-gd, gd]), 0.0))(_apply(G, d))
+    gt = lambda v: _apply_t(G, v[0] - v[1])  # G_rows^T v: the lower side's rows are -G
+    pairs = ((1, 1), (0, 0), (2, 2), (1, 2), (0, 1), (0, 2))
+    prods = jnp.stack([G[i] * G[j] for i, j in pairs])  # (6, S, N+1), fixed during the solve
+    s = _slacks(G, lo, hi, x)
     T0 = jnp.sum(timing.segment_times(x, delta))
     z = jnp.where(live, T0 / m / s, 0.0)
 
-    def system(x, s, z):
-        """The factorised Newton matrix in x at (x, s, z) and the dual residual."""
-        gT, dT, oT = _time_derivatives(x, delta)
-        rd = _fix_ends(gT + gt(z))
-        w = jnp.where(live, z / s, 0.0)
-        gg = lambda i, j: jnp.sum(G[..., i] * G[..., j] * w, axis=0)
+    def factorise(x, s, z):
+        """The banded Cholesky factor of the Newton matrix in x at (x, s, z): H_T + G^T diag(w) G."""
+        _, dT, oT = _time_derivatives(x, delta)
+        w = jnp.sum(jnp.where(live, z / s, 0.0), axis=0)
+        g11, g00, g22, g12, g01, g02 = jnp.sum(prods * w[None], axis=1)
         zero = jnp.zeros(1)
-        diag = _fix_ends(dT + gg(1, 1) + jnp.concatenate([gg(0, 0)[1:], zero]) +
-                         jnp.concatenate([zero, gg(2, 2)[:-1]]), 1.0)
-        off1 = (oT + gg(1, 2)[:-1] + gg(0, 1)[1:]).at[0].set(0.0).at[-1].set(0.0)
-        off2 = gg(0, 2)[1:-1].at[0].set(0.0).at[-1].set(0.0)
-        return _band_factor(diag, off1, off2), rd
+        diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
+        off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
+        off2 = g02[1:-1].at[0].set(0.0).at[-1].set(0.0)
+        return _band_factor(diag, off1, off2)
 
-    def directions(factor, rd, s, z, rcs):
-        """(dx, ds, dz) for each complementarity target rc in rcs (k, S, N+1), at primal-feasible (x, s)."""
-        rhs = jax.vmap(lambda rc: _fix_ends(-rd - gt(jnp.where(live, rc / s, 0.0))))(rcs)
-        dx = jax.vmap(_fix_ends)(_band_apply(factor, rhs))
-        ds = jax.vmap(lambda d: jnp.where(live, -gx(d), 0.0))(dx)
-        dz = jnp.where(live, (rcs - z * ds) / s, 0.0)
-        return dx, ds, dz
+    def directions(factor, rd, s, z, rc):
+        """(dx, ds, dz) for the complementarity target rc (2, S, N+1), at primal-feasible (x, s)."""
+        rhs = _fix_ends(-rd - gt(jnp.where(live, rc / s, 0.0)))
+        dx = _fix_ends(_band_apply(factor, rhs[None])[0])
+        ds = ds_of(dx)
+        return dx, ds, jnp.where(live, (rc - z * ds) / s, 0.0)
 
     def max_step(v, dv):
         return jnp.min(jnp.where(live & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
 
+    def residual(x, z):
+        gT = _time_derivatives(x, delta)[0]
+        return gT, _fix_ends(gT + gt(z))
+
     def step(state):
-        x, s, z, k, done, primal = state
+        x, s, z, gT, rd, k, done, primal = state
         mu = jnp.sum(jnp.where(live, s * z, 0.0)) / m
         # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
         # which always does; otherwise Mehrotra's predictor and corrector
         z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
-        factor, rd = system(x, s, z1)
-        (dx1,), (ds1,), (dz1,) = directions(factor, rd, s, z1, jnp.where(primal, 0.0, -s * z)[None])
+        rd1 = jnp.where(primal, _fix_ends(gT + gt(z1)), rd)
+        factor = factorise(x, s, z1)
+        dx1, ds1, dz1 = directions(factor, rd1, s, z1, jnp.where(primal, 0.0, -s * z))
         a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
         mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
         sigma = (mu_aff / mu) ** 3
-        (dx2,), (ds2,), (dz2,) = directions(factor, rd, s, z, (-s * z - ds1 * dz1 + sigma * mu)[None])
+        dx2, ds2, dz2 = directions(factor, rd, s, z, -s * z - ds1 * dz1 + sigma * mu)
         pick = lambda u, v: jnp.where(primal, u, v)
         dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
         target = pick(0.5 * mu, sigma * mu)
@@ -317,45 +359,105 @@ def _centre(x, G, b, a, tol, budget):
         # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
         merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(
             jnp.where(live, jnp.log(jnp.maximum(s + al * ds, 1e-300)), 0.0))
-        slope = jnp.dot(_time_derivatives(x, delta)[0], dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
+        slope = jnp.dot(gT, dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
         f0 = merit(0.0)
-        worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0)) & (ls[2] < STEPS)
+        # merit changes below its rounding error count as descent: near the optimum they are noise, and
+        # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
+        noise = ROUNDING * (jnp.sum(timing.segment_times(x, delta)) + target * jnp.sum(
+            jnp.where(live, jnp.abs(jnp.log(jnp.maximum(s, 1e-300))), 0.0)))
+        worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[2] < STEPS)
         alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
                                          (alpha, merit(alpha), 0))
         x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, zb + alpha * dz, 0.0)
         T = jnp.sum(timing.segment_times(x_n, delta))
-        gT = _time_derivatives(x_n, delta)[0]
-        rd_n = _fix_ends(gT + gt(z_n))
+        gT_n, rd_n = residual(x_n, z_n)
         finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
-            jnp.max(jnp.abs(rd_n)) <= RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
+            jnp.max(jnp.abs(rd_n)) <= RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT_n))))
         # past full accuracy the Newton systems lose precision: never step into NaN, stop where we are
         broken = ~(jnp.isfinite(T) & jnp.all(jnp.isfinite(z_n)))
         freeze = done | broken
         keep = lambda old, new: jnp.where(freeze, old, new)
-        return (keep(x, x_n), keep(s, s_n), keep(z, z_n), k + jnp.where(done, 0, 1), done | finished | broken,
-                (slope >= 0) | (alpha < 1e-8))
+        return (keep(x, x_n), keep(s, s_n), keep(z, z_n), keep(gT, gT_n), keep(rd, rd_n), k + jnp.where(done, 0, 1),
+                done | finished | broken, (slope >= 0) | (alpha < 1e-8))
 
-    x, s, z, k, stopped, _ = jax.lax.while_loop(lambda st: (st[3] < budget) & ~st[4], step,
-                                                (x, s, z, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
+    gT, rd = residual(x, z)
+    x, s, z, gT, rd, k, stopped, _ = jax.lax.while_loop(
+        lambda st: (st[5] < budget) & ~st[6], step,
+        (x, s, z, gT, rd, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
     # converged: complementarity and dual residual small at the final iterate
-    gT = _time_derivatives(x, delta)[0]
     done = stopped & (jnp.sum(jnp.where(live, s * z, 0.0)) <= 10 * tol * jnp.sum(timing.segment_times(x, delta))) & (
-        jnp.max(jnp.abs(_fix_ends(gT + gt(z)))) <= 10 * RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
-    return x, k, done, z[:-2], z[-2]
+        jnp.max(jnp.abs(rd)) <= 10 * RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
+    return x, k, done, z
 
 
-def _interior_start(xbar, G, b, a, xmin):
-    """For rows G, b with the bounds: a strictly interior point: the fastest of theta * xbar (theta = 0.99, 0.9, 0.5) and a ladder of uniform
-    profiles c * min(cap) (c = 0.5^j) that satisfy every row strictly; found=False if none does."""
+def _relative_slack(G, lo, hi, x):
+    """Each row set's smaller slack at x, relative to the magnitude of its terms (S, N+1); negative: violated."""
+    gx = _apply(G, x)
+    scale = jnp.sum(jnp.abs(G) * jnp.abs(_neighbours(x))[:, None], axis=0)
+    slack = jnp.minimum(jnp.where(jnp.isfinite(hi), hi - gx, jnp.inf), jnp.where(jnp.isfinite(lo), gx - lo, jnp.inf))
+    return slack / jnp.maximum(scale, 1e-300)
+
+
+def _select(G, lo, hi, x, k):
+    """The k row sets per node (k, N+1) with the smallest relative slack at x, the bounds (last set) left out."""
+    r = _relative_slack(G[:, :-1], lo[:-1], hi[:-1], x)
+    return jax.lax.top_k(-r.T, k)[1].T
+
+
+def _gather(G, lo, hi, sel):
+    """The rows chosen by sel (k, N+1), node by node, followed by the bounds: (3, k+1, N+1), (k+1, N+1) x 2."""
+    take = lambda v: jnp.take_along_axis(v, sel, axis=0)
+    return (jnp.concatenate([jax.vmap(take)(G), G[:, -1:]], axis=1),
+            jnp.concatenate([take(lo), lo[-1:]]), jnp.concatenate([take(hi), hi[-1:]]))
+
+
+def _scatter(z, sel, n_sets):
+    """Duals (2, k+1, N+1) of gathered rows back onto all row sets (2, n_sets, N+1); omitted rows get 0."""
+    cols = jnp.arange(sel.shape[1])[None]
+    full = jnp.zeros((2, n_sets, sel.shape[1])).at[:, sel, cols].set(z[:, :-1])
+    return full.at[:, -1].set(z[:, -1])
+
+
+def _lazy_centre(x_start, G, lo, hi, a, xmin, tol, budget, k):
+    """Solves min T s.t. lo <= G x <= hi with only k rows per node (and the bounds) in the Newton systems: the
+    k rows of least relative slack at x_start; whatever is violated at the solution is swapped in and the
+    reduced problem re-solved (at most LAZY_ROUNDS times). A reduced problem is a relaxation, so its optimum is
+    the full problem's once no omitted row is violated. Returns (y, steps, done, found, z (2, S, N+1))."""
+    n_sets = G.shape[1]
+
+    def solve(sel, bases):
+        Gr, lor, hir = _gather(G, lo, hi, sel)
+        y0, found = _interior_start(bases, Gr, lor, hir, a, xmin)
+        y, steps, done, z = _centre(y0, Gr, lor, hir, a["delta"], tol, budget)
+        clean = jnp.all(_relative_slack(G, lo, hi, y) >= -VIOLATION)
+        return y, steps, done & clean, found, _scatter(z, sel, n_sets), clean
+
+    def body(st):
+        y, steps, _, _, _, _, rounds, sel = st
+        y, k_, done, found, z, clean = solve(sel, jnp.stack([y, x_start]))  # warm: a scaled last solution
+        return y, steps + k_, done, found, z, clean, rounds + 1, jnp.where(clean, sel, _select(G, lo, hi, y, k))
+
+    y, steps, done, found, z, clean = solve(_select(G, lo, hi, x_start, k), x_start[None])
+    st = (y, steps, done, found, z, clean, jnp.asarray(1), _select(G, lo, hi, y, k))
+    y, steps, done, found, z, *_ = jax.lax.while_loop(
+        lambda st: ~st[5] & st[3] & (st[6] < LAZY_ROUNDS), body, st)
+    return y, steps, done, found, z
+
+
+def _interior_start(bases, G, lo, hi, a, xmin):
+    """A strictly interior point: the fastest of theta * base (each base (m, N+1); theta = 0.99, 0.9, 0.5) and a
+    ladder of uniform profiles c * min(cap) (c = 0.5^j) that satisfy every row strictly; found=False if none does.
+    (A start at 0.5^j x0 for larger j stalled a torque-rate-limited solve at the boundary of its rows.)"""
     cap = a["cap"]
-    n1 = xbar.shape[0]
+    n1 = bases.shape[1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     uniform = jnp.where(inner, jnp.min(jnp.where(inner, cap, jnp.inf)), 0.0)
     uniform = jnp.where(jnp.isfinite(uniform), uniform, jnp.where(inner, 1.0, 0.0))
-    cands = jnp.concatenate([jnp.array([0.99, 0.9, 0.5])[:, None] * xbar[None],
+    theta = jnp.array([0.99, 0.9, 0.5])
+    cands = jnp.concatenate([(theta[:, None, None] * bases[None]).reshape(-1, n1),
                              (0.5 ** jnp.arange(1, 40))[:, None] * uniform[None]])
     cands = jnp.where(inner, jnp.maximum(cands, xmin * 1.5), 0.0)
-    ok = jax.vmap(lambda y: _strictly_inside(y, G, b))(cands)
+    ok = jax.vmap(lambda y: _strictly_inside(y, G, lo, hi))(cands)
     times = jnp.where(ok, jax.vmap(lambda y: jnp.sum(timing.segment_times(y, a["delta"])))(cands), jnp.inf)
     return cands[jnp.argmin(times)], jnp.any(ok)
 
@@ -381,61 +483,72 @@ def _true_feasible(x, a, rtol=1e-9):
     dt = timing.segment_times(x, a["delta"])
     one = jnp.ones(1)
     h = jnp.concatenate([one, 0.5 * (dt[:-1] + dt[1:]), one])
-    v = jnp.sum(a["c3"] * _neighbours(x)[None], axis=-1) + a["o3"]
+    v = _apply(a["c3"], x) + a["o3"]
     lo, hi = a["lo3"] * h, a["hi3"] * h
     scale = jnp.maximum(jnp.abs(lo), jnp.abs(hi))
     bad = (v - hi > rtol * scale) | (lo - v > rtol * scale)
     return ~jnp.any(jnp.where(jnp.isfinite(scale), bad, False))
 
 
-def _one(a, newton, outer, tol):
+def _one(a, newton, outer, tol, rows_per_node):
     n1 = a["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     xmin = jnp.where(inner, jnp.minimum(slp.X_MIN, 0.5 * a["cap"]), 0.0)
-    n_second = 2 * a["a2"].shape[0]
+    s2, s3 = a["a2"].shape[1], a["c3"].shape[1]
+
+    def duals(z, third):
+        """(second-order (2, S2, N+1), third-order (2, S3, N+1) upper and lower, cap (N+1,)) from z."""
+        mu3 = jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]) if third else jnp.zeros((2, s3, n1))
+        return z[:, :s2], mu3, z[0, -1]
+
     # phase 1: the jerk-free optimum (third-order rows off)
-    G, b = _with_bounds(*_rows(a, jnp.where(inner, 1.0, 0.0), False), a["cap"], xmin)
-    x0, found = _interior_start(jnp.zeros(n1), G, b, a, xmin)
-    x, steps, done, mu, mu_cap = _centre(x0, G, b, a, tol, newton)
+    G, lo, hi = _rows(a, None, False, xmin)
+    x0, found = _interior_start(jnp.zeros((1, n1)), G, lo, hi, a, xmin)
+    x, steps, done, z = _centre(x0, G, lo, hi, a["delta"], tol, newton)
+    mu = duals(z, False)
     ok, infeasible = done & found, ~found
-    if a["c3"].shape[0]:
+    outer_its = jnp.asarray(0)
+    if s3:
         def body(state):
-            xbar, feas, it, steps, ok, infeasible, mu, mu_cap, t_old, stop = state
-            G, b = _with_bounds(*_rows(a, xbar, True), a["cap"], xmin)
-            y0, found = _interior_start(xbar, G, b, a, xmin)
-            y, k, done, mu_n, mu_cap_n = _centre(y0, G, b, a, tol, newton)
+            xbar, feas, it, steps, ok, infeasible, mu, t_old, stop = state
+            G, lo, hi = _rows(a, xbar, True, xmin)
+            if rows_per_node and rows_per_node < G.shape[1] - 1:
+                y, k, done, found, z = _lazy_centre(xbar, G, lo, hi, a, xmin, tol, newton, rows_per_node)
+            else:
+                y0, found = _interior_start(xbar[None], G, lo, hi, a, xmin)
+                y, k, done, z = _centre(y0, G, lo, hi, a["delta"], tol, newton)
             x_next = jnp.where(feas, _line_search(xbar, y, a["delta"]), y)
             t_new = jnp.sum(timing.segment_times(x_next, a["delta"]))
             stop_n = ~found | ~done | (feas & ((t_old - t_new) / t_new <= tol))
             return (jnp.where(found, x_next, xbar), feas | found, it + 1, steps + k, ok & done & found,
-                    infeasible | (~found & ~feas), mu_n, mu_cap_n, t_new, stop_n)
+                    infeasible | (~found & ~feas), duals(z, True), t_new, stop_n)
 
-        state = (x, _true_feasible(x, a), jnp.asarray(0), steps, ok, infeasible, mu, mu_cap, jnp.asarray(jnp.inf),
-                 ~ok)
-        state = jax.lax.while_loop(lambda st: (st[2] < outer) & ~st[9], body, state)
-        x, feas, it, steps, ok, infeasible, mu, mu_cap, _, _ = state
-        ok = ok & feas & (it < outer)
-        outer_its = it
-        s3 = a["c3"].shape[0]
-        mu3 = jnp.stack([mu[n_second:n_second + s3], mu[n_second + s3:]])
-    else:
-        mu3 = jnp.zeros((2, 0, n1))
-        outer_its = jnp.asarray(0)
-    half = n_second // 2
+        state = (x, _true_feasible(x, a), jnp.asarray(0), steps, ok, infeasible, mu, jnp.asarray(jnp.inf), ~ok)
+        x, feas, outer_its, steps, ok, infeasible, mu, _, _ = jax.lax.while_loop(
+            lambda st: (st[2] < outer) & ~st[8], body, state)
+        ok = ok & feas & (outer_its < outer)
+    mu2, mu3, mu_cap = mu
     return dict(x=jnp.where(inner, x, 0.0), ok=ok, infeasible=infeasible, newton=steps, outer=outer_its,
-                gap=jnp.where(ok, tol, jnp.inf), mu2=jnp.stack([mu[:half], mu[half:n_second]]), mu3=mu3,
-                mu_cap=mu_cap)
+                gap=jnp.where(ok, tol, jnp.inf), mu2=mu2, mu3=mu3, mu_cap=mu_cap)
 
 
-CHUNK = 16  # CPU: paths vmapped together; chunks run one after another, so that the working set stays in cache
+GPU_CHUNK = 10000  # paths vmapped together on an accelerator
 
 
-@functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk"))
-def _solve(arrays, newton, outer, tol, chunk=CHUNK):
+def _path(arrays, newton, outer, tol, rows_per_node):
+    return _one(arrays, newton, outer, tol, rows_per_node)
+
+
+_path = jax.jit(_path, static_argnames=("newton", "outer", "rows_per_node"))
+
+
+@functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node"))
+def _solve(arrays, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
+    """All paths of arrays (B, ...), vmapped in chunks of `chunk` paths that run one after another."""
     b = arrays["delta"].shape[0]
     chunk = min(chunk, b)
     n_chunks = -(-b // chunk)
     pad = lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], n_chunks * chunk - b, axis=0)])  # repeat the last path
     chunks = {k: pad(v).reshape((n_chunks, chunk) + v.shape[1:]) for k, v in arrays.items()}
-    out = jax.lax.map(jax.vmap(lambda a: _one(a, newton, outer, tol)), chunks)
+    out = jax.lax.map(jax.vmap(lambda a: _one(a, newton, outer, tol, rows_per_node)), chunks)
     return {k: v.reshape((n_chunks * chunk,) + v.shape[2:])[:b] for k, v in out.items()}

@@ -144,9 +144,17 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
-def _backend(backend):
-    """A backend strategy object from None / "highs" / "ipm" / an instance."""
-    if backend is None or backend == "highs":
+IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM from this many paths on (see the README)
+
+
+def _backend(backend, n_paths: int, third_order: str = "slp"):
+    """A backend strategy object from None / "highs" / "ipm" / an instance. None: the IPM on an accelerator or
+    for batches of IPM_MIN_BATCH paths or more, where it is faster and its one-off compilation is amortised;
+    otherwise (and for the one-shot baselines, which need it) HiGHS."""
+    if backend is None:
+        cpu = jax.default_backend() == "cpu"
+        backend = "ipm" if third_order == "slp" and (not cpu or n_paths >= IPM_MIN_BATCH) else "highs"
+    if backend == "highs":
         return HighsBackend()
     if backend == "ipm":
         return IpmBackend()
@@ -277,11 +285,11 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
     if robot is not None and limits is not None and isinstance(limits, Limits) and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
-    backend = _backend(backend)
-    if getattr(backend, "batched", False) and third_order != "slp":
-        raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")
     with jax.enable_x64(True):
         batch, single = _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
+    backend = _backend(backend, len(batch.valid), third_order)
+    if getattr(backend, "batched", False) and third_order != "slp":
+        raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")
     dof = batch.dq.shape[-1]
     bounds = normalise(limits, dof)
     if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):

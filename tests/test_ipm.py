@@ -47,6 +47,43 @@ def test_same_times_with_the_bundled_robot():
             assert np.max(np.abs(tau) / torque) <= 1 + 1e-6
 
 
+def test_lazy_rows_give_the_full_problems_solution():
+    """Few rows per node in the Newton systems give the times and gradients of the solve with all rows."""
+    jax.config.update("jax_enable_x64", True)
+    wps = np.random.default_rng(7).uniform(-2, 2, (6, 5, 7))
+    limits = KIN[2].replace(jerk=100.0)
+    backends = [jtotp.IpmBackend(rows_per_node=k) for k in (0, 1, jtotp.IpmBackend().rows_per_node)]
+    full, *lazy = [jtotp.retime(wps, limits, n_grid=60, backend=b) for b in backends]
+    for r in [full] + lazy:
+        assert np.all(r.ok), r.message
+        np.testing.assert_allclose(r.duration, full.duration, rtol=1e-8)
+    grad = lambda b: jax.grad(lambda w: jtotp.motion_time(w, limits, n_grid=60, backend=b).sum())(jnp.asarray(wps[:2]))
+    gf, gp = grad(backends[0]), grad(backends[2])
+    np.testing.assert_allclose(gp, gf, atol=1e-6 * float(jnp.abs(gf).max()))
+
+
+def test_paths_whose_reduced_problems_do_not_settle_are_solved_with_every_row(monkeypatch):
+    """With torque and jerk rows, one row per node is too few for every path: those paths are solved again with
+    all rows, and end as the HiGHS backend's."""
+    robot = jtotp.Robot.default()
+    limits = robot.limits.replace(torque_rate=None, jerk=100.0)
+    calls = []
+    run = jtotp.IpmBackend._run
+
+    def spy(self, arrays, rows_per_node):
+        out = run(self, arrays, rows_per_node)
+        calls.append((rows_per_node, len(arrays["delta"]), int(out["ok"].sum())))
+        return out
+
+    monkeypatch.setattr(jtotp.IpmBackend, "_run", spy)
+    paths = example_paths()[:4]
+    p = jtotp.retime(paths, limits, robot=robot, n_grid=50, backend=jtotp.IpmBackend(rows_per_node=1))
+    h = jtotp.retime(paths, limits, robot=robot, n_grid=50)
+    assert calls[0][0] == 1 and calls[0][2] < 4 and calls[1][0] == 0  # the retry ran, with all rows
+    assert np.all(p.ok), p.message
+    np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
+
+
 def test_statuses_agree_on_bad_and_infeasible_inputs():
     robot = jtotp.Robot.default()
     paths = example_paths()[:3].copy()
