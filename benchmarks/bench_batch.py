@@ -2,7 +2,7 @@
 
 Case 1 (paper-like): the bundled Panda, B in {1, 16, 64, 256, 1024} candidate paths (the bundled ones with
 normal noise of 0.05 rad per waypoint), N = 100, velocity/acceleration/torque limits from the model, jerk 1000.
-jtotp (HiGHS backend, `--workers` threads; and the IPM backend) against toppra (second order only: velocity,
+jtotp (HiGHS backend, `--workers` threads; and the IPM backend, all cores) against toppra (second order only: velocity,
 acceleration, and torque through its inverse-dynamics constraint with MuJoCo C's mj_rne) in the same process.
 Stage times come from a single-thread profile of B = 64 (cProfile, by function). Peak memory is the process's
 maximum resident set size.
@@ -71,10 +71,10 @@ ASSEMBLY_CUM = ("_problem", "_second_rows", "_third_rows", "_cut_rows", "_reline
 
 def stage_profile(robot, limits, b):
     paths = candidate_paths(b, seed=3)
-    jtotp.retime(paths, limits, robot=robot, workers=1)
+    jtotp.retime(paths, limits, robot=robot, workers=1, backend="highs")
     prof = cProfile.Profile()
     t0 = time.perf_counter()
-    prof.runcall(jtotp.retime, paths, limits, robot=robot, workers=1)
+    prof.runcall(jtotp.retime, paths, limits, robot=robot, workers=1, backend="highs")
     total = time.perf_counter() - t0
     stats = pstats.Stats(prof).stats
     out = {}
@@ -95,12 +95,13 @@ def case1(robot, sizes, workers):
     toppra_time(robot, candidate_paths(1), free, 100)  # imports and warms toppra outside the timings
     for b in sizes:
         paths = candidate_paths(b)
-        jtotp.retime(paths, limits, robot=robot, workers=workers)  # compiles the JAX stage for this B
+        highs = dict(robot=robot, workers=workers, backend="highs")
+        jtotp.retime(paths, limits, **highs)  # compiles the JAX stage for this B
         t0 = time.perf_counter()
-        res = jtotp.retime(paths, limits, robot=robot, workers=workers)
+        res = jtotp.retime(paths, limits, **highs)
         t_jtotp = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res_free = jtotp.retime(paths, free, robot=robot, workers=workers)
+        res_free = jtotp.retime(paths, free, **highs)
         t_free = time.perf_counter() - t0
         jtotp.retime(paths, limits, robot=robot, backend="ipm")  # compile for this B
         t0 = time.perf_counter()
@@ -124,9 +125,9 @@ def case3(grids):
     wps = np.random.default_rng(0).uniform(-2, 2, (16, 5, 7))
     rows = []
     for n in grids:
-        jtotp.retime(wps, limits, n_grid=n, workers=1)  # compiles the spline sampling for this N
+        jtotp.retime(wps, limits, n_grid=n, workers=1, backend="highs")  # compiles the spline sampling for this N
         t0 = time.perf_counter()
-        res = jtotp.retime(wps, limits, n_grid=n, workers=1)
+        res = jtotp.retime(wps, limits, n_grid=n, workers=1, backend="highs")
         rows.append(dict(N=n, ms_per_path=1e3 * (time.perf_counter() - t0) / len(wps), ok=int(res.ok.sum()),
                          lps_mean=float(res.iterations.mean())))
         print(rows[-1], flush=True)

@@ -41,6 +41,7 @@ ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
 ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
 ROWS_PER_NODE = 8  # third-order phase: rows per node in the Newton systems (0: all); see `_lazy_centre`
+LATER_ROWS = 4  # rows per node in the third-order subproblems after the first
 LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
@@ -345,7 +346,7 @@ def _centre(x, G, lo, hi, delta, tol, budget):
         # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
         # which always does; otherwise Mehrotra's predictor and corrector
         z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
-        rd1 = jnp.where(primal, _fix_ends(gT + gt(z1)), rd)
+        rd1 = jax.lax.cond(primal, lambda: _fix_ends(gT + gt(z1)), lambda: rd)  # a branch when not vmapped
         factor = factorise(x, s, z1)
         dx1, ds1, dz1 = directions(factor, rd1, s, z1, jnp.where(primal, 0.0, -s * z))
         a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
@@ -357,14 +358,14 @@ def _centre(x, G, lo, hi, delta, tol, budget):
         target = pick(0.5 * mu, sigma * mu)
         alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
         # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
-        merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(
-            jnp.where(live, jnp.log(jnp.maximum(s + al * ds, 1e-300)), 0.0))
+        log_s = lambda v: jnp.where(live, jnp.log(jnp.maximum(v, 1e-300)), 0.0)
+        merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(log_s(s + al * ds))
         slope = jnp.dot(gT, dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
-        f0 = merit(0.0)
+        t0, logs0 = jnp.sum(timing.segment_times(x, delta)), log_s(s)
+        f0 = t0 - target * jnp.sum(logs0)
         # merit changes below its rounding error count as descent: near the optimum they are noise, and
         # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
-        noise = ROUNDING * (jnp.sum(timing.segment_times(x, delta)) + target * jnp.sum(
-            jnp.where(live, jnp.abs(jnp.log(jnp.maximum(s, 1e-300))), 0.0)))
+        noise = ROUNDING * (t0 + target * jnp.sum(jnp.abs(logs0)))
         worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[2] < STEPS)
         alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
                                          (alpha, merit(alpha), 0))
@@ -509,11 +510,11 @@ def _one(a, newton, outer, tol, rows_per_node):
     ok, infeasible = done & found, ~found
     outer_its = jnp.asarray(0)
     if s3:
-        def body(state):
+        def body(state, rows):
             xbar, feas, it, steps, ok, infeasible, mu, t_old, stop = state
             G, lo, hi = _rows(a, xbar, True, xmin)
-            if rows_per_node and rows_per_node < G.shape[1] - 1:
-                y, k, done, found, z = _lazy_centre(xbar, G, lo, hi, a, xmin, tol, newton, rows_per_node)
+            if rows and rows < G.shape[1] - 1:
+                y, k, done, found, z = _lazy_centre(xbar, G, lo, hi, a, xmin, tol, newton, rows)
             else:
                 y0, found = _interior_start(xbar[None], G, lo, hi, a, xmin)
                 y, k, done, z = _centre(y0, G, lo, hi, a["delta"], tol, newton)
@@ -524,8 +525,13 @@ def _one(a, newton, outer, tol, rows_per_node):
                     infeasible | (~found & ~feas), duals(z, True), t_new, stop_n)
 
         state = (x, _true_feasible(x, a), jnp.asarray(0), steps, ok, infeasible, mu, jnp.asarray(jnp.inf), ~ok)
+        going = lambda st: (st[2] < outer) & ~st[8]
+        # the first step from x0 moves far, and its rows are not yet known: it gets rows_per_node rows per node;
+        # later subproblems differ little from the last, whose binding rows (at most two per node) seed them
+        state = jax.lax.cond(going(state), lambda st: body(st, rows_per_node), lambda st: st, state)
+        later = min(rows_per_node, LATER_ROWS) if rows_per_node else 0
         x, feas, outer_its, steps, ok, infeasible, mu, _, _ = jax.lax.while_loop(
-            lambda st: (st[2] < outer) & ~st[8], body, state)
+            going, lambda st: body(st, later), state)
         ok = ok & feas & (outer_its < outer)
     mu2, mu3, mu_cap = mu
     return dict(x=jnp.where(inner, x, 0.0), ok=ok, infeasible=infeasible, newton=steps, outer=outer_its,

@@ -232,8 +232,9 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
             kn, co, p = _sample_batch(jnp.asarray(group), jnp.asarray(s), None if k is None else jnp.asarray(k),
                                       bc_type)
             q[idx], dq[idx], ddq[idx] = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
+            kn, co = np.asarray(kn), np.asarray(co)  # one transfer, not one per path
             for j, i in enumerate(idx):
-                splines[i] = (np.asarray(kn[j]), np.asarray(co[j]))
+                splines[i] = (kn[j], co[j])
     if robot is not None and q.shape[-1] != robot.dof:
         raise ValueError(f"the path has {q.shape[-1]} joints but the robot retimes {robot.dof} joints "
                          f"{list(robot.joint_names)}")
