@@ -172,7 +172,7 @@ def unpack(packed: Packed, out: dict, problems: list, duals: bool) -> list:
             mult = slp.Duals(cap=cap, second=tuple(second), third=tuple(third))
         sols.append(slp.Solution(x=out["x"][i], lp_status=status, converged=bool(out["ok"][i]),
                                  iterations=int(out["newton"][i]), gap=float(out["gap"][i]),
-                                 feasible=not out["infeasible"][i], duals=mult))
+                                 feasible=not out["infeasible"][i], duals=mult, counted="Newton steps"))
     return sols
 
 

@@ -22,8 +22,8 @@ class Status(enum.IntEnum):
 class RetimeResult:
     """The time-optimal profile of one path, or of a batch (every array field then has a leading B).
 
-    duration: motion time T; status: `Status` codes; message: one string per path; iterations: LPs solved;
-    gap: final relative model gap. On the grid s (N+1,): x = sdot^2, sdot, t (time at each node), q, qd, qdd
+    duration: motion time T; status: `Status` codes; message: one string per path; iterations: LPs solved
+    (Newton steps with the IPM backend); gap: final relative model gap (with the IPM: the tolerance it reached). On the grid s (N+1,): x = sdot^2, sdot, t (time at each node), q, qd, qdd
     (N+1, dof), where qdd_k uses the forward sddot u_k = (x_{k+1} - x_k) / (2 Delta_k) and the end node u_{N-1}.
     jerk (N-1, dof): row k is the paper's jerk at node k, (qdd_{k+1} - qdd_k) / ((dt_k + dt_{k+1}) / 2).
     jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and

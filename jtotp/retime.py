@@ -179,11 +179,12 @@ def _gravity_excess(b: _Batch, i: int, bounds, nodes=None):
 
 def _status(sol: slp.Solution, note: str) -> tuple[Status, str]:
     if sol.converged:
-        return Status.OK, f"converged: model gap {sol.gap:.1e} after {sol.iterations} LPs"
+        return Status.OK, f"converged: model gap {sol.gap:.1e} after {sol.iterations} {sol.counted}"
     if sol.lp_status == LPStatus.INFEASIBLE:
         return Status.INFEASIBLE, "no speed profile satisfies the limits along this path" + note
     if sol.lp_status == LPStatus.ERROR:
-        return Status.SOLVER_ERROR, f"the LP solver failed after {sol.iterations} LPs; best feasible iterate kept"
+        return Status.SOLVER_ERROR, (f"the LP solver failed after {sol.iterations} {sol.counted}; best feasible "
+                                     "iterate kept")
     return Status.MAX_ITER, f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
 
 

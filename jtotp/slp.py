@@ -88,6 +88,7 @@ class Solution:
     gap: float
     feasible: bool  # x satisfies every true row
     duals: "Duals | None" = None
+    counted: str = "LPs"  # what `iterations` counts ("Newton steps" for the interior-point backend)
 
 
 @dataclasses.dataclass(frozen=True)
