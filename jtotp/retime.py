@@ -267,6 +267,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     default (consecutive repeated waypoints are merged first); the grid is `n_grid` equal steps in s, or `grid`.
     With `boundary_jerk` the acceleration ramps from and to zero at the ends within the jerk limit. `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
+    `backend`: "highs", "ipm", a backend object, or None: the IPM on an accelerator and for batches of
+    `IPM_MIN_BATCH` paths or more on a CPU, else HiGHS (`tol` and `max_iter` are HiGHS's; the IPM has its own).
 
     `dense_check=rate_hz` makes the sampled trajectories (`res[i].sample(rate_hz)`) respect every limit to
     `dense_tol`: a path whose dense samples exceed a limit by more is re-solved with that limit's bounds shrunk
@@ -367,6 +369,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             pool.shutdown()
     multipliers = _multipliers(batch, outs, tau, dof) if duals else None
     return res, multipliers
+
+
+retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity
 
 
 def _solve_batched(items, prepare, finish_one, backend, duals):
