@@ -93,11 +93,9 @@ class IpmBackend:
 
         def run(idx):
             with jax.enable_x64(True):  # a thread-local setting
-                if chunk == 1:
-                    out = _path({k: jnp.asarray(v[idx]) for k, v in arrays.items()}, **opts)
-                else:
-                    out = _solve({k: jnp.asarray(v[idx]) for k, v in arrays.items()}, chunk=chunk, **opts)
-                return {k: np.array(v) for k, v in out.items()}
+                part = {k: v[idx] for k, v in arrays.items()}  # numpy: jit moves it to the device in one go
+                out = _path(part, **opts) if chunk == 1 else _solve(part, chunk=chunk, **opts)
+                return jax.device_get(out)
 
         tasks = list(range(b)) if chunk == 1 else np.array_split(np.arange(b), min(workers, max(1, b // chunk)))
         with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
