@@ -49,7 +49,7 @@ STEPS = 30  # backtracking halvings from the largest step that keeps the slacks 
 
 @dataclasses.dataclass(frozen=True)
 class IpmBackend:
-    """All paths of a batch at once: a batched barrier method in JAX (CPU or GPU, float64).
+    """The paths of a batch by one jitted barrier method in JAX (CPU or GPU, float64).
 
     newton: Newton-step budget per barrier solve; outer: re-linearisations of the third-order rows;
     tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress;
@@ -245,10 +245,10 @@ def _rows(a, xbar, third_on, xmin):
     return jnp.concatenate(G, axis=1), jnp.concatenate(lo), jnp.concatenate(hi)
 
 
-def _slacks(G, lo, hi, x):
-    """Slacks (2, S, N+1) of the upper and the lower side of every row (1 where a side is no row)."""
+def _slacks(G, lo, hi, x, absent=1.0):
+    """Slacks (2, S, N+1) of the upper and the lower side of every row (`absent` where a side is no row)."""
     gx = _apply(G, x)
-    return jnp.where(jnp.isfinite(jnp.stack([hi, lo])), jnp.stack([hi - gx, gx - lo]), 1.0)
+    return jnp.where(jnp.isfinite(jnp.stack([hi, lo])), jnp.stack([hi - gx, gx - lo]), absent)
 
 
 def _strictly_inside(x, G, lo, hi):
@@ -273,9 +273,9 @@ def _band_factor(diag, off1, off2):
 
 
 def _band_apply(factor, rhs):
-    """Solves L L^T y = rhs for every row of rhs (k, n), by forward and backward substitution scans."""
+    """Solves L L^T y = rhs (n,) by forward and backward substitution scans."""
     l0, l1, l2 = factor
-    zero = jnp.zeros(rhs.shape[:1])
+    zero = jnp.zeros(())
 
     def forward(carry, r):
         z1, z2 = carry
@@ -283,7 +283,7 @@ def _band_apply(factor, rhs):
         z = (ri - c1 * z1 - c2 * z2) / c0
         return (z, z1), z
 
-    _, z = jax.lax.scan(forward, (zero, zero), (l0, l1, l2, rhs.T))
+    _, z = jax.lax.scan(forward, (zero, zero), (l0, l1, l2, rhs))
     l1n = jnp.concatenate([l1[1:], jnp.zeros(1)])  # L[i+1, i]
     l2n = jnp.concatenate([l2[2:], jnp.zeros(2)])  # L[i+2, i]
 
@@ -294,7 +294,7 @@ def _band_apply(factor, rhs):
         return (y, y1), y
 
     _, y = jax.lax.scan(backward, (zero, zero), (l0, l1n, l2n, z), reverse=True)
-    return y.T
+    return y
 
 
 def _centre(x, G, lo, hi, delta, tol, budget):
@@ -327,7 +327,7 @@ def _centre(x, G, lo, hi, delta, tol, budget):
     def directions(factor, rd, s, z, rc):
         """(dx, ds, dz) for the complementarity target rc (2, S, N+1), at primal-feasible (x, s)."""
         rhs = _fix_ends(-rd - gt(jnp.where(live, rc / s, 0.0)))
-        dx = _fix_ends(_band_apply(factor, rhs[None])[0])
+        dx = _fix_ends(_band_apply(factor, rhs))
         ds = ds_of(dx)
         return dx, ds, jnp.where(live, (rc - z * ds) / s, 0.0)
 
@@ -391,10 +391,8 @@ def _centre(x, G, lo, hi, delta, tol, budget):
 
 def _relative_slack(G, lo, hi, x):
     """Each row set's smaller slack at x, relative to the magnitude of its terms (S, N+1); negative: violated."""
-    gx = _apply(G, x)
     scale = jnp.sum(jnp.abs(G) * jnp.abs(_neighbours(x))[:, None], axis=0)
-    slack = jnp.minimum(jnp.where(jnp.isfinite(hi), hi - gx, jnp.inf), jnp.where(jnp.isfinite(lo), gx - lo, jnp.inf))
-    return slack / jnp.maximum(scale, 1e-300)
+    return jnp.min(_slacks(G, lo, hi, x, jnp.inf), axis=0) / jnp.maximum(scale, 1e-300)
 
 
 def _select(G, lo, hi, x, k):
@@ -479,9 +477,8 @@ def _line_search(xbar, xnew, delta):
 
 def _true_feasible(x, a, rtol=1e-9):
     """Do the true (nonlinear) third-order rows hold at x (second-order rows are exact in every model)?"""
-    dt = timing.segment_times(x, a["delta"])
     one = jnp.ones(1)
-    h = jnp.concatenate([one, 0.5 * (dt[:-1] + dt[1:]), one])
+    h = jnp.concatenate([one, timing.mean_steps(timing.segment_times(x, a["delta"])), one])
     v = _apply(a["c3"], x) + a["o3"]
     lo, hi = a["lo3"] * h, a["hi3"] * h
     scale = jnp.maximum(jnp.abs(lo), jnp.abs(hi))
@@ -539,11 +536,7 @@ def _one(a, newton, outer, tol, rows_per_node):
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator
 
 
-def _path(arrays, newton, outer, tol, rows_per_node):
-    return _one(arrays, newton, outer, tol, rows_per_node)
-
-
-_path = jax.jit(_path, static_argnames=("newton", "outer", "rows_per_node"))
+_path = jax.jit(_one, static_argnames=("newton", "outer", "rows_per_node"))  # one path (a CPU's unit of work)
 
 
 @functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node"))
