@@ -57,6 +57,9 @@ def test_lazy_rows_give_the_full_problems_solution():
     for r in [full] + lazy:
         assert np.all(r.ok), r.message
         np.testing.assert_allclose(r.duration, full.duration, rtol=1e-8)
+    for b in range(len(wps)):  # the lazy solve's limits, recomputed from scipy's spline, hold at every node
+        worst, _ = worst_ratios(wps[b], lazy[1].s, lazy[1].x[b], v=2.0, a=10.0, j=100.0)
+        assert all(r <= 1 + 1e-6 for r in worst.values()), worst
     grad = lambda b: jax.grad(lambda w: jtotp.motion_time(w, limits, n_grid=60, backend=b).sum())(jnp.asarray(wps[:2]))
     gf, gp = grad(backends[0]), grad(backends[2])
     np.testing.assert_allclose(gp, gf, atol=1e-6 * float(jnp.abs(gf).max()))
