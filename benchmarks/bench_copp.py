@@ -110,9 +110,10 @@ def main():
             q, dq, ddq, dddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq, p.dddq))
         row = {"path": i}
         row["copp"] = copp_solve(s, q, dq, ddq, dddq, lim)
-        for label, dense in (("jtotp", None), ("jtotp dense", RATE)):
+        for label, dense, sides in (("jtotp", None, "forward"), ("jtotp both", None, "both"),
+                                    ("jtotp dense", RATE, "both")):
             t0 = time.perf_counter()
-            res = jtotp.retime(wps[i], jl, grid=s, dense_check=dense, workers=args.workers)
+            res = jtotp.retime(wps[i], jl, grid=s, dense_check=dense, workers=args.workers, jerk_sides=sides)
             elapsed = time.perf_counter() - t0
             s_of_t = trajectory.time_law(res, uniform_times(res.duration))[0]
             row[label] = dict(seconds=elapsed, duration=float(res.duration), status=res.status.name,
@@ -128,7 +129,7 @@ def main():
 
 
 def write(rows, args):
-    solvers = ["jtotp", "jtotp dense"] + list(rows[0]["copp"])
+    solvers = ["jtotp", "jtotp both", "jtotp dense"] + list(rows[0]["copp"])
     get = lambda r, name: r[name] if name in r else r["copp"][name]
     summary = {}
     for name in solvers:
@@ -146,7 +147,9 @@ def write(rows, args):
     ref = summary["TOPP3-SOCP"]["ms_per_path"]
     lines = [f"# COPP protocol: {len(rows)} paths, 7 DOF, 50 waypoints, {args.n_grid} intervals, v/a/j = 1/5/50 x U[0.9, 1.1)",
              "", "Dense ratios: worst |value| / limit over q(t) sampled at 1 kHz, central differences of q.",
-             "Motion times are not directly comparable (COPP: node jerk after one linearisation; jtotp: discrete jerk).", "",
+             "Motion times are not directly comparable (COPP: node jerk after one linearisation; jtotp: discrete jerk).",
+             "jtotp: the paper's jerk rows (forward node accelerations); jtotp both: jerk_sides='both' (the rows of",
+             "the accelerations from the left too); jtotp dense: dense_check at 1 kHz (with jerk_sides='both').", "",
              "| solver | OK | ms/path | speed-up vs TOPP3-SOCP | mean T [s] | dense v | dense a | dense j |",
              "|---|---|---|---|---|---|---|---|"]
     for name, sm in summary.items():

@@ -49,7 +49,7 @@ class RetimeResult:
     tau: np.ndarray | None = None  # joint torques at the nodes (N+1, dof), with a robot
     knots: np.ndarray | None = None  # the spline (for sample/check): knots (W,), coefficients (W-1, 4, dof)
     coeffs: np.ndarray | None = None
-    grid_duration: np.ndarray | None = None  # with dense_check: the motion time before the dense repair
+    grid_duration: np.ndarray | None = None  # with dense_check: the motion time before the dense repair (same jerk_sides)
     dense_ratio: np.ndarray | None = None  # with dense_check: the final worst dense value / limit
     dense_rounds: np.ndarray | None = None  # with dense_check: re-solves used
     limits: object = None  # the Limits applied (torque filled in from the robot where it was None)

@@ -95,10 +95,12 @@ def _limited(lower, upper):
     return np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
 
 
-def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=None) -> slp.Problem:
+def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=None,
+             jerk_sides: str = "forward") -> slp.Problem:
     """Path i's rows in its own time unit. `derate` (optional) maps a limit kind to per-node factors (N+1, dof)
     in (0, 1] on its bounds (the dense-check repair); third-order rows k and the ramps use the factors of the
-    node where the acceleration jumps (k + 1; 0 and N - 1 for the ramps)."""
+    node where the acceleration jumps (k + 1; 0 and N - 1 for the ramps). `jerk_sides="both"` adds the jerk and
+    torque-rate rows of the one-sided values from the left (`rows.left_jerk_terms`)."""
     sb = bounds.scaled(tau)
     n1 = len(b.s)
     lo = lambda kind: sb.lower[kind] * (1.0 if derate is None or kind not in derate else derate[kind])
@@ -125,6 +127,10 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
         coef = rows.jerk_terms(a_self, a_other)[..., jj]
         third.append(slp.Third(coef, np.zeros(coef.shape[::2]), node(lo("jerk"))[1:-1, jj],
                                node(hi("jerk"))[1:-1, jj], jj, "jerk"))
+        if jerk_sides == "both":
+            coef = rows.left_jerk_terms(b.dq[i], b.ddq[i], delta)[..., jj]
+            third.append(slp.Third(coef, np.zeros(coef.shape[::2]), node(lo("jerk"))[1:-1, jj],
+                                   node(hi("jerk"))[1:-1, jj], jj, "jerk_left"))
         if boundary_jerk:
             ramps(a_self[:, jj], a_other[:, jj], "jerk", jj, True)
     if b.dyn is not None:
@@ -140,10 +146,15 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
             coef = rows.jerk_terms(t_self, t_other)[..., jj]
             third.append(slp.Third(coef, np.diff(g_scaled[:-1, jj], axis=0), node(lo("torque_rate"))[1:-1, jj],
                                    node(hi("torque_rate"))[1:-1, jj], jj, "torque_rate"))
+            if jerk_sides == "both":
+                coef = rows.left_jerk_terms(m, c, delta)[..., jj]
+                third.append(slp.Third(coef, np.diff(g_scaled[1:, jj], axis=0), node(lo("torque_rate"))[1:-1, jj],
+                                       node(hi("torque_rate"))[1:-1, jj], jj, "torque_rate_left"))
             ramps(t_self[:, jj], t_other[:, jj], "torque_rate", jj, False)
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
+JERK_SIDES = ("forward", "both")
 IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM from this many paths on (see the README)
 
 
@@ -246,18 +257,19 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
-           dense_rounds: int = 50, progress: bool = False, third_order: str = "slp") -> RetimeResult:
+           dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
+           jerk_sides: str | None = None) -> RetimeResult:
     return solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                        max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                        dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
-                       progress=progress, third_order=third_order)[0]
+                       progress=progress, third_order=third_order, jerk_sides=jerk_sides)[0]
 
 
 def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
                 bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
                 workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
-                progress: bool = False, third_order: str = "slp"):
+                progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
@@ -265,7 +277,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     `limits.torque=None` takes the model's own torque limits (`robot.torque_source` says from where).
     The path is `scipy.interpolate.CubicSpline(knots, waypoints, bc_type, axis=0)` with chord-length knots by
     default (consecutive repeated waypoints are merged first); the grid is `n_grid` equal steps in s, or `grid`.
-    With `boundary_jerk` the acceleration ramps from and to zero at the ends within the jerk limit. `tol` is the relative model gap at which the SLP stops;
+    With `boundary_jerk` the acceleration ramps from and to zero at the ends within the jerk limit.
+    A node's acceleration (and torque) is two-valued: qdd_k^+ with the next segment's sddot u_k, qdd_k^- with
+    u_{k-1}. `jerk_sides="forward"` limits the paper's discrete jerk, the change of qdd^+ over the mean step;
+    "both" limits that of qdd^- too. The sampled trajectory's jerk mixes a node's jump with the next segment's
+    change of acceleration, which "forward" leaves free: on fine grids its dense jerk can reach 1.5-2x the limit
+    ("both": 1.2-1.4x, at about +0.05% motion time; see the README). Default (None): "both" with `dense_check`,
+    else "forward". `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
     `backend`: "highs", "ipm", a backend object, or None: the IPM on an accelerator and for batches of
     `IPM_MIN_BATCH` paths or more on a CPU, else HiGHS (`tol` and `max_iter` are HiGHS's; the IPM has its own).
@@ -273,12 +291,19 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     `dense_check=rate_hz` makes the sampled trajectories (`res[i].sample(rate_hz)`) respect every limit to
     `dense_tol`: a path whose dense samples exceed a limit by more is re-solved with that limit's bounds shrunk
     at the nodes next to the excess, by the measured ratio, up to `dense_rounds` times (then MAX_ITER).
-    `res.grid_duration` is the motion time before, `res.dense_ratio` the final worst ratio.
+    `res.grid_duration` is the motion time before the repair (with the same `jerk_sides`), `res.dense_ratio` the
+    final worst ratio.
     `progress` shows a progress bar (tqdm, on stderr when it is a terminal). `third_order` = "tangent" or
     "pseudo" replaces the method by a one-shot baseline of the paper's evaluation (see `slp.solve`).
     """
     if third_order not in slp.THIRD_ORDER:
         raise ValueError(f"third_order: expected one of {slp.THIRD_ORDER}, got {third_order!r}")
+    if jerk_sides is None:
+        jerk_sides = "forward" if dense_check is None else "both"
+    if jerk_sides not in JERK_SIDES:
+        raise ValueError(f"jerk_sides: expected one of {JERK_SIDES}, got {jerk_sides!r}")
+    if duals and jerk_sides != "forward":
+        raise ValueError("the sensitivity (duals) supports jerk_sides='forward' only")
     if dense_check is not None:
         if isinstance(waypoints, path_mod.SampledPath):
             raise ValueError("dense_check needs the spline: pass waypoints, not a SampledPath")
@@ -319,7 +344,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
-        return _problem(batch, i, bounds, tau[i], boundary_jerk, derate)
+        return _problem(batch, i, bounds, tau[i], boundary_jerk, derate, jerk_sides)
 
     def finish_one(i, p, sol):
         excess = _gravity_excess(batch, i, bounds)

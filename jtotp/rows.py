@@ -1,7 +1,9 @@
 """Constraint rows of the discretised problem, in the variables x_k = sdot_k^2, k = 0..N.
 
 Velocity and the boundary ramps of acceleration are exact bounds on single x_k; acceleration is linear in
-(x_k, x_{k+1}); jerk is linear in (x_k, x_{k+1}, x_{k+2}) over the nonlinear mean step h_k (see `timing`).
+(x_k, x_{k+1}); jerk is linear in (x_k, x_{k+1}, x_{k+2}) over the nonlinear mean step h_k (see `timing`). A node's acceleration
+is two-valued, qdd_k^+ with u_k (the paper's, `acceleration_terms`) and qdd_k^- with u_{k-1}: the paper's jerk
+rows difference the qdd^+; `left_jerk_terms` gives the same rows for the qdd^-.
 The functions take numpy or jax arrays with any leading batch dimensions: path arrays are (..., N+1, dof),
 the grid steps delta (N,), bounds (..., dof).
 """
@@ -29,6 +31,16 @@ def jerk_terms(a_self, a_other):
     xp = xp_of(a_self, a_other)
     return xp.stack([-a_self[..., :-2, :], a_self[..., 1:-1, :] - a_other[..., :-2, :], a_other[..., 1:-1, :]],
                     axis=-2)
+
+
+def left_jerk_terms(first, second, delta):
+    """The jerk rows of the accelerations from the left: qdd_k^- = second_k x_k + first_k u_{k-1} (k >= 1) is the
+    acceleration at node k with the previous segment's sddot (q', q'' for joint accelerations; m, c for torques).
+    Coefficients of qdd_{k+2}^- - qdd_{k+1}^- on (x_k, x_{k+1}, x_{k+2}), k = 0..N-2: (..., N-1, 3, dof)."""
+    xp = xp_of(first, second)
+    half = first[..., 1:, :] / (2 * delta)[:, None]  # nodes 1..N
+    own, prev = second[..., 1:, :] + half, -half  # qdd_k^- = own_k x_k + prev_k x_{k-1}
+    return xp.stack([-prev[..., :-1, :], prev[..., 1:, :] - own[..., :-1, :], own[..., 1:, :]], axis=-2)
 
 
 def power_cap(coef, lower, upper, power):

@@ -2,8 +2,10 @@
 
 The discrete profile has a constant sddot u_k on each segment, jumping at the nodes. The time law s(t) keeps the
 node times and makes sddot(t) piecewise linear: each jump from u_{k-1} to u_k becomes a linear ramp over a window
-centred on node k (half-width min(dt_{k-1}, dt_k) / 2), which keeps the speed gained across the node, so that its
-jerk is close to the discrete jerk (u_k - u_{k-1}) / mean step. The motion starts and stops with ramps over dt/2
+centred on node k (half-width min(dt_{k-1}, dt_k) / 2), which keeps the speed gained across the node. Its jerk
+after node k mixes the node's jump with segment k's own change of acceleration: the paper's discrete jerk (of the
+accelerations with u_k) bounds the jump with segment k-1's change, and `jerk_sides="both"` (rows of the
+accelerations with u_{k-1}) bounds this mix too. The motion starts and stops with ramps over dt/2
 from and to zero acceleration (as the boundary rows assume), at 4/3 of the end segments' u so that they gain and
 lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
 shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths; s is

@@ -30,9 +30,13 @@ def kinematics(dq, ddq, s, x):
     qd = dq * np.sqrt(x)[:, None]
     qdd = ddq * x[:, None] + dq * u_node[:, None]
     dt = 2 * delta / (np.sqrt(x[:-1]) + np.sqrt(x[1:]))
-    jerk = np.diff(qdd[:-1], axis=0) / (0.5 * (dt[:-1] + dt[1:]))[:, None]
+    h = (0.5 * (dt[:-1] + dt[1:]))[:, None]
+    jerk = np.diff(qdd[:-1], axis=0) / h
+    # the accelerations at nodes 1..N from the left (the previous segment's u) and their jerk, rows k = 0..N-2
+    qdd_left = ddq[1:] * x[1:, None] + dq[1:] * u[:, None]
+    jerk_left = np.diff(qdd_left, axis=0) / h
     ramps = np.stack([qdd[0] / (dt[0] / 2), qdd[-2] / (dt[-1] / 2), qdd[-1] / (dt[-1] / 2)])
-    return dict(qd=qd, qdd=qdd, jerk=jerk, ramps=ramps, duration=dt.sum())
+    return dict(qd=qd, qdd=qdd, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
 
 
 def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None):

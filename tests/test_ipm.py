@@ -37,9 +37,11 @@ def test_same_times_with_the_bundled_robot():
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
     paths = example_paths()[:8]
     torque = np.asarray(robot.limits.torque)
-    for limits in (robot.limits.replace(jerk=None, torque_rate=None), robot.limits):
-        h = jtotp.retime(paths, limits, robot=robot)
-        p = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend())
+    cases = [(robot.limits.replace(jerk=None, torque_rate=None), "forward"), (robot.limits, "forward"),
+             (robot.limits, "both")]  # "both": the jerk and torque-rate rows from the left too
+    for limits, sides in cases:
+        h = jtotp.retime(paths, limits, robot=robot, jerk_sides=sides)
+        p = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(), jerk_sides=sides)
         assert np.all(h.ok) and np.all(p.ok), p.message
         np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
         for b in range(len(paths)):  # torques recomputed with MuJoCo C hold at every node

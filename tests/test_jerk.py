@@ -67,3 +67,26 @@ def test_matches_slsqp_from_two_starts(scale, jerk):
             t_ref, _, worst = slsqp_time(wps[b], res.s, V, A, jerk, z0=z0)
             assert worst >= -1e-9
             assert abs(res.duration[b] - t_ref) <= 1e-6 * t_ref
+
+
+def test_both_sides_limit_the_jerk_of_the_accelerations_from_the_left():
+    """jerk_sides="both" adds the rows of qdd_k^- = q''_k x_k + q'_k u_{k-1}: checked at every node from scipy's
+    spline; the paper's rows alone leave that jerk free (so the check can fail), and the extra rows cost time."""
+    from reference import kinematics, spline_derivatives
+
+    wps = np.random.default_rng(4).uniform(-0.5, 0.5, (4, 12, 3))
+    limits = jtotp.Limits(velocity=1.0, acceleration=5.0, jerk=50.0)
+    fwd = jtotp.retime(wps, limits, n_grid=150)
+    both = jtotp.retime(wps, limits, n_grid=150, jerk_sides="both")
+    assert np.all(fwd.ok) and np.all(both.ok), both.message
+    worst_fwd = 0.0
+    for b in range(len(wps)):
+        _, dq, ddq = spline_derivatives(wps[b], both.s)
+        k = kinematics(dq, ddq, both.s, both.x[b])
+        assert np.max(np.abs(k["jerk"])) / 50.0 <= 1 + 1e-6 and np.max(np.abs(k["jerk_left"])) / 50.0 <= 1 + 1e-6
+        assert np.max(np.abs(k["qdd"])) / 5.0 <= 1 + 1e-6 and np.max(np.abs(k["qd"])) <= 1 + 1e-6
+        worst_fwd = max(worst_fwd, np.max(np.abs(kinematics(dq, ddq, fwd.s, fwd.x[b])["jerk_left"])) / 50.0)
+    assert worst_fwd > 1.05
+    assert np.all(both.duration >= fwd.duration * (1 - 1e-9))
+    with pytest.raises(ValueError, match="jerk_sides"):
+        jtotp.retime(wps[0], limits, jerk_sides="left")

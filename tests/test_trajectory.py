@@ -64,8 +64,10 @@ def test_dense_check_makes_every_sampled_limit_hold(paths):
             else:
                 worst_plain = max(worst_plain, ratio)
     assert worst_plain > 1.01  # without the option the samples exceed the limits: the test can fail
-    np.testing.assert_array_equal(res.grid_duration, plain.duration)
-    assert np.all(res.duration >= plain.duration) and np.all(res.dense_rounds >= 1)
+    # the check solves with jerk_sides="both" first; grid_duration is that solve's motion time
+    np.testing.assert_array_equal(res.grid_duration, jtotp.retime(paths, LIMITS, n_grid=60, jerk_sides="both").duration)
+    assert np.all(res.grid_duration >= plain.duration) and np.all(res.duration >= res.grid_duration)
+    assert np.all(res.dense_rounds >= 1)
     assert "dense check" in res.message[0] and plain.dense_ratio is None
 
 
