@@ -125,11 +125,36 @@ def main():
         rows.append(row)
         print(i, {k: (v["duration"], round(v["seconds"], 3)) for k, v in row.items() if k not in ("path", "copp")},
               {k: (v.get("duration"), round(v["seconds"], 3)) for k, v in row["copp"].items()}, flush=True)
+    batched(wps, limits, s, rows, args)
     write(rows, args)
 
 
+def batched(wps, limits, s, rows, args):
+    """jtotp on all paths in one call, each with its own limits ((B, dof) arrays), on the IPM backend. A first
+    call of each configuration compiles (timed apart: it includes one solve). Per-path seconds: call time / B."""
+    per_path = jtotp.Limits(**{k: tuple(np.stack([lim[k][side] for lim in limits]) for side in (0, 1))
+                               for k in limits[0]})
+    t0 = time.perf_counter()
+    jtotp.retime(wps, per_path, grid=s, backend="ipm")  # the spline sampling's batch shape and the IPM
+    jtotp.retime(wps[:1], per_path.path(0), grid=s, backend="ipm", jerk_sides="both")  # the IPM with both
+    compile_s = time.perf_counter() - t0
+    for label, dense, sides in (("jtotp batch (IPM)", None, "forward"), ("jtotp dense batch (IPM)", RATE, "both")):
+        t0 = time.perf_counter()
+        res = jtotp.retime(wps, per_path, grid=s, dense_check=dense, workers=args.workers, jerk_sides=sides,
+                           backend="ipm")
+        elapsed = (time.perf_counter() - t0) / len(wps)
+        for i, row in enumerate(rows):
+            r = res[i]
+            s_of_t = trajectory.time_law(r, uniform_times(r.duration))[0]
+            row[label] = dict(seconds=elapsed, duration=float(r.duration), status=r.status.name,
+                              rounds=None if dense is None else int(r.dense_rounds), compile_seconds=compile_s,
+                              dense=dense_ratios(r.knots, r.coeffs, s_of_t, limits[i]))
+        print(label, f"{1e3 * elapsed:.1f} ms per path; first calls (compilation) {compile_s:.1f} s",
+              flush=True)
+
+
 def write(rows, args):
-    solvers = ["jtotp", "jtotp both", "jtotp dense"] + list(rows[0]["copp"])
+    solvers = ["jtotp", "jtotp both", "jtotp dense", "jtotp batch (IPM)", "jtotp dense batch (IPM)"] + list(rows[0]["copp"])
     get = lambda r, name: r[name] if name in r else r["copp"][name]
     summary = {}
     for name in solvers:
@@ -149,7 +174,9 @@ def write(rows, args):
              "", "Dense ratios: worst |value| / limit over q(t) sampled at 1 kHz, central differences of q.",
              "Motion times are not directly comparable (COPP: node jerk after one linearisation; jtotp: discrete jerk).",
              "jtotp: the paper's jerk rows (forward node accelerations); jtotp both: jerk_sides='both' (the rows of",
-             "the accelerations from the left too); jtotp dense: dense_check at 1 kHz (with jerk_sides='both').", "",
+             "the accelerations from the left too); jtotp dense: dense_check at 1 kHz (with jerk_sides='both').",
+             "jtotp: one retime call per path, HiGHS; batch (IPM): one call for all paths, each with its own limits,",
+             f"IPM backend, ms/path = the call's time / B (first calls, compilation and one solve: {rows[0]['jtotp batch (IPM)']['compile_seconds']:.1f} s).", "",
              "| solver | OK | ms/path | speed-up vs TOPP3-SOCP | mean T [s] | dense v | dense a | dense j |",
              "|---|---|---|---|---|---|---|---|"]
     for name, sm in summary.items():

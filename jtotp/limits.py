@@ -18,7 +18,9 @@ class Limits:
 
     Each field is `None` (no limit), a scalar or a `(dof,)` array or list (symmetric: |value| <= limit), or a
     `(lower, upper)` tuple of scalars or `(dof,)` arrays with lower < 0 < upper (asymmetric). Only a tuple is
-    read as a pair, so `[1.0, 2.0]` is always two per-joint limits. Units are the
+    read as a pair, so `[1.0, 2.0]` is always two per-joint limits. For a batch of B paths, any of these arrays
+    may be `(B, dof)`: one row of limits per path (`retime` only; `motion_time` takes per-path limits by
+    `jax.vmap`). Units are the
     robot's joint units per second, per second squared and per second cubed (torque: N m or N; torque rate:
     per second). Fields that hold arrays are pytree leaves, so a `Limits` can be differentiated.
     """
@@ -32,10 +34,23 @@ class Limits:
     def replace(self, **changes) -> "Limits":
         return dataclasses.replace(self, **changes)
 
+    def path(self, i: int) -> "Limits":
+        """Path i's limits: rows i of the per-path (B, dof) arrays, the other fields as they are."""
+        pick = lambda v: v[i] if np.ndim(v) == 2 else v
+        return Limits(**{k: (None if v is None else tuple(pick(a) for a in v) if isinstance(v, tuple) else pick(v))
+                         for k, v in ((k, getattr(self, k)) for k in KINDS)})
+
+    @property
+    def per_path(self) -> bool:
+        """Whether some field holds per-path (B, dof) arrays."""
+        fields = [getattr(self, k) for k in KINDS]
+        return any(np.ndim(a) == 2 for v in fields if v is not None for a in (v if isinstance(v, tuple) else (v,)))
+
 
 @dataclasses.dataclass(frozen=True)
 class Bounds:
-    """Numeric (lower, upper) bounds per kind, each `(dof,)` float64, +-inf where there is no limit."""
+    """Numeric (lower, upper) bounds per kind, each `(dof,)` float64 (or `(B, dof)`: per path), +-inf where there
+    is no limit."""
 
     lower: dict
     upper: dict
@@ -50,23 +65,30 @@ class Bounds:
         f = {k: tau ** order[k] for k in KINDS}
         return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()})
 
+    def path(self, i: int) -> "Bounds":
+        """Path i's (dof,) bounds."""
+        pick = lambda v: v[i] if v.ndim == 2 else v
+        return Bounds({k: pick(v) for k, v in self.lower.items()}, {k: pick(v) for k, v in self.upper.items()})
 
-def _side(value, dof: int, name: str, side: str) -> np.ndarray:
+
+def _side(value, dof: int, name: str, side: str, n_paths: int | None) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
         arr = np.full(dof, float(arr))
-    if arr.shape != (dof,):
+    if arr.shape != (dof,) and (n_paths is None or arr.shape != (n_paths, dof)):
+        per_path = "" if n_paths is None else f", or ({n_paths}, {dof}) for one row per path"
         raise ValueError(
-            f"limits.{name}{side}: expected a scalar or an array of shape ({dof},) for a {dof}-joint path, "
-            f"got shape {arr.shape}"
+            f"limits.{name}{side}: expected a scalar or an array of shape ({dof},) for a {dof}-joint path"
+            f"{per_path}, got shape {arr.shape}"
         )
     if np.any(np.isnan(arr)):
         raise ValueError(f"limits.{name}{side} contains NaN: {arr.tolist()}; use None for 'no limit'")
     return arr
 
 
-def normalise(limits: Limits, dof: int) -> Bounds:
-    """Checks `limits` against `dof` joints and returns numeric bounds (raises ValueError on bad values)."""
+def normalise(limits: Limits, dof: int, n_paths: int | None = None) -> Bounds:
+    """Checks `limits` against `dof` joints and returns numeric bounds (raises ValueError on bad values).
+    With `n_paths`, (n_paths, dof) arrays are per-path limits, and any such field makes every bound (B, dof)."""
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
     lower, upper = {}, {}
@@ -78,14 +100,15 @@ def normalise(limits: Limits, dof: int) -> Bounds:
         if isinstance(value, tuple):
             if len(value) != 2:
                 raise ValueError(f"limits.{kind}: a tuple means (lower, upper), got {len(value)} items")
-            lo, hi = _side(value[0], dof, kind, "[0] (lower)"), _side(value[1], dof, kind, "[1] (upper)")
+            lo, hi = (_side(value[0], dof, kind, "[0] (lower)", n_paths),
+                      _side(value[1], dof, kind, "[1] (upper)", n_paths))
             if np.any(lo >= 0) or np.any(hi <= 0):
                 raise ValueError(
                     f"limits.{kind}: a (lower, upper) pair needs lower < 0 < upper for every joint, "
                     f"got lower={lo.tolist()}, upper={hi.tolist()}"
                 )
         else:
-            hi = _side(value, dof, kind, "")
+            hi = _side(value, dof, kind, "", n_paths)
             if np.any(hi <= 0):
                 raise ValueError(
                     f"limits.{kind} must be positive (|value| <= limit), got {hi.tolist()}; "
@@ -93,4 +116,7 @@ def normalise(limits: Limits, dof: int) -> Bounds:
                 )
             lo = -hi
         lower[kind], upper[kind] = lo, hi
+    if any(v.ndim == 2 for v in list(lower.values()) + list(upper.values())):
+        full = lambda v: np.broadcast_to(v, (n_paths, dof))
+        lower, upper = {k: full(v) for k, v in lower.items()}, {k: full(v) for k, v in upper.items()}
     return Bounds(lower, upper)

@@ -90,4 +90,6 @@ class RetimeResult:
         out = {k: (v if v is None or k in shared or (k == "s" and np.ndim(v) == 1) else v[i])
                for k, v in fields.items()}
         out["status"] = Status(int(out["status"]))
+        if self.limits is not None:
+            out["limits"] = self.limits.path(i)
         return RetimeResult(**out)

@@ -76,7 +76,7 @@ class _Batch:
 
 def _time_unit(b: _Batch, bounds) -> np.ndarray:
     """Per-path time unit tau (B,): 1 / sqrt of the median over nodes of the tightest single-node estimate of x."""
-    mag = lambda kind: np.minimum(-bounds.lower[kind], bounds.upper[kind])
+    mag = lambda kind: np.minimum(-bounds.lower[kind], bounds.upper[kind])[..., None, :]  # (B or 1, 1, dof)
     v, a, j = mag("velocity"), mag("acceleration"), mag("jerk")
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         adq, addq = np.abs(b.dq), np.abs(b.ddq)
@@ -241,10 +241,12 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
         q, dq, ddq = (np.zeros((len(w), len(s), w.shape[2])) for _ in range(3))
         splines = [None] * len(w)
         for idx, group in groups.values():
-            kn, co, p = _sample_batch(jnp.asarray(group), jnp.asarray(s), None if k is None else jnp.asarray(k),
+            # padded to a power of two with copies of its first path: few compiled shapes across batch sizes
+            padded = np.concatenate([group, np.repeat(group[:1], (1 << (len(group) - 1).bit_length()) - len(group), 0)])
+            kn, co, p = _sample_batch(jnp.asarray(padded), jnp.asarray(s), None if k is None else jnp.asarray(k),
                                       bc_type)
-            q[idx], dq[idx], ddq[idx] = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
-            kn, co = np.asarray(kn), np.asarray(co)  # one transfer, not one per path
+            q[idx], dq[idx], ddq[idx] = (np.asarray(a)[:len(group)] for a in (p.q, p.dq, p.ddq))
+            kn, co = np.asarray(kn)[:len(group)], np.asarray(co)[:len(group)]  # one transfer, not one per path
             for j, i in enumerate(idx):
                 splines[i] = (kn[j], co[j])
     if robot is not None and q.shape[-1] != robot.dof:
@@ -320,7 +322,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     if getattr(backend, "batched", False) and third_order != "slp":
         raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")
     dof = batch.dq.shape[-1]
-    bounds = normalise(limits, dof)
+    bounds = normalise(limits, dof, n_paths=len(batch.valid))
     if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):
         raise ValueError("limits: at least one of velocity, acceleration or jerk must be given, "
                          "else the motion time is zero (the problem is unbounded)")
@@ -336,7 +338,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         """Path i's Problem, or its final (None, status, message) when there is nothing to solve."""
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
-        held = _gravity_excess(batch, i, bounds, nodes=[0, len(batch.s) - 1])
+        held = _gravity_excess(batch, i, bounds.path(i), nodes=[0, len(batch.s) - 1])
         if held:
             node, j, lim = held
             return None, Status.INFEASIBLE, (
@@ -344,10 +346,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
-        return _problem(batch, i, bounds, tau[i], boundary_jerk, derate, jerk_sides)
+        return _problem(batch, i, bounds.path(i), tau[i], boundary_jerk, derate, jerk_sides)
 
     def finish_one(i, p, sol):
-        excess = _gravity_excess(batch, i, bounds)
+        excess = _gravity_excess(batch, i, bounds.path(i))
         note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
                                           f"{names[excess[1]]!r}, node {excess[0]} exceeds its limit")
         return (p, sol), *_status(sol, note)

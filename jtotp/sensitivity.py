@@ -227,6 +227,9 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
+    if limits.per_path:
+        raise ValueError("motion_time: limits are one set for every path ((dof,) arrays); for limits per path, "
+                         "jax.vmap motion_time over the paths and their limits")
     s = _grid(n_grid, grid)
     wp = jnp.asarray(waypoints, jnp.float64)
     if wp.ndim not in (2, 3):

@@ -67,6 +67,29 @@ def test_asymmetric_and_per_joint_limits():
     assert np.all(res.jerk <= np.array([40.0, 70.0]) * (1 + 1e-9)) and np.all(res.jerk >= -np.array([60.0, 50.0]) * (1 + 1e-9))
 
 
+@pytest.mark.parametrize("backend", ["highs", "ipm"])
+def test_per_path_limits_equal_single_path_solves(backend):
+    """(B, dof) limit arrays give each path its own limits: the same times as one solve per path, and results
+    whose per-path view carries that path's limits."""
+    rng = np.random.default_rng(9)
+    wps = rng.uniform(-0.5, 0.5, (3, 6, 2))
+    f = rng.uniform(0.7, 1.3, (3, 2))
+    lim = jtotp.Limits(velocity=1.5 * f, acceleration=(-5.0 * f[::-1], 6.0 * f), jerk=80.0)
+    res = jtotp.retime(wps, lim, n_grid=40, backend=backend)
+    assert np.all(res.ok), res.message
+    for b in range(3):
+        one = jtotp.retime(wps[b], jtotp.Limits(velocity=1.5 * f[b], acceleration=(-5.0 * f[::-1][b], 6.0 * f[b]),
+                                                jerk=80.0), n_grid=40, backend="highs")
+        np.testing.assert_allclose(res.duration[b], one.duration, rtol=1e-8)
+        np.testing.assert_array_equal(res[b].limits.velocity, 1.5 * f[b])
+        ratio = lambda r: r.check(500.0)["velocity"]["ratio"]  # the dense check reads the path's own limits
+        assert np.isclose(ratio(res[b]), ratio(one), rtol=1e-6)
+    with pytest.raises(ValueError, match=r"\(3, 2\) for one row per path"):
+        jtotp.retime(wps, jtotp.Limits(velocity=np.ones((4, 2))))
+    with pytest.raises(ValueError, match="jax.vmap"):
+        jtotp.motion_time(wps, lim, n_grid=40)
+
+
 def test_jerk_none_is_the_jerk_free_optimum():
     wp = np.random.default_rng(6).uniform(-2, 2, (5, 3))
     free = jtotp.retime(wp, jtotp.Limits(velocity=2.0, acceleration=10.0))
