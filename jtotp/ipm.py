@@ -20,8 +20,13 @@ Lazy rows: at most two rows per node bind at these optima, so each third-order s
 re-solves; paths whose reduced problems do not settle are solved again with every row.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
 strictly interior start (e.g. gravity beyond the torque limits) is INFEASIBLE; one that runs out of its budget
-is MAX_ITER. On a CPU each path is one call (no path waits for a slower one in its vmapped chunk), spread over
-threads; on a GPU the paths are vmapped in chunks of 10000.
+is MAX_ITER.
+The loops are flat: a path's phase (jerk-free, outer iteration, lazy round) is part of its state, and each
+iteration steps every path of a vmapped chunk, which starts its next subproblem as soon as its last one ends
+(nested loops under vmap would make every path wait for the slowest at each level). The subproblems come in
+three sizes (jerk-free rows; `rows_per_node`, then LATER_ROWS lazy rows per node), one stage each, so a chunk
+waits for its slowest path twice. On a CPU each path is one call, spread over threads; on a GPU the paths
+are vmapped in chunks of 10000.
 """
 
 from __future__ import annotations
@@ -40,10 +45,11 @@ from . import slp, timing
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
 ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
-ROWS_PER_NODE = 8  # third-order phase: rows per node in the Newton systems (0: all); see `_lazy_centre`
+ROWS_PER_NODE = 8  # first third-order subproblem: rows per node in the Newton systems (0: all); see `_close`
 LATER_ROWS = 4  # rows per node in the third-order subproblems after the first
 LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
+BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 
 
@@ -53,7 +59,7 @@ class IpmBackend:
 
     newton: Newton-step budget per barrier solve; outer: re-linearisations of the third-order rows;
     tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress;
-    rows_per_node: rows per node in the third-order phase's Newton systems (0: all; see `_lazy_centre`);
+    rows_per_node: rows per node in the first third-order subproblem's Newton systems (0: all; see `_close`);
     chunk: paths vmapped together (None: 1 on a CPU, one path per call, so that no path waits for the slowest of
     its chunk; 10000 on a GPU); workers: CPU threads (None: all cores).
     """
@@ -94,14 +100,13 @@ class IpmBackend:
         def run(idx):
             with jax.enable_x64(True):  # a thread-local setting
                 part = {k: v[idx] for k, v in arrays.items()}  # numpy: jit moves it to the device in one go
-                out = _path(part, **opts) if chunk == 1 else _solve(part, chunk=chunk, **opts)
-                return jax.device_get(out)
+                return jax.device_get(_solve(part, chunk=chunk, **opts))
 
-        tasks = list(range(b)) if chunk == 1 else np.array_split(np.arange(b), min(workers, max(1, b // chunk)))
+        tasks = ([np.array([i]) for i in range(b)] if chunk == 1 else
+                 np.array_split(np.arange(b), min(workers, max(1, b // chunk))))
         with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
             outs = list(pool.map(run, tasks))
-        join = np.stack if chunk == 1 else np.concatenate
-        return {k: join([o[k] for o in outs]) for k in outs[0]}
+        return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -297,36 +302,59 @@ def _band_apply(factor, rhs):
     return y
 
 
-def _centre(x, G, lo, hi, delta, tol, budget):
-    """Primal-dual interior-point solve (Mehrotra predictor-corrector) of min T(x) s.t. lo <= G x <= hi, from a
-    strictly interior x. Each row set has an upper and a lower side, with slacks and duals (2, S, N+1); both sides
-    share G, so the Newton matrix needs G's products once per set, weighted by the sum of both sides' z / s.
-    Stops when the complementarity s.z is below tol T and the dual residual is small, or when the budget is
-    spent. Returns x, steps, done, and the duals z (2, S, N+1)."""
-    live = jnp.isfinite(jnp.stack([hi, lo]))
-    m = jnp.sum(live)
-    ds_of = lambda d: (lambda gd: jnp.where(live, jnp.stack([-gd, gd]), 0.0))(_apply(G, d))
-    gt = lambda v: _apply_t(G, v[0] - v[1])  # G_rows^T v: the lower side's rows are -G
-    pairs = ((1, 1), (0, 0), (2, 2), (1, 2), (0, 1), (0, 2))
-    prods = jnp.stack([G[i] * G[j] for i, j in pairs])  # (6, S, N+1), fixed during the solve
-    s = _slacks(G, lo, hi, x)
-    T0 = jnp.sum(timing.segment_times(x, delta))
-    z = jnp.where(live, T0 / m / s, 0.0)
+PAIRS = ((1, 1), (0, 0), (2, 2), (1, 2), (0, 1), (0, 2))  # the products of G's parts in the Newton matrix
 
-    def factorise(x, s, z):
+
+def _subproblem(G, lo, hi):
+    """A subproblem's rows lo <= G x <= hi with the products of G's parts that its Newton matrices need (fixed
+    during its solve)."""
+    return dict(G=G, lo=lo, hi=hi, prods=jnp.stack([G[i] * G[j] for i, j in PAIRS]))
+
+
+def _live(sub):
+    return jnp.isfinite(jnp.stack([sub["hi"], sub["lo"]]))
+
+
+def _gt(G, v):
+    """G_rows^T v for duals or weights v (2, S, N+1): the lower side's rows are -G."""
+    return _apply_t(G, v[0] - v[1])
+
+
+def _centre_start(sub, x, delta):
+    """The interior-point state at a strictly interior x: slacks s, duals z (2, S, N+1) with s z = T / m."""
+    live = _live(sub)
+    s = _slacks(sub["G"], sub["lo"], sub["hi"], x)
+    z = jnp.where(live, jnp.sum(timing.segment_times(x, delta)) / jnp.sum(live) / s, 0.0)
+    gT = _time_derivatives(x, delta)[0]
+    return dict(x=x, s=s, z=z, gT=gT, rd=_fix_ends(gT + _gt(sub["G"], z)), k=jnp.asarray(0),
+                done=jnp.asarray(False), primal=jnp.asarray(False))
+
+
+def _centre_step(sub, c, delta, tol):
+    """One primal-dual interior-point step (Mehrotra predictor-corrector) on min T(x) s.t. lo <= G x <= hi. Each
+    row set has an upper and a lower side, with slacks and duals (2, S, N+1); both sides share G, so the Newton
+    matrix needs G's products once per set, weighted by the sum of both sides' z / s. `done` is set when the
+    complementarity s.z is below tol T and the dual residual is small; a done state is returned unchanged."""
+    G = sub["G"]
+    live = _live(sub)
+    m = jnp.sum(live)
+    x, s, z, gT, rd, done, primal = (c[k] for k in ("x", "s", "z", "gT", "rd", "done", "primal"))
+    ds_of = lambda d: (lambda gd: jnp.where(live, jnp.stack([-gd, gd]), 0.0))(_apply(G, d))
+
+    def factorise(z):
         """The banded Cholesky factor of the Newton matrix in x at (x, s, z): H_T + G^T diag(w) G."""
         _, dT, oT = _time_derivatives(x, delta)
         w = jnp.sum(jnp.where(live, z / s, 0.0), axis=0)
-        g11, g00, g22, g12, g01, g02 = jnp.sum(prods * w[None], axis=1)
+        g11, g00, g22, g12, g01, g02 = jnp.sum(sub["prods"] * w[None], axis=1)
         zero = jnp.zeros(1)
         diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
         off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
         off2 = g02[1:-1].at[0].set(0.0).at[-1].set(0.0)
         return _band_factor(diag, off1, off2)
 
-    def directions(factor, rd, s, z, rc):
+    def directions(factor, rd, z, rc):
         """(dx, ds, dz) for the complementarity target rc (2, S, N+1), at primal-feasible (x, s)."""
-        rhs = _fix_ends(-rd - gt(jnp.where(live, rc / s, 0.0)))
+        rhs = _fix_ends(-rd - _gt(G, jnp.where(live, rc / s, 0.0)))
         dx = _fix_ends(_band_apply(factor, rhs))
         ds = ds_of(dx)
         return dx, ds, jnp.where(live, (rc - z * ds) / s, 0.0)
@@ -334,59 +362,54 @@ def _centre(x, G, lo, hi, delta, tol, budget):
     def max_step(v, dv):
         return jnp.min(jnp.where(live & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
 
-    def residual(x, z):
-        gT = _time_derivatives(x, delta)[0]
-        return gT, _fix_ends(gT + gt(z))
+    mu = jnp.sum(jnp.where(live, s * z, 0.0)) / m
+    # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
+    # which always does; otherwise Mehrotra's predictor and corrector
+    z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
+    rd1 = jax.lax.cond(primal, lambda: _fix_ends(gT + _gt(G, z1)), lambda: rd)  # a branch when not vmapped
+    factor = factorise(z1)
+    dx1, ds1, dz1 = directions(factor, rd1, z1, jnp.where(primal, 0.0, -s * z))
+    a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
+    mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
+    sigma = (mu_aff / mu) ** 3
+    dx2, ds2, dz2 = directions(factor, rd, z, -s * z - ds1 * dz1 + sigma * mu)
+    pick = lambda u, v: jnp.where(primal, u, v)
+    dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
+    target = pick(0.5 * mu, sigma * mu)
+    alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
+    # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
+    log_s = lambda v: jnp.where(live, jnp.log(jnp.maximum(v, 1e-300)), 0.0)
+    merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(log_s(s + al * ds))
+    slope = jnp.dot(gT, dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
+    t0, logs0 = jnp.sum(timing.segment_times(x, delta)), log_s(s)
+    f0 = t0 - target * jnp.sum(logs0)
+    # merit changes below its rounding error count as descent: near the optimum they are noise, and
+    # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
+    noise = ROUNDING * (t0 + target * jnp.sum(jnp.abs(logs0)))
+    worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[2] < STEPS)
+    alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
+                                     (alpha, merit(alpha), 0))
+    x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, zb + alpha * dz, 0.0)
+    T = jnp.sum(timing.segment_times(x_n, delta))
+    gT_n = _time_derivatives(x_n, delta)[0]
+    rd_n = _fix_ends(gT_n + _gt(G, z_n))
+    finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
+        jnp.max(jnp.abs(rd_n)) <= RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT_n))))
+    # past full accuracy the Newton systems lose precision: never step into NaN, stop where we are
+    broken = ~(jnp.isfinite(T) & jnp.all(jnp.isfinite(z_n)))
+    freeze = done | broken
+    keep = lambda old, new: jnp.where(freeze, old, new)
+    return dict(x=keep(x, x_n), s=keep(s, s_n), z=keep(z, z_n), gT=keep(gT, gT_n), rd=keep(rd, rd_n),
+                k=c["k"] + jnp.where(done, 0, 1), done=done | finished | broken,
+                primal=(slope >= 0) | (alpha < 1e-8))
 
-    def step(state):
-        x, s, z, gT, rd, k, done, primal = state
-        mu = jnp.sum(jnp.where(live, s * z, 0.0)) / m
-        # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
-        # which always does; otherwise Mehrotra's predictor and corrector
-        z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
-        rd1 = jax.lax.cond(primal, lambda: _fix_ends(gT + gt(z1)), lambda: rd)  # a branch when not vmapped
-        factor = factorise(x, s, z1)
-        dx1, ds1, dz1 = directions(factor, rd1, s, z1, jnp.where(primal, 0.0, -s * z))
-        a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
-        mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
-        sigma = (mu_aff / mu) ** 3
-        dx2, ds2, dz2 = directions(factor, rd, s, z, -s * z - ds1 * dz1 + sigma * mu)
-        pick = lambda u, v: jnp.where(primal, u, v)
-        dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
-        target = pick(0.5 * mu, sigma * mu)
-        alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
-        # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
-        log_s = lambda v: jnp.where(live, jnp.log(jnp.maximum(v, 1e-300)), 0.0)
-        merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(log_s(s + al * ds))
-        slope = jnp.dot(gT, dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
-        t0, logs0 = jnp.sum(timing.segment_times(x, delta)), log_s(s)
-        f0 = t0 - target * jnp.sum(logs0)
-        # merit changes below its rounding error count as descent: near the optimum they are noise, and
-        # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
-        noise = ROUNDING * (t0 + target * jnp.sum(jnp.abs(logs0)))
-        worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[2] < STEPS)
-        alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
-                                         (alpha, merit(alpha), 0))
-        x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, zb + alpha * dz, 0.0)
-        T = jnp.sum(timing.segment_times(x_n, delta))
-        gT_n, rd_n = residual(x_n, z_n)
-        finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
-            jnp.max(jnp.abs(rd_n)) <= RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT_n))))
-        # past full accuracy the Newton systems lose precision: never step into NaN, stop where we are
-        broken = ~(jnp.isfinite(T) & jnp.all(jnp.isfinite(z_n)))
-        freeze = done | broken
-        keep = lambda old, new: jnp.where(freeze, old, new)
-        return (keep(x, x_n), keep(s, s_n), keep(z, z_n), keep(gT, gT_n), keep(rd, rd_n), k + jnp.where(done, 0, 1),
-                done | finished | broken, (slope >= 0) | (alpha < 1e-8))
 
-    gT, rd = residual(x, z)
-    x, s, z, gT, rd, k, stopped, _ = jax.lax.while_loop(
-        lambda st: (st[5] < budget) & ~st[6], step,
-        (x, s, z, gT, rd, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False)))
-    # converged: complementarity and dual residual small at the final iterate
-    done = stopped & (jnp.sum(jnp.where(live, s * z, 0.0)) <= 10 * tol * jnp.sum(timing.segment_times(x, delta))) & (
-        jnp.max(jnp.abs(rd)) <= 10 * RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT))))
-    return x, k, done, z
+def _centre_converged(sub, c, delta, tol):
+    """Whether a stopped solve converged: complementarity and dual residual small at its final iterate."""
+    live = _live(sub)
+    T = jnp.sum(timing.segment_times(c["x"], delta))
+    return c["done"] & (jnp.sum(jnp.where(live, c["s"] * c["z"], 0.0)) <= 10 * tol * T) & (
+        jnp.max(jnp.abs(c["rd"])) <= 10 * RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(c["gT"]))))
 
 
 def _relative_slack(G, lo, hi, x):
@@ -413,32 +436,6 @@ def _scatter(z, sel, n_sets):
     cols = jnp.arange(sel.shape[1])[None]
     full = jnp.zeros((2, n_sets, sel.shape[1])).at[:, sel, cols].set(z[:, :-1])
     return full.at[:, -1].set(z[:, -1])
-
-
-def _lazy_centre(x_start, G, lo, hi, a, xmin, tol, budget, k):
-    """Solves min T s.t. lo <= G x <= hi with only k rows per node (and the bounds) in the Newton systems: the
-    k rows of least relative slack at x_start; whatever is violated at the solution is swapped in and the
-    reduced problem re-solved (at most LAZY_ROUNDS times). A reduced problem is a relaxation, so its optimum is
-    the full problem's once no omitted row is violated. Returns (y, steps, done, found, z (2, S, N+1))."""
-    n_sets = G.shape[1]
-
-    def solve(sel, bases):
-        Gr, lor, hir = _gather(G, lo, hi, sel)
-        y0, found = _interior_start(bases, Gr, lor, hir, a, xmin)
-        y, steps, done, z = _centre(y0, Gr, lor, hir, a["delta"], tol, budget)
-        clean = jnp.all(_relative_slack(G, lo, hi, y) >= -VIOLATION)
-        return y, steps, done & clean, found, _scatter(z, sel, n_sets), clean
-
-    def body(st):
-        y, steps, _, _, _, _, rounds, sel = st
-        y, k_, done, found, z, clean = solve(sel, jnp.stack([y, x_start]))  # warm: a scaled last solution
-        return y, steps + k_, done, found, z, clean, rounds + 1, jnp.where(clean, sel, _select(G, lo, hi, y, k))
-
-    y, steps, done, found, z, clean = solve(_select(G, lo, hi, x_start, k), x_start[None])
-    st = (y, steps, done, found, z, clean, jnp.asarray(1), _select(G, lo, hi, y, k))
-    y, steps, done, found, z, *_ = jax.lax.while_loop(
-        lambda st: ~st[5] & st[3] & (st[6] < LAZY_ROUNDS), body, st)
-    return y, steps, done, found, z
 
 
 def _interior_start(bases, G, lo, hi, a, xmin):
@@ -486,66 +483,162 @@ def _true_feasible(x, a, rtol=1e-9):
     return ~jnp.any(jnp.where(jnp.isfinite(scale), bad, False))
 
 
-def _one(a, newton, outer, tol, rows_per_node):
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """Static sizes of one batch's solve: row sets (second-order S2, third-order S3 per side, all S), and the
+    lazy rows per node of the first third-order subproblem and of the later ones (0: all rows)."""
+
+    s2: int
+    s3: int
+    full: int
+    rows: int
+    later: int
+
+    @classmethod
+    def of(cls, a, rows_per_node):
+        s2, s3 = a["a2"].shape[-2], a["c3"].shape[-2]
+        full = s2 + 2 * s3 + 1
+        rows = rows_per_node if s3 and rows_per_node and rows_per_node < full - 1 else 0
+        return cls(s2, s3, full, rows, min(rows, LATER_ROWS))
+
+
+def _xmin(a):
     n1 = a["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
-    xmin = jnp.where(inner, jnp.minimum(slp.X_MIN, 0.5 * a["cap"]), 0.0)
-    s2, s3 = a["a2"].shape[1], a["c3"].shape[1]
+    return jnp.where(inner, jnp.minimum(slp.X_MIN, 0.5 * a["cap"]), 0.0)
 
-    def duals(z, third):
-        """(second-order (2, S2, N+1), third-order (2, S3, N+1) upper and lower, cap (N+1,)) from z."""
-        mu3 = jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]) if third else jnp.zeros((2, s3, n1))
-        return z[:, :s2], mu3, z[0, -1]
 
-    # phase 1: the jerk-free optimum (third-order rows off)
-    G, lo, hi = _rows(a, None, False, xmin)
-    x0, found = _interior_start(jnp.zeros((1, n1)), G, lo, hi, a, xmin)
-    x, steps, done, z = _centre(x0, G, lo, hi, a["delta"], tol, newton)
-    mu = duals(z, False)
-    ok, infeasible = done & found, ~found
-    outer_its = jnp.asarray(0)
-    if s3:
-        def body(state, rows):
-            xbar, feas, it, steps, ok, infeasible, mu, t_old, stop = state
-            G, lo, hi = _rows(a, xbar, True, xmin)
-            if rows and rows < G.shape[1] - 1:
-                y, k, done, found, z = _lazy_centre(xbar, G, lo, hi, a, xmin, tol, newton, rows)
-            else:
-                y0, found = _interior_start(xbar[None], G, lo, hi, a, xmin)
-                y, k, done, z = _centre(y0, G, lo, hi, a["delta"], tol, newton)
-            x_next = jnp.where(feas, _line_search(xbar, y, a["delta"]), y)
-            t_new = jnp.sum(timing.segment_times(x_next, a["delta"]))
-            stop_n = ~found | ~done | (feas & ((t_old - t_new) / t_new <= tol))
-            return (jnp.where(found, x_next, xbar), feas | found, it + 1, steps + k, ok & done & found,
-                    infeasible | (~found & ~feas), duals(z, True), t_new, stop_n)
+def _initial(a, plan):
+    """A path's outer state before its first subproblem (phase 0: the jerk-free optimum)."""
+    n1 = a["cap"].shape[0]
+    zero, no = jnp.asarray(0), jnp.asarray(False)
+    return dict(phase=zero, xbar=jnp.zeros(n1), y=jnp.zeros(n1), feas=no, it=zero, steps=zero, ok=no,
+                infeasible=no, again=no, t_old=jnp.asarray(jnp.inf), rnd=zero, mu2=jnp.zeros((2, plan.s2, n1)),
+                mu3=jnp.zeros((2, plan.s3, n1)), mu_cap=jnp.zeros(n1))
 
-        state = (x, _true_feasible(x, a), jnp.asarray(0), steps, ok, infeasible, mu, jnp.asarray(jnp.inf), ~ok)
-        going = lambda st: (st[2] < outer) & ~st[8]
-        # the first step from x0 moves far, and its rows are not yet known: it gets rows_per_node rows per node;
-        # later subproblems differ little from the last, whose binding rows (at most two per node) seed them
-        state = jax.lax.cond(going(state), lambda st: body(st, rows_per_node), lambda st: st, state)
-        later = min(rows_per_node, LATER_ROWS) if rows_per_node else 0
-        x, feas, outer_its, steps, ok, infeasible, mu, _, _ = jax.lax.while_loop(
-            going, lambda st: body(st, later), state)
-        ok = ok & feas & (outer_its < outer)
-    mu2, mu3, mu_cap = mu
-    return dict(x=jnp.where(inner, x, 0.0), ok=ok, infeasible=infeasible, newton=steps, outer=outer_its,
-                gap=jnp.where(ok, tol, jnp.inf), mu2=mu2, mu3=mu3, mu_cap=mu_cap)
+
+def _open(a, st, plan, stage, k):
+    """A path's next subproblem and its interior-point state: in stage 0 the jerk-free rows; later the
+    third-order rows linearised at xbar (the tangent of the convex h: conservative), with lazy rows (`k` > 0)
+    the k per node of least slack at xbar (or, re-solving, at the last solution y, which then warms the start)."""
+    xmin, n1 = _xmin(a), a["cap"].shape[0]
+    if stage == 0:
+        G, lo, hi = _rows(a, None, False, xmin)
+        bases, sel = jnp.zeros((2, n1)), jnp.zeros((1, n1), jnp.int32)
+    else:
+        G, lo, hi = _rows(a, st["xbar"], True, xmin)
+        warm = jnp.where(st["again"], st["y"], st["xbar"])
+        bases, sel = jnp.stack([warm, st["xbar"]]), jnp.zeros((1, n1), jnp.int32)
+        if k:
+            sel = _select(G, lo, hi, warm, k)
+            G, lo, hi = _gather(G, lo, hi, sel)
+    y0, found = _interior_start(bases, G, lo, hi, a, xmin)
+    sub = {**_subproblem(G, lo, hi), "sel": sel}
+    return sub, _centre_start(sub, y0, a["delta"]), found
+
+
+def _close(a, st, sub, c, found, plan, stage, outer, tol):
+    """A path's outer state after its subproblem ended. Stage 0 hands x0 to the globalised loop of the
+    third-order rows (or, without them, finishes). Later: a lazy solution that violates an omitted row is solved
+    again with it swapped in (at most LAZY_ROUNDS times; a reduced problem is a relaxation, so a clean solution
+    is the full problem's); otherwise an exact line search on the true time along [xbar, y] gives the next
+    feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`. Phase 2: done."""
+    delta = a["delta"]
+    y, z = c["x"], c["z"]
+    done = _centre_converged(sub, c, delta, tol) & found
+    s2, s3 = plan.s2, plan.s3
+    st = {**st, "y": y, "steps": st["steps"] + c["k"]}
+    if stage == 0:
+        st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_cap=z[0, -1])
+        if not s3:  # the jerk-free optimum is the answer
+            return {**st, "phase": jnp.asarray(2), "ok": done}
+        final = ~done | (outer == 0)
+        return {**st, "phase": jnp.where(final, 2, 1), "feas": _true_feasible(y, a), "ok": done & (outer > 0)}
+    xbar, feas = st["xbar"], st["feas"]
+    if plan.rows:
+        G, lo, hi = _rows(a, xbar, True, _xmin(a))
+        clean = jnp.all(_relative_slack(G, lo, hi, y) >= -VIOLATION)
+        z = _scatter(z, sub["sel"], plan.full)
+        again = ~clean & found & (st["rnd"] < LAZY_ROUNDS - 1)
+        done = done & clean
+    else:
+        again = jnp.asarray(False)
+    x_next = jnp.where(feas, _line_search(xbar, y, delta), y)
+    t_new = jnp.sum(timing.segment_times(x_next, delta))
+    stop = ~found | ~done | (feas & ((st["t_old"] - t_new) / t_new <= tol))
+    it = st["it"] + 1
+    final = ~again & (stop | (it >= outer))
+    ok = st["ok"] & done & found & jnp.where(final, (feas | found) & (it < outer), True)
+    moved = {**st, "xbar": jnp.where(found, x_next, xbar), "feas": feas | found, "it": it, "ok": ok,
+             "infeasible": st["infeasible"] | (~found & ~feas), "t_old": t_new, "rnd": jnp.asarray(0),
+             "again": jnp.asarray(False), "phase": jnp.where(final, 2, 1)}
+    moved.update(mu2=z[:, :s2], mu_cap=z[0, -1], mu3=jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]))
+    return _where(again, {**st, "again": jnp.asarray(True), "rnd": st["rnd"] + 1}, moved)
+
+
+def _where(mask, new, old):
+    """new where mask else old, over matching pytrees (mask broadcast over each leaf's trailing axes)."""
+    return jax.tree_util.tree_map(
+        lambda u, v: jnp.where(jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(u) - jnp.ndim(mask))), u, v),
+        new, old)
+
+
+def _stage(arrays, st, plan, stage, newton, outer, tol):
+    """Runs one stage for every path of arrays (B, ...): 0 the jerk-free solve, 1 the first outer iteration of
+    the third-order rows, 2 the later ones (their subproblems differ in size: few rows per node later). Within a
+    stage every iteration steps every path, and a path starts its next subproblem (lazy round or outer
+    iteration) as soon as its last one ends: no path waits for another's nested loops, only for the slowest at
+    the stage's end."""
+    k = 0 if stage == 0 else (plan.rows if stage == 1 else plan.later)
+    active = {0: lambda st: st["phase"] == 0, 1: lambda st: (st["phase"] == 1) & (st["it"] == 0),
+              2: lambda st: st["phase"] == 1}[stage if plan.rows or stage == 0 else 2]
+    open_ = jax.vmap(lambda a, st: _open(a, st, plan, stage, k))
+    close = jax.vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
+    step = jax.vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))
+    sub, c, found = open_(arrays, st)
+    c = {**c, "done": c["done"] | ~active(st)}
+
+    def body(carry):
+        st, sub, c, found = carry
+        ended = lambda c: active(st) & (c["done"] | (c["k"] >= newton) | ~found)
+        # Newton steps in a tight loop until a share BATCHED of the active paths (at least one) has ended its
+        # subproblem; those wait, frozen, and then all move on at once
+        enough = jnp.maximum(1, (BATCHED * jnp.sum(active(st))).astype(int))
+        c = jax.lax.while_loop(lambda c: (jnp.sum(ended(c)) < enough) & ~jnp.all(ended(c) | ~active(st)),
+                               lambda c: _where(ended(c), c, step(sub, c, arrays["delta"])), c)
+        end = ended(c)
+        st = _where(end, close(arrays, st, sub, c, found), st)
+        reopen = end & active(st)
+        sub, c, found = _where(reopen, open_(arrays, st), (sub, c, found))
+        return st, sub, {**c, "done": c["done"] | ~active(st)}, found
+
+    st, *_ = jax.lax.while_loop(lambda carry: jnp.any(active(carry[0])), body, (st, sub, c, found))
+    return st
+
+
+def _flat(arrays, newton, outer, tol, rows_per_node):
+    """Every path of arrays (B, ...): the jerk-free optimum, then the globalised loop of the third-order rows."""
+    plan = _Plan.of(arrays, rows_per_node)
+    st = jax.vmap(lambda a: _initial(a, plan))(arrays)
+    for stage in ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 else (0,):
+        st = _stage(arrays, st, plan, stage, newton, outer, tol)
+    n1 = arrays["cap"].shape[-1]
+    inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
+    return dict(x=jnp.where(inner, st["xbar"], 0.0), ok=st["ok"], infeasible=st["infeasible"],
+                newton=st["steps"], outer=st["it"], gap=jnp.where(st["ok"], tol, jnp.inf), mu2=st["mu2"],
+                mu3=st["mu3"], mu_cap=st["mu_cap"])
 
 
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator
 
 
-_path = jax.jit(_one, static_argnames=("newton", "outer", "rows_per_node"))  # one path (a CPU's unit of work)
-
-
 @functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node"))
 def _solve(arrays, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
-    """All paths of arrays (B, ...), vmapped in chunks of `chunk` paths that run one after another."""
+    """All paths of arrays (B, ...), in chunks of `chunk` paths that run one after another."""
     b = arrays["delta"].shape[0]
     chunk = min(chunk, b)
     n_chunks = -(-b // chunk)
     pad = lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], n_chunks * chunk - b, axis=0)])  # repeat the last path
     chunks = {k: pad(v).reshape((n_chunks, chunk) + v.shape[1:]) for k, v in arrays.items()}
-    out = jax.lax.map(jax.vmap(lambda a: _one(a, newton, outer, tol, rows_per_node)), chunks)
+    out = jax.lax.map(lambda a: _flat(a, newton, outer, tol, rows_per_node), chunks)
     return {k: v.reshape((n_chunks * chunk,) + v.shape[2:])[:b] for k, v in out.items()}

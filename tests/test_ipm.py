@@ -113,3 +113,29 @@ def test_gradients_agree():
 def test_unknown_backend_is_an_error():
     with pytest.raises(ValueError, match="backend"):
         jtotp.retime(np.zeros((2, 2)) + [[0, 0], [1, 1]], KIN[0], backend="gurobi")
+
+
+@pytest.mark.parametrize("batched", [0.0, 0.5])
+def test_vmapped_chunks_give_the_per_path_results(monkeypatch, request, batched):
+    """The accelerator's way (paths vmapped in chunks, each path's phases flattened into one loop) gives what
+    one path per call gives: the same times, Newton steps and statuses, with an infeasible path in the chunk;
+    whether the paths move on as soon as one subproblem ends or wait, frozen, for half of them."""
+    monkeypatch.setattr(jtotp.ipm, "BATCHED", batched)
+    jtotp.ipm._solve.clear_cache()  # BATCHED is read when tracing
+    request.addfinalizer(jtotp.ipm._solve.clear_cache)
+    robot = jtotp.Robot.default()
+    paths = example_paths()[:5]
+    # path 2's own torque limit holds the robot at its ends but not at some node between (found by the method)
+    q = np.asarray(jtotp.sample_spline(jnp.asarray(paths[2]), jnp.linspace(0.0, 1.0, 101)).q)
+    g = np.abs(robot.coefficients(q, np.zeros_like(q), np.zeros_like(q))[2])  # gravity torques (N+1, dof)
+    j = int(np.argmax(g[1:-1].max(axis=0) - g[[0, -1]].max(axis=0)))
+    assert g[1:-1, j].max() > 1.1 * g[[0, -1], j].max()
+    torque = np.tile(np.asarray(robot.limits.torque), (5, 1))
+    torque[2, j] = 0.5 * (g[[0, -1], j].max() + g[1:-1, j].max())
+    limits = robot.limits.replace(torque_rate=None, jerk=100.0, torque=torque)
+    one = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend())
+    chunked = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(chunk=5))
+    np.testing.assert_array_equal(chunked.status, one.status)
+    np.testing.assert_array_equal(chunked.iterations, one.iterations)
+    np.testing.assert_allclose(chunked.duration, one.duration, rtol=1e-10)
+    assert np.sum(one.ok) == 4 and one.status[2] == jtotp.Status.INFEASIBLE, one.message
