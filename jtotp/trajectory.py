@@ -82,10 +82,46 @@ def time_law(res, t):
     return np.clip(s * scale, 0.0, 1.0), np.maximum(vel * scale, 0.0), acc * scale, jerk * scale
 
 
-def sample(res, rate_hz: float = 1000.0) -> Trajectory:
-    """Samples a single-path result at `rate_hz` (the last sample is at exactly t = T)."""
+@dataclasses.dataclass(frozen=True)
+class TrajectoryBatch:
+    """The samples of a batch's paths, padded to the longest: each `Trajectory` field with a leading B (B, M, ...)
+    (torque_rate (B, M-1, dof)), where path b has `lengths[b]` samples and then holds its last one (at rest, at
+    t = T_b); position_ok (B,) or None."""
+
+    lengths: np.ndarray
+    t: np.ndarray
+    s: np.ndarray
+    sdot: np.ndarray
+    sddot: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    jerk: np.ndarray
+    tau: np.ndarray | None
+    torque_rate: np.ndarray | None
+    joint_names: tuple
+    position_ok: np.ndarray | None
+
+
+def sample_batch(res, rate_hz: float = 1000.0) -> TrajectoryBatch:
+    """Samples every path of a batched result at `rate_hz` (as `sample` does one), padded to the longest."""
+    trajs = [sample(res[i], rate_hz) for i in range(len(res))]
+    lengths = np.array([len(tr.t) for tr in trajs])
+    m = int(lengths.max())
+    hold = lambda a: np.concatenate([a, np.repeat(a[-1:], m - len(a), axis=0)])
+    rest = lambda a: np.concatenate([a, np.zeros((m - 1 - len(a),) + a.shape[1:])])  # torque rate at rest: 0
+    fields = {f: None if getattr(trajs[0], f) is None else
+              np.stack([(rest if f == "torque_rate" else hold)(getattr(tr, f)) for tr in trajs])
+              for f in ("t", "s", "sdot", "sddot", "q", "qd", "qdd", "jerk", "tau", "torque_rate")}
+    ok = None if trajs[0].position_ok is None else np.array([tr.position_ok for tr in trajs])
+    return TrajectoryBatch(lengths=lengths, joint_names=trajs[0].joint_names, position_ok=ok, **fields)
+
+
+def sample(res, rate_hz: float = 1000.0) -> "Trajectory | TrajectoryBatch":
+    """Samples a single-path result at `rate_hz` (the last sample is at exactly t = T); a batched result gives a
+    `TrajectoryBatch` (see `sample_batch`)."""
     if res.batched:
-        raise ValueError("sample: index the batch first (res[i].sample(...)) or use sample_batch")
+        return sample_batch(res, rate_hz)
     if res.knots is None:
         raise ValueError("sample needs the spline: it is available for paths given as waypoints, not SampledPath")
     if not rate_hz > 0:

@@ -48,6 +48,19 @@ def test_samples_stay_on_the_spline_and_start_and_end_at_rest(paths):
         assert smooth.mean() > 0.9 and np.quantile(err, 0.99) <= 1e-4 * 150 and err.max() <= 0.05 * 150
 
 
+def test_a_batch_samples_as_padded_arrays_with_lengths(paths):
+    res = jtotp.retime(paths, LIMITS, n_grid=40)
+    batch = res.sample(RATE)
+    assert isinstance(batch, jtotp.trajectory.TrajectoryBatch) and batch.q.shape[:2] == (3, batch.lengths.max())
+    for b in range(len(paths)):
+        one, n = res[b].sample(RATE), batch.lengths[b]
+        assert n == len(one.t)
+        for f in ("t", "q", "qd", "qdd", "jerk"):
+            np.testing.assert_array_equal(getattr(batch, f)[b, :n], getattr(one, f))
+        np.testing.assert_array_equal(batch.q[b, n:], np.broadcast_to(one.q[-1], batch.q[b, n:].shape))
+        assert batch.t[b, -1] == res.duration[b]  # held at rest after its end
+
+
 def test_dense_check_makes_every_sampled_limit_hold(paths):
     plain = jtotp.retime(paths, LIMITS, n_grid=60)
     res = jtotp.retime(paths, LIMITS, n_grid=60, dense_check=RATE)
