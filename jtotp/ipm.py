@@ -591,7 +591,7 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
     the stage's end."""
     k = 0 if stage == 0 else (plan.rows if stage == 1 else plan.later)
     active = {0: lambda st: st["phase"] == 0, 1: lambda st: (st["phase"] == 1) & (st["it"] == 0),
-              2: lambda st: st["phase"] == 1}[stage if plan.rows or stage == 0 else 2]
+              2: lambda st: st["phase"] == 1}[stage]  # without lazy rows there is no stage 1 (see `_flat`)
     open_ = jax.vmap(lambda a, st: _open(a, st, plan, stage, k))
     close = jax.vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
     step = jax.vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))

@@ -56,8 +56,8 @@ class RetimeResult:
     robot: object = None
 
     def sample(self, rate_hz: float = 1000.0):
-        """Control-rate samples: a `jtotp.trajectory.Trajectory` for a single path, for a batch a
-        `TrajectoryBatch` (padded arrays plus `lengths`)."""
+        """Control-rate samples (`jtotp.trajectory.Trajectory`); for a batch, arrays padded to the longest path
+        with their `lengths`."""
         from .trajectory import sample
 
         return sample(self, rate_hz)

@@ -118,19 +118,25 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
                                      np.minimum(upper[-2], upper[-1]), second_last)
         cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
 
+    def third_order(kind, jj, forward, left, offset):
+        """The rows of limit `kind` on joints jj: the `forward` coefficients (N-1, 3, dof) (the paper's) and, with
+        jerk_sides="both", those of `left()`, with their offsets (N-1, dof), one family per side."""
+        families = [(forward, offset[0], kind)]
+        if jerk_sides == "both":
+            families.append((left(), offset[1], kind + "_left"))
+        for coef, off, name in families:
+            third.append(slp.Third(coef[..., jj], off[:, jj], node(lo(kind))[1:-1, jj], node(hi(kind))[1:-1, jj],
+                                   jj, name))
+
     jj = _limited(sb.lower["acceleration"], sb.upper["acceleration"])
     if len(jj):
         second.append(slp.Second(a_self[:, jj], a_other[:, jj], node(lo("acceleration"))[:, jj],
                                  node(hi("acceleration"))[:, jj], jj, "acceleration"))
     jj = _limited(sb.lower["jerk"], sb.upper["jerk"])
     if len(jj):
-        coef = rows.jerk_terms(a_self, a_other)[..., jj]
-        third.append(slp.Third(coef, np.zeros(coef.shape[::2]), node(lo("jerk"))[1:-1, jj],
-                               node(hi("jerk"))[1:-1, jj], jj, "jerk"))
-        if jerk_sides == "both":
-            coef = rows.left_jerk_terms(b.dq[i], b.ddq[i], delta)[..., jj]
-            third.append(slp.Third(coef, np.zeros(coef.shape[::2]), node(lo("jerk"))[1:-1, jj],
-                                   node(hi("jerk"))[1:-1, jj], jj, "jerk_left"))
+        none = np.zeros((n1 - 2, b.dq.shape[-1]))
+        third_order("jerk", jj, rows.jerk_terms(a_self, a_other),
+                    lambda: rows.left_jerk_terms(b.dq[i], b.ddq[i], delta), (none, none))
         if boundary_jerk:
             ramps(a_self[:, jj], a_other[:, jj], "jerk", jj, True)
     if b.dyn is not None:
@@ -143,13 +149,9 @@ def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=
                                      node(hi("torque"))[:, jj] - g_scaled[:, jj], jj, "torque"))
         jj = _limited(sb.lower["torque_rate"], sb.upper["torque_rate"])
         if len(jj):
-            coef = rows.jerk_terms(t_self, t_other)[..., jj]
-            third.append(slp.Third(coef, np.diff(g_scaled[:-1, jj], axis=0), node(lo("torque_rate"))[1:-1, jj],
-                                   node(hi("torque_rate"))[1:-1, jj], jj, "torque_rate"))
-            if jerk_sides == "both":
-                coef = rows.left_jerk_terms(m, c, delta)[..., jj]
-                third.append(slp.Third(coef, np.diff(g_scaled[1:, jj], axis=0), node(lo("torque_rate"))[1:-1, jj],
-                                       node(hi("torque_rate"))[1:-1, jj], jj, "torque_rate_left"))
+            third_order("torque_rate", jj, rows.jerk_terms(t_self, t_other),
+                        lambda: rows.left_jerk_terms(m, c, delta),
+                        (np.diff(g_scaled[:-1], axis=0), np.diff(g_scaled[1:], axis=0)))
             ramps(t_self[:, jj], t_other[:, jj], "torque_rate", jj, False)
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
@@ -283,9 +285,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     A node's acceleration (and torque) is two-valued: qdd_k^+ with the next segment's sddot u_k, qdd_k^- with
     u_{k-1}. `jerk_sides="forward"` limits the paper's discrete jerk, the change of qdd^+ over the mean step;
     "both" limits that of qdd^- too. The sampled trajectory's jerk mixes a node's jump with the next segment's
-    change of acceleration, which "forward" leaves free: on fine grids its dense jerk can reach 1.5-2x the limit
-    ("both": 1.2-1.4x, at about +0.05% motion time; see the README). Default (None): "both" with `dense_check`,
-    else "forward". `tol` is the relative model gap at which the SLP stops;
+    change of acceleration, which "forward" leaves free: on COPP's protocol paths at 1000 intervals the samples'
+    jerk reaches 2.95x the limit ("both": 1.55x, at +0.06% motion time; see the README). Default (None): "both"
+    with `dense_check`, else "forward". `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
     `backend`: "highs", "ipm", a backend object, or None: the IPM on an accelerator and for batches of
     `IPM_MIN_BATCH` paths or more on a CPU, else HiGHS (`tol` and `max_iter` are HiGHS's; the IPM has its own).

@@ -31,8 +31,11 @@ from .limits import normalise
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
     """Samples on a uniform time grid (M,): s, sdot, sddot and q, qd, qdd, jerk (M, dof) (sddot and jerk are
-    None for the grid points themselves, whose sddot is two-valued); tau (M, dof) with a robot; torque_rate (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else
-    whether every sample lies inside it (the spline may overshoot between waypoints)."""
+    None for the grid points themselves, whose sddot is two-valued); tau (M, dof) with a robot; torque_rate
+    (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else whether every sample
+    lies inside it (the spline may overshoot between waypoints). A batch's samples (`sample_batch`) carry a
+    leading B on every array, padded to the longest path: path b has `lengths[b]` samples and then holds its
+    last one (at rest, at t = T_b; torque rate 0); position_ok is then (B,). `lengths` is None for one path."""
 
     t: np.ndarray
     s: np.ndarray
@@ -45,7 +48,8 @@ class Trajectory:
     tau: np.ndarray | None
     torque_rate: np.ndarray | None
     joint_names: tuple
-    position_ok: bool | None
+    position_ok: bool | np.ndarray | None
+    lengths: np.ndarray | None = None
 
 
 def _breakpoints(res):
@@ -82,44 +86,25 @@ def time_law(res, t):
     return np.clip(s * scale, 0.0, 1.0), np.maximum(vel * scale, 0.0), acc * scale, jerk * scale
 
 
-@dataclasses.dataclass(frozen=True)
-class TrajectoryBatch:
-    """The samples of a batch's paths, padded to the longest: each `Trajectory` field with a leading B (B, M, ...)
-    (torque_rate (B, M-1, dof)), where path b has `lengths[b]` samples and then holds its last one (at rest, at
-    t = T_b); position_ok (B,) or None."""
-
-    lengths: np.ndarray
-    t: np.ndarray
-    s: np.ndarray
-    sdot: np.ndarray
-    sddot: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
-    jerk: np.ndarray
-    tau: np.ndarray | None
-    torque_rate: np.ndarray | None
-    joint_names: tuple
-    position_ok: np.ndarray | None
-
-
-def sample_batch(res, rate_hz: float = 1000.0) -> TrajectoryBatch:
-    """Samples every path of a batched result at `rate_hz` (as `sample` does one), padded to the longest."""
+def sample_batch(res, rate_hz: float = 1000.0) -> Trajectory:
+    """Samples every path of a batched result at `rate_hz` (as `sample` does one), padded to the longest (see
+    `Trajectory`)."""
     trajs = [sample(res[i], rate_hz) for i in range(len(res))]
     lengths = np.array([len(tr.t) for tr in trajs])
     m = int(lengths.max())
     hold = lambda a: np.concatenate([a, np.repeat(a[-1:], m - len(a), axis=0)])
     rest = lambda a: np.concatenate([a, np.zeros((m - 1 - len(a),) + a.shape[1:])])  # torque rate at rest: 0
+    arrays = [f.name for f in dataclasses.fields(Trajectory)
+              if f.name not in ("joint_names", "position_ok", "lengths")]
     fields = {f: None if getattr(trajs[0], f) is None else
-              np.stack([(rest if f == "torque_rate" else hold)(getattr(tr, f)) for tr in trajs])
-              for f in ("t", "s", "sdot", "sddot", "q", "qd", "qdd", "jerk", "tau", "torque_rate")}
+              np.stack([(rest if f == "torque_rate" else hold)(getattr(tr, f)) for tr in trajs]) for f in arrays}
     ok = None if trajs[0].position_ok is None else np.array([tr.position_ok for tr in trajs])
-    return TrajectoryBatch(lengths=lengths, joint_names=trajs[0].joint_names, position_ok=ok, **fields)
+    return Trajectory(lengths=lengths, joint_names=trajs[0].joint_names, position_ok=ok, **fields)
 
 
-def sample(res, rate_hz: float = 1000.0) -> "Trajectory | TrajectoryBatch":
-    """Samples a single-path result at `rate_hz` (the last sample is at exactly t = T); a batched result gives a
-    `TrajectoryBatch` (see `sample_batch`)."""
+def sample(res, rate_hz: float = 1000.0) -> Trajectory:
+    """Samples a single-path result at `rate_hz` (the last sample is at exactly t = T); a batched result gives
+    its paths' samples padded to the longest (see `sample_batch`)."""
     if res.batched:
         return sample_batch(res, rate_hz)
     if res.knots is None:

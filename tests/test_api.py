@@ -84,6 +84,9 @@ def test_per_path_limits_equal_single_path_solves(backend):
         np.testing.assert_array_equal(res[b].limits.velocity, 1.5 * f[b])
         ratio = lambda r: r.check(500.0)["velocity"]["ratio"]  # the dense check reads the path's own limits
         assert np.isclose(ratio(res[b]), ratio(one), rtol=1e-6)
+        # each path's own velocity and jerk limits, recomputed from scipy's spline, hold at every node
+        worst, _ = worst_ratios(wps[b], res.s, res.x[b], v=1.5 * f[b], j=80.0)
+        assert all(r <= 1 + 1e-6 for r in worst.values()), worst
     with pytest.raises(ValueError, match=r"\(3, 2\) for one row per path"):
         jtotp.retime(wps, jtotp.Limits(velocity=np.ones((4, 2))))
     with pytest.raises(ValueError, match="jax.vmap"):

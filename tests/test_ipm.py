@@ -139,3 +139,7 @@ def test_vmapped_chunks_give_the_per_path_results(monkeypatch, request, batched)
     np.testing.assert_array_equal(chunked.iterations, one.iterations)
     np.testing.assert_allclose(chunked.duration, one.duration, rtol=1e-10)
     assert np.sum(one.ok) == 4 and one.status[2] == jtotp.Status.INFEASIBLE, one.message
+    model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
+    for b in np.flatnonzero(chunked.ok):  # torques recomputed with MuJoCo C hold at every node
+        tau = joint_torques(model, paths[b], chunked.s, chunked.x[b], robot.qpos_index, robot.dof_index)
+        assert np.max(np.abs(tau) / torque[b]) <= 1 + 1e-6

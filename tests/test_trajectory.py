@@ -51,7 +51,7 @@ def test_samples_stay_on_the_spline_and_start_and_end_at_rest(paths):
 def test_a_batch_samples_as_padded_arrays_with_lengths(paths):
     res = jtotp.retime(paths, LIMITS, n_grid=40)
     batch = res.sample(RATE)
-    assert isinstance(batch, jtotp.trajectory.TrajectoryBatch) and batch.q.shape[:2] == (3, batch.lengths.max())
+    assert batch.q.shape[:2] == (3, batch.lengths.max()) and res[0].sample(RATE).lengths is None
     for b in range(len(paths)):
         one, n = res[b].sample(RATE), batch.lengths[b]
         assert n == len(one.t)
