@@ -44,6 +44,7 @@ from . import slp, timing
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
+LOG2 = float(np.log(2.0))
 ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
 ROWS_PER_NODE = 8  # first third-order subproblem: rows per node in the Newton systems (0: all); see `_close`
 LATER_ROWS = 4  # rows per node in the third-order subproblems after the first
@@ -194,6 +195,32 @@ def _time_derivatives(x, delta):
     return _fix_ends(grad), _fix_ends(diag, 1.0), off.at[0].set(0.0).at[-1].set(0.0)
 
 
+def _fold(op, v):
+    """op over the leading axis of v by elementwise ops. XLA's CPU reductions run as scalar loops (about 1 ns per
+    float64 entry for a sum, 3 ns for a min), elementwise ops vectorise (0.1-0.3 ns): a Newton step spent half
+    its time in reductions over the row sets."""
+    return functools.reduce(op, list(v))
+
+
+def _total(v):
+    """The sum of all entries of v (..., N+1), the leading axes folded elementwise first."""
+    return jnp.sum(_fold(jnp.add, v.reshape(-1, v.shape[-1])))
+
+
+def _least(v):
+    """The min of all entries of v (..., N+1), the leading axes folded elementwise first."""
+    return jnp.min(_fold(jnp.minimum, v.reshape(-1, v.shape[-1])))
+
+
+def _log_total(v, live):
+    """sum log v over the live entries, and a bound on sum |log v| (for the merit's rounding error). The logs
+    of the products of the mantissas: one log per node instead of one per entry (a float64 log costs 8 ns)."""
+    m, e = jnp.frexp(jnp.where(live, jnp.maximum(v, 1e-300), 1.0))
+    m = m.reshape(-1, m.shape[-1])
+    total = jnp.sum(jnp.log(_fold(jnp.multiply, m))) + LOG2 * _total(e)  # each product >= 2^-rows, no underflow
+    return total, LOG2 * _total(jnp.where(live, jnp.abs(e) + 1, 0))  # |log v| <= (|e| + 1) log 2
+
+
 def _fix_ends(v, value=0.0):
     return v.at[0].set(value).at[-1].set(value)
 
@@ -212,7 +239,7 @@ def _apply(G, x):
 
 def _apply_t(G, v):
     """G^T v (N+1,) for row weights v (S, N+1): each node's (left, centre, right) parts go to c-1, c, c+1."""
-    t = jnp.sum(G * v[None], axis=1)
+    t = _fold(jnp.add, jnp.moveaxis(G * v[None], 1, 0))
     z = jnp.zeros(1)
     return t[1] + jnp.concatenate([t[0, 1:], z]) + jnp.concatenate([z, t[2, :-1]])
 
@@ -337,15 +364,15 @@ def _centre_step(sub, c, delta, tol):
     complementarity s.z is below tol T and the dual residual is small; a done state is returned unchanged."""
     G = sub["G"]
     live = _live(sub)
-    m = jnp.sum(live)
+    m = _total(live.astype(int))
     x, s, z, gT, rd, done, primal = (c[k] for k in ("x", "s", "z", "gT", "rd", "done", "primal"))
     ds_of = lambda d: (lambda gd: jnp.where(live, jnp.stack([-gd, gd]), 0.0))(_apply(G, d))
 
     def factorise(z):
         """The banded Cholesky factor of the Newton matrix in x at (x, s, z): H_T + G^T diag(w) G."""
         _, dT, oT = _time_derivatives(x, delta)
-        w = jnp.sum(jnp.where(live, z / s, 0.0), axis=0)
-        g11, g00, g22, g12, g01, g02 = jnp.sum(sub["prods"] * w[None], axis=1)
+        w = _fold(jnp.add, jnp.where(live, z / s, 0.0))
+        g11, g00, g22, g12, g01, g02 = _fold(jnp.add, jnp.moveaxis(sub["prods"] * w[None], 1, 0))
         zero = jnp.zeros(1)
         diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
         off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
@@ -360,9 +387,9 @@ def _centre_step(sub, c, delta, tol):
         return dx, ds, jnp.where(live, (rc - z * ds) / s, 0.0)
 
     def max_step(v, dv):
-        return jnp.min(jnp.where(live & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
+        return _least(jnp.where(live & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
 
-    mu = jnp.sum(jnp.where(live, s * z, 0.0)) / m
+    mu = _total(jnp.where(live, s * z, 0.0)) / m
     # after a step that did not descend the merit, a primal barrier Newton step (duals z = mu / (2 s)),
     # which always does; otherwise Mehrotra's predictor and corrector
     z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
@@ -370,7 +397,7 @@ def _centre_step(sub, c, delta, tol):
     factor = factorise(z1)
     dx1, ds1, dz1 = directions(factor, rd1, z1, jnp.where(primal, 0.0, -s * z))
     a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
-    mu_aff = jnp.sum(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
+    mu_aff = _total(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
     sigma = (mu_aff / mu) ** 3
     dx2, ds2, dz2 = directions(factor, rd, z, -s * z - ds1 * dz1 + sigma * mu)
     pick = lambda u, v: jnp.where(primal, u, v)
@@ -378,14 +405,13 @@ def _centre_step(sub, c, delta, tol):
     target = pick(0.5 * mu, sigma * mu)
     alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
     # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
-    log_s = lambda v: jnp.where(live, jnp.log(jnp.maximum(v, 1e-300)), 0.0)
-    merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * jnp.sum(log_s(s + al * ds))
-    slope = jnp.dot(gT, dx) - target * jnp.sum(jnp.where(live, ds / s, 0.0))
-    t0, logs0 = jnp.sum(timing.segment_times(x, delta)), log_s(s)
-    f0 = t0 - target * jnp.sum(logs0)
+    merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * _log_total(s + al * ds, live)[0]
+    slope = jnp.dot(gT, dx) - target * _total(jnp.where(live, ds / s, 0.0))
+    t0, (logs0, logs0_abs) = jnp.sum(timing.segment_times(x, delta)), _log_total(s, live)
+    f0 = t0 - target * logs0
     # merit changes below its rounding error count as descent: near the optimum they are noise, and
     # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
-    noise = ROUNDING * (t0 + target * jnp.sum(jnp.abs(logs0)))
+    noise = ROUNDING * (t0 + target * logs0_abs)
     worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[2] < STEPS)
     alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
                                      (alpha, merit(alpha), 0))
@@ -393,7 +419,7 @@ def _centre_step(sub, c, delta, tol):
     T = jnp.sum(timing.segment_times(x_n, delta))
     gT_n = _time_derivatives(x_n, delta)[0]
     rd_n = _fix_ends(gT_n + _gt(G, z_n))
-    finished = (jnp.sum(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
+    finished = (_total(jnp.where(live, s_n * z_n, 0.0)) <= tol * T) & (
         jnp.max(jnp.abs(rd_n)) <= RD_TOL * jnp.maximum(1.0, jnp.max(jnp.abs(gT_n))))
     # past full accuracy the Newton systems lose precision: never step into NaN, stop where we are
     broken = ~(jnp.isfinite(T) & jnp.all(jnp.isfinite(z_n)))
@@ -421,7 +447,12 @@ def _relative_slack(G, lo, hi, x):
 def _select(G, lo, hi, x, k):
     """The k row sets per node (k, N+1) with the smallest relative slack at x, the bounds (last set) left out."""
     r = _relative_slack(G[:, :-1], lo[:-1], hi[:-1], x)
-    return jax.lax.top_k(-r.T, k)[1].T
+    # each set's rank at its node by pairwise comparisons (ties: the lower set first, as `top_k` orders them),
+    # then the set of each rank < k: a fifth of the time of XLA's CPU top_k, which took two Newton steps' time
+    j = jnp.arange(r.shape[0])[:, None, None]
+    before = (r[:, None] < r[None]) | ((r[:, None] == r[None]) & (j < j.transpose(1, 0, 2)))  # [j, i]: j first
+    rank = jnp.sum(before, axis=0, dtype=jnp.int32)
+    return jnp.sum(j * (rank[:, None] == jnp.arange(k)[:, None]), axis=0)
 
 
 def _gather(G, lo, hi, sel):
@@ -440,16 +471,22 @@ def _scatter(z, sel, n_sets):
 
 def _interior_start(bases, G, lo, hi, a, xmin):
     """A strictly interior point: the fastest of theta * base (each base (m, N+1); theta = 0.99, 0.9, 0.5) and a
-    ladder of uniform profiles c * min(cap) (c = 0.5^j) that satisfy every row strictly; found=False if none does.
-    (A start at 0.5^j x0 for larger j stalled a torque-rate-limited solve at the boundary of its rows.)"""
+    ladder of uniform profiles c * min(cap) (c = 0.5^j, j = 1..39) that satisfy every row strictly; found=False
+    if none does. (A start at 0.5^j x0 for larger j stalled a torque-rate-limited solve at the boundary of its
+    rows.) The rows are linear in c, so the ladder is checked only from the first rung below the largest c that
+    they allow: the rungs above it fail, and those below are slower."""
     cap = a["cap"]
     n1 = bases.shape[1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     uniform = jnp.where(inner, jnp.min(jnp.where(inner, cap, jnp.inf)), 0.0)
     uniform = jnp.where(jnp.isfinite(uniform), uniform, jnp.where(inner, 1.0, 0.0))
+    v = _apply(G, uniform)  # rows at c = 1: c v < hi bounds c where v > 0, c v > lo where v < 0
+    c_max = _least(jnp.where(v > 0, hi / jnp.where(v > 0, v, 1.0), jnp.where(v < 0, lo / jnp.where(v < 0, v, -1.0),
+                                                                            jnp.inf)))
+    first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
     theta = jnp.array([0.99, 0.9, 0.5])
     cands = jnp.concatenate([(theta[:, None, None] * bases[None]).reshape(-1, n1),
-                             (0.5 ** jnp.arange(1, 40))[:, None] * uniform[None]])
+                             (0.5 ** (first + jnp.arange(4)))[:, None] * uniform[None]])
     cands = jnp.where(inner, jnp.maximum(cands, xmin * 1.5), 0.0)
     ok = jax.vmap(lambda y: _strictly_inside(y, G, lo, hi))(cands)
     times = jnp.where(ok, jax.vmap(lambda y: jnp.sum(timing.segment_times(y, a["delta"])))(cands), jnp.inf)
