@@ -48,6 +48,7 @@ LOG2 = float(np.log(2.0))
 ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
 ROWS_PER_NODE = 8  # first third-order subproblem: rows per node in the Newton systems (0: all); see `_close`
 LATER_ROWS = 4  # rows per node in the third-order subproblems after the first
+JERK_FREE_ROWS = 4  # rows per node in the jerk-free subproblem, chosen at a quarter of the velocity cap
 LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
@@ -523,11 +524,13 @@ def _true_feasible(x, a, rtol=1e-9):
 @dataclasses.dataclass(frozen=True)
 class _Plan:
     """Static sizes of one batch's solve: row sets (second-order S2, third-order S3 per side, all S), and the
-    lazy rows per node of the first third-order subproblem and of the later ones (0: all rows)."""
+    lazy rows per node of the jerk-free subproblem, of the first third-order one and of the later ones (0: all
+    rows)."""
 
     s2: int
     s3: int
     full: int
+    first: int
     rows: int
     later: int
 
@@ -535,8 +538,9 @@ class _Plan:
     def of(cls, a, rows_per_node):
         s2, s3 = a["a2"].shape[-2], a["c3"].shape[-2]
         full = s2 + 2 * s3 + 1
+        first = min(rows_per_node, JERK_FREE_ROWS) if rows_per_node and JERK_FREE_ROWS < s2 else 0
         rows = rows_per_node if s3 and rows_per_node and rows_per_node < full - 1 else 0
-        return cls(s2, s3, full, rows, min(rows, LATER_ROWS))
+        return cls(s2, s3, full, first, rows, min(rows, LATER_ROWS))
 
 
 def _xmin(a):
@@ -556,50 +560,56 @@ def _initial(a, plan):
 
 def _open(a, st, plan, stage, k):
     """A path's next subproblem and its interior-point state: in stage 0 the jerk-free rows; later the
-    third-order rows linearised at xbar (the tangent of the convex h: conservative), with lazy rows (`k` > 0)
-    the k per node of least slack at xbar (or, re-solving, at the last solution y, which then warms the start)."""
+    third-order rows linearised at xbar (the tangent of the convex h: conservative). With lazy rows (`k` > 0),
+    the k per node of least slack at a point: xbar (stage 0: a quarter of the velocity cap), or, re-solving, the
+    last solution y, which then warms the start."""
     xmin, n1 = _xmin(a), a["cap"].shape[0]
+    sel = jnp.zeros((1, n1), jnp.int32)
     if stage == 0:
         G, lo, hi = _rows(a, None, False, xmin)
-        bases, sel = jnp.zeros((2, n1)), jnp.zeros((1, n1), jnp.int32)
+        warm = jnp.where(st["again"], st["y"], 0.0)
+        bases = jnp.stack([warm, warm])
+        point = jnp.where(st["again"], st["y"], jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
     else:
         G, lo, hi = _rows(a, st["xbar"], True, xmin)
-        warm = jnp.where(st["again"], st["y"], st["xbar"])
-        bases, sel = jnp.stack([warm, st["xbar"]]), jnp.zeros((1, n1), jnp.int32)
-        if k:
-            sel = _select(G, lo, hi, warm, k)
-            G, lo, hi = _gather(G, lo, hi, sel)
+        point = jnp.where(st["again"], st["y"], st["xbar"])
+        bases = jnp.stack([point, st["xbar"]])
+    if k:
+        sel = _select(G, lo, hi, point, k)
+        G, lo, hi = _gather(G, lo, hi, sel)
     y0, found = _interior_start(bases, G, lo, hi, a, xmin)
     sub = {**_subproblem(G, lo, hi), "sel": sel}
     return sub, _centre_start(sub, y0, a["delta"]), found
 
 
 def _close(a, st, sub, c, found, plan, stage, outer, tol):
-    """A path's outer state after its subproblem ended. Stage 0 hands x0 to the globalised loop of the
-    third-order rows (or, without them, finishes). Later: a lazy solution that violates an omitted row is solved
+    """A path's outer state after its subproblem ended. A lazy solution that violates an omitted row is solved
     again with it swapped in (at most LAZY_ROUNDS times; a reduced problem is a relaxation, so a clean solution
-    is the full problem's); otherwise an exact line search on the true time along [xbar, y] gives the next
-    feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`. Phase 2: done."""
+    is the full problem's). Stage 0 then hands x0 to the globalised loop of the third-order rows (or, without
+    them, finishes). Later: an exact line search on the true time along [xbar, y] gives the next feasible
+    iterate (the first step from x0 is taken whole), until T stops improving by `tol`. Phase 2: done."""
     delta = a["delta"]
     y, z = c["x"], c["z"]
     done = _centre_converged(sub, c, delta, tol) & found
     s2, s3 = plan.s2, plan.s3
     st = {**st, "y": y, "steps": st["steps"] + c["k"]}
-    if stage == 0:
-        st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_cap=z[0, -1])
-        if not s3:  # the jerk-free optimum is the answer
-            return {**st, "phase": jnp.asarray(2), "ok": done}
-        final = ~done | (outer == 0)
-        return {**st, "phase": jnp.where(final, 2, 1), "feas": _true_feasible(y, a), "ok": done & (outer > 0)}
-    xbar, feas = st["xbar"], st["feas"]
-    if plan.rows:
-        G, lo, hi = _rows(a, xbar, True, _xmin(a))
+    again = jnp.asarray(False)
+    if plan.first if stage == 0 else plan.rows:
+        G, lo, hi = _rows(a, None if stage == 0 else st["xbar"], stage > 0, _xmin(a))
         clean = jnp.all(_relative_slack(G, lo, hi, y) >= -VIOLATION)
-        z = _scatter(z, sub["sel"], plan.full)
+        z = _scatter(z, sub["sel"], G.shape[1])
         again = ~clean & found & (st["rnd"] < LAZY_ROUNDS - 1)
         done = done & clean
-    else:
-        again = jnp.asarray(False)
+    retry = {**st, "again": jnp.asarray(True), "rnd": st["rnd"] + 1}
+    if stage == 0:
+        st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_cap=z[0, -1], again=jnp.asarray(False),
+                  rnd=jnp.asarray(0))
+        if not s3:  # the jerk-free optimum is the answer
+            return _where(again, retry, {**st, "phase": jnp.asarray(2), "ok": done})
+        final = ~done | (outer == 0)
+        return _where(again, retry, {**st, "phase": jnp.where(final, 2, 1), "feas": _true_feasible(y, a),
+                                     "ok": done & (outer > 0)})
+    xbar, feas = st["xbar"], st["feas"]
     x_next = jnp.where(feas, _line_search(xbar, y, delta), y)
     t_new = jnp.sum(timing.segment_times(x_next, delta))
     stop = ~found | ~done | (feas & ((st["t_old"] - t_new) / t_new <= tol))
@@ -610,7 +620,7 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
              "infeasible": st["infeasible"] | (~found & ~feas), "t_old": t_new, "rnd": jnp.asarray(0),
              "again": jnp.asarray(False), "phase": jnp.where(final, 2, 1)}
     moved.update(mu2=z[:, :s2], mu_cap=z[0, -1], mu3=jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]))
-    return _where(again, {**st, "again": jnp.asarray(True), "rnd": st["rnd"] + 1}, moved)
+    return _where(again, retry, moved)
 
 
 def _where(mask, new, old):
@@ -626,7 +636,7 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
     stage every iteration steps every path, and a path starts its next subproblem (lazy round or outer
     iteration) as soon as its last one ends: no path waits for another's nested loops, only for the slowest at
     the stage's end."""
-    k = 0 if stage == 0 else (plan.rows if stage == 1 else plan.later)
+    k = (plan.first, plan.rows, plan.later)[stage]
     active = {0: lambda st: st["phase"] == 0, 1: lambda st: (st["phase"] == 1) & (st["it"] == 0),
               2: lambda st: st["phase"] == 1}[stage]  # without lazy rows there is no stage 1 (see `_flat`)
     open_ = jax.vmap(lambda a, st: _open(a, st, plan, stage, k))
