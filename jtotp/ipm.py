@@ -15,9 +15,10 @@ Third-order rows use the globalised loop of `slp`: the jerk-free optimum x0 firs
 the rows are linearised at the iterate xbar (the tangent of the convex mean step h: conservative), the
 subproblem is solved from a strictly interior start, and an exact line search on the true time along [xbar, x]
 gives the next feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`.
-Lazy rows: at most two rows per node bind at these optima, so each third-order subproblem keeps only the
-`rows_per_node` rows of least slack at xbar in its Newton systems, swaps in whatever the solution violates and
-re-solves; paths whose reduced problems do not settle are solved again with every row.
+Lazy rows: at most two rows per node bind at these optima, so each subproblem keeps only a few rows per node of
+least slack in its Newton systems (at xbar; in the jerk-free one at a quarter of the velocity cap), swaps in
+whatever the solution violates and re-solves; paths whose reduced problems do not settle are solved again with
+every row. A Newton step costs about linearly in the rows kept.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
 strictly interior start (e.g. gravity beyond the torque limits) is INFEASIBLE; one that runs out of its budget
 is MAX_ITER.
@@ -61,7 +62,8 @@ class IpmBackend:
 
     newton: Newton-step budget per barrier solve; outer: re-linearisations of the third-order rows;
     tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress;
-    rows_per_node: rows per node in the first third-order subproblem's Newton systems (0: all; see `_close`);
+    rows_per_node: rows per node in the first third-order subproblem's Newton systems (0: all rows in every
+    subproblem; the jerk-free one keeps at most JERK_FREE_ROWS, the later ones LATER_ROWS; see `_close`);
     chunk: paths vmapped together (None: 1 on a CPU, one path per call, so that no path waits for the slowest of
     its chunk; 10000 on a GPU); workers: CPU threads (None: all cores).
     """
