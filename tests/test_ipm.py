@@ -143,3 +143,77 @@ def test_vmapped_chunks_give_the_per_path_results(monkeypatch, request, batched)
     for b in np.flatnonzero(chunked.ok):  # torques recomputed with MuJoCo C hold at every node
         tau = joint_torques(model, paths[b], chunked.s, chunked.x[b], robot.qpos_index, robot.dof_index)
         assert np.max(np.abs(tau) / torque[b]) <= 1 + 1e-6
+
+
+def test_the_ipm_kernels_equal_their_plain_forms():
+    """The CPU-friendly forms inside a Newton step and a subproblem's opening give what the plain ones give: the
+    lazy rows' selection as `lax.top_k` orders them (ties and rows without sides included), the barrier's sum of
+    logs, and the interior start as the full ladder of uniform profiles (every rung checked)."""
+    from jtotp import ipm
+
+    rng = np.random.default_rng(3)
+    n1 = 41
+    G = jnp.asarray(rng.normal(size=(3, 12, n1)))
+    G = G.at[:, 5].set(G[:, 2]).at[:, 6].set(G[:, 2])  # ties
+    lo, hi = jnp.asarray(-rng.uniform(0.5, 2, (12, n1))), jnp.asarray(rng.uniform(0.5, 2, (12, n1)))
+    lo, hi = lo.at[5:7].set(lo[2]).at[8].set(-jnp.inf), hi.at[5:7].set(hi[2]).at[8].set(jnp.inf)
+    x = jnp.asarray(rng.uniform(0, 1, n1))
+    r = ipm._relative_slack(G[:, :-1], lo[:-1], hi[:-1], x)
+    for k in (1, 4, 11):
+        np.testing.assert_array_equal(ipm._select(G, lo, hi, x, k), jax.lax.top_k(-r.T, k)[1].T)
+
+    v = jnp.asarray(10.0 ** rng.uniform(-300, 300, (2, 12, n1)))
+    live = jnp.asarray(rng.uniform(size=v.shape) < 0.8)
+    total, bound = ipm._log_total(v, live)
+    logs = np.where(live, np.log(v), 0.0)
+    np.testing.assert_allclose(total, logs.sum(), rtol=1e-12)
+    assert np.abs(logs).sum() <= bound <= np.abs(logs).sum() + np.log(2) * live.sum()
+
+    robot = jtotp.Robot.default()
+    wps = example_paths()[:3]
+    cases = [robot.limits.replace(jerk=None, torque_rate=None), robot.limits.replace(torque_rate=None, jerk=1000.0)]
+    for limits in cases:
+        res = jtotp.retime(wps, limits, robot=robot, n_grid=40)
+        assert np.all(res.ok), res.message
+        for b in range(len(wps)):
+            a = {k: jnp.asarray(v[0]) for k, v in ipm.pack([_problem_of(wps, limits, robot, b)]).arrays.items()}
+            xmin = ipm._xmin(a)
+            xbar = jnp.asarray(res.x[b])
+            for G, lo, hi in (ipm._rows(a, None, False, xmin), ipm._rows(a, xbar, True, xmin)):
+                for bases in (jnp.zeros((2, len(xbar))), jnp.stack([xbar, 0.5 * xbar])):
+                    got, found = ipm._interior_start(bases, G, lo, hi, a, xmin)
+                    want = _ladder_start(bases, G, lo, hi, a, xmin)
+                    assert bool(found) == (want is not None)
+                    np.testing.assert_array_equal(got, want)
+
+
+def _problem_of(wps, limits, robot, b):
+    import importlib
+
+    rt = importlib.import_module("jtotp.retime")
+    from jtotp.limits import normalise
+
+    batch, _ = rt._sample(wps, None, 40, None, "not-a-knot", robot, True)
+    bounds = normalise(limits, wps.shape[-1])
+    return rt._problem(batch, b, bounds, rt._time_unit(batch, bounds)[b], True)
+
+
+def _ladder_start(bases, G, lo, hi, a, xmin):
+    """The fastest strictly interior candidate of theta * base and of every rung 0.5^j (j = 1..39) of the uniform
+    profile, checked one by one in numpy."""
+    from jtotp import ipm, timing
+
+    cap, n1 = np.asarray(a["cap"]), bases.shape[1]
+    inner = (np.arange(n1) > 0) & (np.arange(n1) < n1 - 1)
+    low = np.min(np.where(inner, cap, np.inf))
+    uniform = np.where(inner, low if np.isfinite(low) else 1.0, 0.0)
+    cands = [t * np.asarray(base) for t in (0.99, 0.9, 0.5) for base in bases] + [0.5**j * uniform for j in range(1, 40)]
+    best, best_t = None, np.inf
+    for c in cands:
+        c = np.where(inner, np.maximum(c, 1.5 * np.asarray(xmin)), 0.0)
+        gx = np.asarray(ipm._apply(G, jnp.asarray(c)))
+        inside = np.all(np.where(np.isfinite(hi), hi - gx > 0, True) & np.where(np.isfinite(lo), gx - lo > 0, True))
+        t = float(np.sum(timing.segment_times(jnp.asarray(c), a["delta"])))
+        if inside and t < best_t:
+            best, best_t = c, t
+    return best
