@@ -199,9 +199,8 @@ def _time_derivatives(x, delta):
 
 
 def _fold(op, v):
-    """op over the leading axis of v by elementwise ops. XLA's CPU reductions run as scalar loops (about 1 ns per
-    float64 entry for a sum, 3 ns for a min), elementwise ops vectorise (0.1-0.3 ns): a Newton step spent half
-    its time in reductions over the row sets."""
+    """op over the leading axis of v by elementwise ops. XLA's CPU reductions of these shapes run as scalar loops
+    (measured: about 1 ns per float64 entry for a sum, 3 ns for a min), elementwise ops vectorise (0.1-0.3 ns)."""
     return functools.reduce(op, list(v))
 
 
