@@ -49,7 +49,8 @@ LOG2 = float(np.log(2.0))
 ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
 ROWS_PER_NODE = 8  # first third-order subproblem: rows per node in the Newton systems (0: all); see `_close`
 LATER_ROWS = 4  # rows per node in the third-order subproblems after the first
-JERK_FREE_ROWS = 4  # rows per node in the jerk-free subproblem, chosen at a quarter of the velocity cap
+JERK_FREE_ROWS = 4  # rows per node in the jerk-free subproblem, chosen at a quarter of the velocity cap, where
+# that halves its row sets or more (with fewer, e.g. kinematic limits alone, the lazy rounds cost more)
 LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
@@ -539,7 +540,7 @@ class _Plan:
     def of(cls, a, rows_per_node):
         s2, s3 = a["a2"].shape[-2], a["c3"].shape[-2]
         full = s2 + 2 * s3 + 1
-        first = min(rows_per_node, JERK_FREE_ROWS) if rows_per_node and JERK_FREE_ROWS < s2 else 0
+        first = min(rows_per_node, JERK_FREE_ROWS) if rows_per_node and 2 * JERK_FREE_ROWS <= s2 else 0
         rows = rows_per_node if s3 and rows_per_node and rows_per_node < full - 1 else 0
         return cls(s2, s3, full, first, rows, min(rows, LATER_ROWS))
 
