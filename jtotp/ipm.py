@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import slp, timing
+from . import rows, slp, timing
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
@@ -483,9 +483,7 @@ def _interior_start(bases, G, lo, hi, a, xmin):
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     uniform = jnp.where(inner, jnp.min(jnp.where(inner, cap, jnp.inf)), 0.0)
     uniform = jnp.where(jnp.isfinite(uniform), uniform, jnp.where(inner, 1.0, 0.0))
-    v = _apply(G, uniform)  # rows at c = 1: c v < hi bounds c where v > 0, c v > lo where v < 0
-    c_max = _least(jnp.where(v > 0, hi / jnp.where(v > 0, v, 1.0), jnp.where(v < 0, lo / jnp.where(v < 0, v, -1.0),
-                                                                            jnp.inf)))
+    c_max = rows.power_cap(_apply(G, uniform).ravel(), lo.ravel(), hi.ravel(), 1.0)  # lo < c G u < hi
     first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
     theta = jnp.array([0.99, 0.9, 0.5])
     cands = jnp.concatenate([(theta[:, None, None] * bases[None]).reshape(-1, n1),
@@ -569,8 +567,7 @@ def _open(a, st, plan, stage, k):
     sel = jnp.zeros((1, n1), jnp.int32)
     if stage == 0:
         G, lo, hi = _rows(a, None, False, xmin)
-        warm = jnp.where(st["again"], st["y"], 0.0)
-        bases = jnp.stack([warm, warm])
+        bases = jnp.where(st["again"], st["y"], 0.0)[None]
         point = jnp.where(st["again"], st["y"], jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
     else:
         G, lo, hi = _rows(a, st["xbar"], True, xmin)
