@@ -7,6 +7,7 @@ passive forces, no constraint forces), so they equal MuJoCo C's mj_rne + mj_mulM
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import functools
@@ -236,9 +237,18 @@ class Robot:
             # fixed-size chunks: one compilation serves every batch shape
             size = self.chunk
             pad = -n % size
-            flat = [jnp.concatenate([a, jnp.zeros((pad, self.dof))]) for a in flat]
-            parts = [self._coefficients(*(a[i:i + size] for a in flat)) for i in range(0, n + pad, size)]
-            return tuple(np.concatenate([np.asarray(p[j]) for p in parts])[:n].reshape(q.shape) for j in range(3))
+            flat = [np.concatenate([np.asarray(a), np.zeros((pad, self.dof))]) for a in flat]
+
+        def part(i):
+            with jax.enable_x64(True):  # a thread-local setting
+                return jax.device_get(self._coefficients(*(a[i:i + size] for a in flat)))
+
+        starts = range(0, n + pad, size)
+        # on a CPU the chunks run on all cores (XLA releases the GIL; one call keeps about one core busy)
+        workers = min(len(starts), os.cpu_count() or 1) if jax.default_backend() == "cpu" else 1
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            parts = list(pool.map(part, starts))
+        return tuple(np.concatenate([p[j] for p in parts])[:n].reshape(q.shape) for j in range(3))
 
     @property
     def chunk(self) -> int:
