@@ -16,7 +16,7 @@ the rows are linearised at the iterate xbar (the tangent of the convex mean step
 subproblem is solved from a strictly interior start, and an exact line search on the true time along [xbar, x]
 gives the next feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`.
 Lazy rows: at most two rows per node bind at these optima, so each subproblem keeps only a few rows per node of
-least slack in its Newton systems (at xbar; in the jerk-free one at a quarter of the velocity cap), swaps in
+least slack in its Newton systems (at xbar; in the jerk-free one at TOPP-RA's estimate, `reach`), swaps in
 whatever the solution violates and re-solves; paths whose reduced problems do not settle are solved again with
 every row. A Newton step costs about linearly in the rows kept.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
@@ -41,7 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import rows, slp, timing
+from . import reach, rows, slp, timing
+from ._array import fold
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
@@ -49,7 +50,7 @@ LOG2 = float(np.log(2.0))
 ROUNDING = 1e-13  # relative rounding error of the merit (sums of a few thousand terms)
 ROWS_PER_NODE = 8  # first third-order subproblem: rows per node in the Newton systems (0: all); see `_close`
 LATER_ROWS = 4  # rows per node in the third-order subproblems after the first
-JERK_FREE_ROWS = 4  # rows per node in the jerk-free subproblem, chosen at a quarter of the velocity cap, where
+JERK_FREE_ROWS = 4  # rows per node in the jerk-free subproblem, chosen at the estimate of `reach`, where
 # that halves its row sets or more (with fewer, e.g. kinematic limits alone, the lazy rounds cost more)
 LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
@@ -199,20 +200,14 @@ def _time_derivatives(x, delta):
     return _fix_ends(grad), _fix_ends(diag, 1.0), off.at[0].set(0.0).at[-1].set(0.0)
 
 
-def _fold(op, v):
-    """op over the leading axis of v by elementwise ops. XLA's CPU reductions of these shapes run as scalar loops
-    (measured: about 1 ns per float64 entry for a sum, 3 ns for a min), elementwise ops vectorise (0.1-0.3 ns)."""
-    return functools.reduce(op, list(v))
-
-
 def _total(v):
     """The sum of all entries of v (..., N+1), the leading axes folded elementwise first."""
-    return jnp.sum(_fold(jnp.add, v.reshape(-1, v.shape[-1])))
+    return jnp.sum(fold(jnp.add, v.reshape(-1, v.shape[-1])))
 
 
 def _least(v):
     """The min of all entries of v (..., N+1), the leading axes folded elementwise first."""
-    return jnp.min(_fold(jnp.minimum, v.reshape(-1, v.shape[-1])))
+    return jnp.min(fold(jnp.minimum, v.reshape(-1, v.shape[-1])))
 
 
 def _log_total(v, live):
@@ -220,7 +215,7 @@ def _log_total(v, live):
     of the products of the mantissas: one log per node instead of one per entry (a float64 log costs 8 ns)."""
     m, e = jnp.frexp(jnp.where(live, jnp.maximum(v, 1e-300), 1.0))
     m = m.reshape(-1, m.shape[-1])
-    total = jnp.sum(jnp.log(_fold(jnp.multiply, m))) + LOG2 * _total(e)  # each product >= 2^-rows, no underflow
+    total = jnp.sum(jnp.log(fold(jnp.multiply, m))) + LOG2 * _total(e)  # each product >= 2^-rows, no underflow
     return total, LOG2 * _total(jnp.where(live, jnp.abs(e) + 1, 0))  # |log v| <= (|e| + 1) log 2
 
 
@@ -242,7 +237,7 @@ def _apply(G, x):
 
 def _apply_t(G, v):
     """G^T v (N+1,) for row weights v (S, N+1): each node's (left, centre, right) parts go to c-1, c, c+1."""
-    t = _fold(jnp.add, jnp.moveaxis(G * v[None], 1, 0))
+    t = fold(jnp.add, jnp.moveaxis(G * v[None], 1, 0))
     z = jnp.zeros(1)
     return t[1] + jnp.concatenate([t[0, 1:], z]) + jnp.concatenate([z, t[2, :-1]])
 
@@ -374,8 +369,8 @@ def _centre_step(sub, c, delta, tol):
     def factorise(z):
         """The banded Cholesky factor of the Newton matrix in x at (x, s, z): H_T + G^T diag(w) G."""
         _, dT, oT = _time_derivatives(x, delta)
-        w = _fold(jnp.add, jnp.where(live, z / s, 0.0))
-        g11, g00, g22, g12, g01, g02 = _fold(jnp.add, jnp.moveaxis(sub["prods"] * w[None], 1, 0))
+        w = fold(jnp.add, jnp.where(live, z / s, 0.0))
+        g11, g00, g22, g12, g01, g02 = fold(jnp.add, jnp.moveaxis(sub["prods"] * w[None], 1, 0))
         zero = jnp.zeros(1)
         diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
         off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
@@ -553,7 +548,11 @@ def _initial(a, plan):
     """A path's outer state before its first subproblem (phase 0: the jerk-free optimum)."""
     n1 = a["cap"].shape[0]
     zero, no = jnp.asarray(0), jnp.asarray(False)
-    return dict(phase=zero, xbar=jnp.zeros(n1), y=jnp.zeros(n1), feas=no, it=zero, steps=zero, ok=no,
+    y = jnp.zeros(n1)
+    if plan.first:  # where the jerk-free subproblem chooses its lazy rows (see `_open`)
+        y = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], _xmin(a))
+        y = jnp.where(jnp.any(y > 0), y, jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
+    return dict(phase=zero, xbar=jnp.zeros(n1), y=y, feas=no, it=zero, steps=zero, ok=no,
                 infeasible=no, again=no, t_old=jnp.asarray(jnp.inf), rnd=zero, mu2=jnp.zeros((2, plan.s2, n1)),
                 mu3=jnp.zeros((2, plan.s3, n1)), mu_cap=jnp.zeros(n1))
 
@@ -561,14 +560,14 @@ def _initial(a, plan):
 def _open(a, st, plan, stage, k):
     """A path's next subproblem and its interior-point state: in stage 0 the jerk-free rows; later the
     third-order rows linearised at xbar (the tangent of the convex h: conservative). With lazy rows (`k` > 0),
-    the k per node of least slack at a point: xbar (stage 0: a quarter of the velocity cap), or, re-solving, the
+    the k per node of least slack at a point: xbar (stage 0: the estimate of `reach`), or, re-solving, the
     last solution y, which then warms the start."""
     xmin, n1 = _xmin(a), a["cap"].shape[0]
     sel = jnp.zeros((1, n1), jnp.int32)
     if stage == 0:
         G, lo, hi = _rows(a, None, False, xmin)
         bases = jnp.where(st["again"], st["y"], 0.0)[None]
-        point = jnp.where(st["again"], st["y"], jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
+        point = st["y"]  # re-solving: the last solution; first: the estimate of `_initial`
     else:
         G, lo, hi = _rows(a, st["xbar"], True, xmin)
         point = jnp.where(st["again"], st["y"], st["xbar"])

@@ -217,3 +217,19 @@ def _ladder_start(bases, G, lo, hi, a, xmin):
         if inside and t < best_t:
             best, best_t = c, t
     return best
+
+
+@pytest.mark.parametrize("limits", [jtotp.Limits(velocity=2.0, acceleration=10.0),
+                                    jtotp.Limits(velocity=(-1.0, 3.0), acceleration=(-4.0, 10.0))],
+                         ids=["symmetric", "asymmetric"])
+def test_the_jerk_free_estimate_is_the_lp_optimum_on_a_straight_line(limits):
+    """On a straight line (q' constant, q'' = 0) every row is monotone in (x_k, x_{k+1}), so TOPP-RA's greedy
+    profile is the jerk-free LP's optimum (HiGHS); on the bundled robot's curved paths it is not (see `reach`)."""
+    from jtotp import ipm, reach, slp
+
+    wps = np.linspace([0.0, 0.5], [1.2, -0.3], 5)[None]  # collinear: the spline is the line
+    p = _problem_of(wps, limits, None, 0)
+    want = slp.solve(p, jtotp.HighsBackend()).x
+    a = {k: jnp.asarray(v[0]) for k, v in ipm.pack([p]).arrays.items()}
+    got = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], ipm._xmin(a))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)

@@ -1,0 +1,70 @@
+"""A cheap estimate of the jerk-free optimum, in JAX, for one path's packed rows: where to choose lazy rows.
+
+Without third-order rows every row couples two neighbouring nodes, lo <= p x_k + q x_{k+1} <= hi. TOPP-RA's two
+passes estimate the fastest profile: a backward pass bounds each x_k by what can still be brought to rest, K_k =
+[L_k, U_k] with K_N = {0}, and a forward pass from x_0 = 0 takes the largest x_{k+1} in K_{k+1} that node k's rows
+allow. This is not the LP's optimum. Where a row couples both nodes with the same sign, a greedy x_k can force a
+dip at x_{k+1} (seen: x at its floor 1e-9 between 0.34 and 0.14): with exact sets the profile was 0.03-4% slower
+than the LP's on the bundled robot's paths. And the backward pass leaves out the bounds of node k's rows among
+themselves (the maximum velocity curve: every pair of rows, O(S^2) per node, 150 us per path against the 1.5 Newton
+steps, about 75 us, that they saved), so where that curve binds the estimate may violate rows. It only chooses
+which rows the jerk-free subproblem keeps in its Newton systems (`ipm._open`); the lazy rounds then correct the
+choice. At this point instead of a quarter of the velocity cap, the subproblem needs fewer rounds (measured on 256
+paths: 34 -> 24 Newton steps on average at jerk 1000, 39 -> 28 at jerk 100).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def _bounds(c, d):
+    """(lower, upper) on x from the half-planes c x <= d (absent ones: d = inf): over all entries of 1-D arrays,
+    else for each x of the last axis."""
+    r, axes = d / jnp.where(c == 0, 1.0, c), tuple(range(max(c.ndim - 1, 1)))
+    return jnp.max(jnp.where(c < 0, r, -jnp.inf), axis=axes), jnp.min(jnp.where(c > 0, r, jnp.inf), axis=axes)
+
+
+def jerk_free_estimate(G, lo, hi, cap, xmin):
+    """The estimate x (N+1,) for second-order row sets lo <= G . (x_{c-1}, x_c, x_{c+1}) <= hi centred at the
+    nodes c (G (3, S, N+1), lo and hi (S, N+1); rows at c < N on (x_c, x_{c+1}), at N on x_{N-1}), the interior
+    bounds xmin <= x <= cap and x_0 = x_N = 0; zero where it is not finite (e.g. no velocity limits)."""
+    n1 = cap.shape[0]
+    inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
+    # pair k = (x_k, x_{k+1}), k < N: set j bounds x_{k+1} between gl_j - a_j x_k and gu_j - a_j x_k if q_j != 0,
+    # and bounds x_k alone if q_j = 0
+    p, q, rlo, rhi = G[1, :, :-1], G[2, :, :-1], lo[:, :-1], hi[:, :-1]
+    free = q == 0
+    qs = jnp.where(free, 1.0, q)
+    a = p / qs
+    gu = jnp.where(free, jnp.inf, jnp.where(q > 0, rhi, rlo) / qs)  # +inf / -inf: that side is no row
+    gl = jnp.where(free, -jnp.inf, jnp.where(q > 0, rlo, rhi) / qs)
+    no = jnp.inf * jnp.ones_like(p)
+    x_lo, x_hi = _bounds(jnp.stack([p, -p]), jnp.where(free, jnp.stack([rhi, -rlo]), jnp.stack([no, no])))
+    x_lo, x_hi = jnp.maximum(x_lo, jnp.where(inner, xmin, 0.0)[:-1]), jnp.minimum(x_hi, jnp.where(inner, cap, 0.0)[:-1])
+    # the rows centred at N bound x_{N-1} alone (x_N = 0)
+    end_lo, end_hi = _bounds(jnp.concatenate([G[0, :, -1], -G[0, :, -1]]), jnp.concatenate([hi[:, -1], -lo[:, -1]]))
+    x_lo, x_hi = x_lo.at[-1].max(end_lo), x_hi.at[-1].min(end_hi)
+
+    def backward(k_next, node):
+        low, up = k_next  # K_{k+1}
+        a_k, gu_k, gl_k, x_lo_k, x_hi_k = node
+        # gl_j - a_j x <= up and low <= gu_j - a_j x
+        lo1, hi1 = _bounds(jnp.concatenate([-a_k, a_k]), jnp.concatenate([up - gl_k, gu_k - low]))
+        k_now = jnp.maximum(x_lo_k, lo1), jnp.minimum(x_hi_k, hi1)
+        return k_now, k_now
+
+    zero = jnp.zeros(())
+    _, (low, up) = jax.lax.scan(backward, (zero, zero), (a.T, gu.T, gl.T, x_lo, x_hi), reverse=True)
+    low, up = jnp.concatenate([low, jnp.zeros(1)]), jnp.concatenate([up, jnp.zeros(1)])  # K_0..K_N
+
+    def forward(x, node):
+        a_k, gu_k, gl_k, low_next, up_next = node
+        top = jnp.minimum(up_next, jnp.min(gu_k - a_k * x))
+        y = jnp.maximum(top, jnp.maximum(low_next, jnp.max(gl_k - a_k * x)))  # where they cross: the lower ends
+        return y, y
+
+    _, x = jax.lax.scan(forward, zero, (a.T, gu.T, gl.T, low[1:], up[1:]))
+    x = jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
+    return jnp.where(jnp.all(jnp.isfinite(x)), x, 0.0)
