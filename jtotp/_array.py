@@ -1,7 +1,5 @@
 """Array-module dispatch: the same formulas run on numpy (host-side loop) and on jax (traced, batched)."""
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,9 +12,3 @@ def xp_of(*arrays):
 def safe(xp, v):
     """v where v > 0, else 1 (keeps both branches of a `where` finite, so gradients stay finite too)."""
     return xp.where(v > 0, v, 1.0)
-
-
-def fold(op, v):
-    """op over the leading axis of v by elementwise ops. XLA's CPU reductions of these shapes run as scalar loops
-    (measured: about 1 ns per float64 entry for a sum, 3 ns for a min), elementwise ops vectorise (0.1-0.3 ns)."""
-    return functools.reduce(op, list(v))

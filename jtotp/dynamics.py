@@ -241,13 +241,14 @@ class Robot:
 
         def part(i):
             with jax.enable_x64(True):  # a thread-local setting
-                return jax.device_get(self._coefficients(*(a[i:i + size] for a in flat)))
+                return self._coefficients(*(a[i:i + size] for a in flat))
 
         starts = range(0, n + pad, size)
-        # on a CPU the chunks run on all cores (XLA releases the GIL; one call keeps about one core busy)
-        workers = min(len(starts), os.cpu_count() or 1) if jax.default_backend() == "cpu" else 1
-        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            parts = list(pool.map(part, starts))
+        if jax.default_backend() == "cpu":  # the chunks on all cores (XLA releases the GIL; one call keeps one busy)
+            with concurrent.futures.ThreadPoolExecutor(min(len(starts), os.cpu_count() or 1)) as pool:
+                parts = list(pool.map(lambda i: jax.device_get(part(i)), starts))
+        else:  # every chunk dispatched before the first is fetched
+            parts = jax.device_get([part(i) for i in starts])
         return tuple(np.concatenate([p[j] for p in parts])[:n].reshape(q.shape) for j in range(3))
 
     @property

@@ -42,7 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import reach, rows, slp, timing
-from ._array import fold
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
@@ -200,14 +199,20 @@ def _time_derivatives(x, delta):
     return _fix_ends(grad), _fix_ends(diag, 1.0), off.at[0].set(0.0).at[-1].set(0.0)
 
 
+def _fold(op, v):
+    """op over the leading axis of v by elementwise ops. XLA's CPU reductions of these shapes run as scalar loops
+    (measured: about 1 ns per float64 entry for a sum, 3 ns for a min), elementwise ops vectorise (0.1-0.3 ns)."""
+    return functools.reduce(op, list(v))
+
+
 def _total(v):
     """The sum of all entries of v (..., N+1), the leading axes folded elementwise first."""
-    return jnp.sum(fold(jnp.add, v.reshape(-1, v.shape[-1])))
+    return jnp.sum(_fold(jnp.add, v.reshape(-1, v.shape[-1])))
 
 
 def _least(v):
     """The min of all entries of v (..., N+1), the leading axes folded elementwise first."""
-    return jnp.min(fold(jnp.minimum, v.reshape(-1, v.shape[-1])))
+    return jnp.min(_fold(jnp.minimum, v.reshape(-1, v.shape[-1])))
 
 
 def _log_total(v, live):
@@ -215,7 +220,7 @@ def _log_total(v, live):
     of the products of the mantissas: one log per node instead of one per entry (a float64 log costs 8 ns)."""
     m, e = jnp.frexp(jnp.where(live, jnp.maximum(v, 1e-300), 1.0))
     m = m.reshape(-1, m.shape[-1])
-    total = jnp.sum(jnp.log(fold(jnp.multiply, m))) + LOG2 * _total(e)  # each product >= 2^-rows, no underflow
+    total = jnp.sum(jnp.log(_fold(jnp.multiply, m))) + LOG2 * _total(e)  # each product >= 2^-rows, no underflow
     return total, LOG2 * _total(jnp.where(live, jnp.abs(e) + 1, 0))  # |log v| <= (|e| + 1) log 2
 
 
@@ -237,7 +242,7 @@ def _apply(G, x):
 
 def _apply_t(G, v):
     """G^T v (N+1,) for row weights v (S, N+1): each node's (left, centre, right) parts go to c-1, c, c+1."""
-    t = fold(jnp.add, jnp.moveaxis(G * v[None], 1, 0))
+    t = _fold(jnp.add, jnp.moveaxis(G * v[None], 1, 0))
     z = jnp.zeros(1)
     return t[1] + jnp.concatenate([t[0, 1:], z]) + jnp.concatenate([z, t[2, :-1]])
 
@@ -369,8 +374,8 @@ def _centre_step(sub, c, delta, tol):
     def factorise(z):
         """The banded Cholesky factor of the Newton matrix in x at (x, s, z): H_T + G^T diag(w) G."""
         _, dT, oT = _time_derivatives(x, delta)
-        w = fold(jnp.add, jnp.where(live, z / s, 0.0))
-        g11, g00, g22, g12, g01, g02 = fold(jnp.add, jnp.moveaxis(sub["prods"] * w[None], 1, 0))
+        w = _fold(jnp.add, jnp.where(live, z / s, 0.0))
+        g11, g00, g22, g12, g01, g02 = _fold(jnp.add, jnp.moveaxis(sub["prods"] * w[None], 1, 0))
         zero = jnp.zeros(1)
         diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
         off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
@@ -551,7 +556,7 @@ def _initial(a, plan):
     y = jnp.zeros(n1)
     if plan.first:  # where the jerk-free subproblem chooses its lazy rows (see `_open`)
         y = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], _xmin(a))
-        y = jnp.where(jnp.any(y > 0), y, jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
+        y = jnp.where(jnp.all(jnp.isfinite(y)), y, jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
     return dict(phase=zero, xbar=jnp.zeros(n1), y=y, feas=no, it=zero, steps=zero, ok=no,
                 infeasible=no, again=no, t_old=jnp.asarray(jnp.inf), rnd=zero, mu2=jnp.zeros((2, plan.s2, n1)),
                 mu3=jnp.zeros((2, plan.s3, n1)), mu_cap=jnp.zeros(n1))

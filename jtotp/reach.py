@@ -29,7 +29,7 @@ def _bounds(c, d):
 def jerk_free_estimate(G, lo, hi, cap, xmin):
     """The estimate x (N+1,) for second-order row sets lo <= G . (x_{c-1}, x_c, x_{c+1}) <= hi centred at the
     nodes c (G (3, S, N+1), lo and hi (S, N+1); rows at c < N on (x_c, x_{c+1}), at N on x_{N-1}), the interior
-    bounds xmin <= x <= cap and x_0 = x_N = 0; zero where it is not finite (e.g. no velocity limits)."""
+    bounds xmin <= x <= cap and x_0 = x_N = 0. It may be infinite (e.g. without velocity limits)."""
     n1 = cap.shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     # pair k = (x_k, x_{k+1}), k < N: set j bounds x_{k+1} between gl_j - a_j x_k and gu_j - a_j x_k if q_j != 0,
@@ -66,5 +66,4 @@ def jerk_free_estimate(G, lo, hi, cap, xmin):
         return y, y
 
     _, x = jax.lax.scan(forward, zero, (a.T, gu.T, gl.T, low[1:], up[1:]))
-    x = jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
-    return jnp.where(jnp.all(jnp.isfinite(x)), x, 0.0)
+    return jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
