@@ -217,9 +217,12 @@ def _least(v):
 
 def _log_total(v, live):
     """sum log v over the live entries, and a bound on sum |log v| (for the merit's rounding error). The logs
-    of the products of the mantissas: one log per node instead of one per entry (a float64 log costs 8 ns)."""
-    m, e = jnp.frexp(jnp.where(live, jnp.maximum(v, 1e-300), 1.0))
-    m = m.reshape(-1, m.shape[-1])
+    of the products of the mantissas: one log per node instead of one per entry (a float64 log costs 8 ns).
+    Mantissa and exponent come from the bits (v is clamped to normal numbers): `jnp.frexp`'s handling of zeros,
+    subnormals and infinities made these sums most of a Newton step's work."""
+    bits = jax.lax.bitcast_convert_type(jnp.where(live, jnp.maximum(v, 1e-300), 1.0), jnp.int64)
+    e = (bits >> 52) - 1022  # v = m 2^e with m in [0.5, 1)
+    m = jax.lax.bitcast_convert_type((bits & (2**52 - 1)) | (1022 << 52), jnp.float64).reshape(-1, v.shape[-1])
     total = jnp.sum(jnp.log(_fold(jnp.multiply, m))) + LOG2 * _total(e)  # each product >= 2^-rows, no underflow
     return total, LOG2 * _total(jnp.where(live, jnp.abs(e) + 1, 0))  # |log v| <= (|e| + 1) log 2
 
@@ -356,8 +359,8 @@ def _centre_start(sub, x, delta):
     s = _slacks(sub["G"], sub["lo"], sub["hi"], x)
     z = jnp.where(live, jnp.sum(timing.segment_times(x, delta)) / jnp.sum(live) / s, 0.0)
     gT = _time_derivatives(x, delta)[0]
-    return dict(x=x, s=s, z=z, gT=gT, rd=_fix_ends(gT + _gt(sub["G"], z)), k=jnp.asarray(0),
-                done=jnp.asarray(False), primal=jnp.asarray(False))
+    return dict(x=x, s=s, z=z, gT=gT, rd=_fix_ends(gT + _gt(sub["G"], z)), logs=_log_total(s, live),
+                k=jnp.asarray(0), done=jnp.asarray(False), primal=jnp.asarray(False))
 
 
 def _centre_step(sub, c, delta, tol):
@@ -408,16 +411,19 @@ def _centre_step(sub, c, delta, tol):
     target = pick(0.5 * mu, sigma * mu)
     alpha = jnp.minimum(1.0, 0.995 * jnp.minimum(max_step(s, ds), max_step(zb, dz)))
     # T is far from quadratic near rest: backtrack on the merit T - target sum log s (Armijo)
-    merit = lambda al: jnp.sum(timing.segment_times(x + al * dx, delta)) - target * _log_total(s + al * ds, live)[0]
+    def merit(al):  # and the log sums at s + al ds, which the next step's merit starts from
+        logs = _log_total(s + al * ds, live)
+        return jnp.sum(timing.segment_times(x + al * dx, delta)) - target * logs[0], logs
+
     slope = jnp.dot(gT, dx) - target * _total(jnp.where(live, ds / s, 0.0))
-    t0, (logs0, logs0_abs) = jnp.sum(timing.segment_times(x, delta)), _log_total(s, live)
+    t0, (logs0, logs0_abs) = jnp.sum(timing.segment_times(x, delta)), c["logs"]
     f0 = t0 - target * logs0
     # merit changes below its rounding error count as descent: near the optimum they are noise, and
     # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
     noise = ROUNDING * (t0 + target * logs0_abs)
-    worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[2] < STEPS)
-    alpha, _, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, merit(ls[0] * 0.5), ls[2] + 1),
-                                     (alpha, merit(alpha), 0))
+    worse = lambda ls: ~(ls[1] <= f0 + ARMIJO * ls[0] * jnp.minimum(slope, 0.0) + noise) & (ls[3] < STEPS)
+    alpha, _, logs_n, _ = jax.lax.while_loop(worse, lambda ls: (ls[0] * 0.5, *merit(ls[0] * 0.5), ls[3] + 1),
+                                             (alpha, *merit(alpha), 0))
     x_n, s_n, z_n = x + alpha * dx, jnp.where(live, s + alpha * ds, 1.0), jnp.where(live, zb + alpha * dz, 0.0)
     T = jnp.sum(timing.segment_times(x_n, delta))
     gT_n = _time_derivatives(x_n, delta)[0]
@@ -429,8 +435,8 @@ def _centre_step(sub, c, delta, tol):
     freeze = done | broken
     keep = lambda old, new: jnp.where(freeze, old, new)
     return dict(x=keep(x, x_n), s=keep(s, s_n), z=keep(z, z_n), gT=keep(gT, gT_n), rd=keep(rd, rd_n),
-                k=c["k"] + jnp.where(done, 0, 1), done=done | finished | broken,
-                primal=(slope >= 0) | (alpha < 1e-8))
+                logs=jax.tree_util.tree_map(keep, c["logs"], logs_n), k=c["k"] + jnp.where(done, 0, 1),
+                done=done | finished | broken, primal=(slope >= 0) | (alpha < 1e-8))
 
 
 def _centre_converged(sub, c, delta, tol):
@@ -443,8 +449,8 @@ def _centre_converged(sub, c, delta, tol):
 
 def _relative_slack(G, lo, hi, x):
     """Each row set's smaller slack at x, relative to the magnitude of its terms (S, N+1); negative: violated."""
-    scale = jnp.sum(jnp.abs(G) * jnp.abs(_neighbours(x))[:, None], axis=0)
-    return jnp.min(_slacks(G, lo, hi, x, jnp.inf), axis=0) / jnp.maximum(scale, 1e-300)
+    scale = _fold(jnp.add, jnp.abs(G) * jnp.abs(_neighbours(x))[:, None])
+    return _fold(jnp.minimum, _slacks(G, lo, hi, x, jnp.inf)) / jnp.maximum(scale, 1e-300)
 
 
 def _select(G, lo, hi, x, k):
@@ -495,18 +501,28 @@ def _interior_start(bases, G, lo, hi, a, xmin):
 
 
 def _line_search(xbar, xnew, delta):
-    """argmin over [xbar, xnew] of the true time (convex along it), by bisection on the slope."""
+    """argmin over [xbar, xnew] of the true time (convex along it): Newton's method on the slope, safeguarded by
+    the bracket that the slope's signs keep (a bisection step where Newton's leaves it), until Newton's step or
+    the bracket is below 1e-13 (at most 60 steps, the bisection's bound)."""
     d = xnew - xbar
-    slope = lambda al: jnp.dot(_time_derivatives(xbar + al * d, delta)[0], d)
 
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        neg = slope(mid) < 0
-        return jnp.where(neg, mid, lo), jnp.where(neg, hi, mid)
+    def derivatives(al):
+        g, diag, off = _time_derivatives(xbar + al * d, delta)
+        return jnp.dot(g, d), jnp.dot(diag * d, d) + 2 * jnp.dot(off, d[:-1] * d[1:])
 
-    lo, hi = jax.lax.fori_loop(0, 60, body, (0.0, 1.0))
-    alpha = jnp.where(slope(1.0) <= 0, 1.0, jnp.where(slope(0.0) >= 0, 0.0, 0.5 * (lo + hi)))
+    def body(c):
+        lo, hi, al, g, h, _, k = c
+        newton = al - g / h
+        al_n = jnp.where((newton > lo) & (newton < hi), newton, 0.5 * (lo + hi))
+        g_n, h_n = derivatives(al_n)
+        lo, hi = jnp.where(g_n < 0, al_n, lo), jnp.where(g_n < 0, hi, al_n)
+        return lo, hi, al_n, g_n, h_n, jnp.abs(al_n - al), k + 1
+
+    more = lambda c: (c[5] > 1e-13) & (c[1] - c[0] > 1e-13) & (c[3] != 0) & (c[6] < 60)
+    (g0, _), (g1, h1) = derivatives(0.0), derivatives(1.0)
+    inside = (g0 < 0) & (g1 > 0)
+    alpha = jax.lax.while_loop(more, body, (0.0, 1.0, 1.0, g1, h1, jnp.where(inside, 1.0, 0.0), 0))[2]
+    alpha = jnp.where(g1 <= 0, 1.0, jnp.where(g0 >= 0, 0.0, alpha))
     return xbar + alpha * d
 
 

@@ -187,6 +187,30 @@ def test_the_ipm_kernels_equal_their_plain_forms():
                     np.testing.assert_array_equal(got, want)
 
 
+def test_the_line_search_is_the_exact_minimiser_of_the_time():
+    """The IPM's line search (Newton on the slope in a bracket) against scipy's bounded scalar minimiser of the true
+    time along [xbar, xnew], on random profiles: interior minima, and both ends."""
+    from scipy.optimize import minimize_scalar
+
+    from jtotp import ipm, timing
+
+    rng = np.random.default_rng(5)
+    delta = jnp.full(60, 1 / 60)
+    total = lambda x: float(timing.total_time(jnp.asarray(x), delta))
+    ends = set()
+    for _ in range(40):
+        xbar = np.concatenate([[0], rng.uniform(0.01, 2, 59) ** rng.uniform(1, 4), [0]])
+        xnew = np.concatenate([[0], xbar[1:-1] * np.exp(rng.normal(rng.uniform(-0.5, 0.5), rng.uniform(0.01, 2), 59)), [0]])
+        got = np.asarray(ipm._line_search(jnp.asarray(xbar), jnp.asarray(xnew), delta))
+        ref = minimize_scalar(lambda al: total(xbar + al * (xnew - xbar)), bounds=(0, 1), method="bounded",
+                              options=dict(xatol=1e-12))
+        alpha = np.max(np.abs(got - xbar)) / np.max(np.abs(xnew - xbar))
+        ends.add(0 if alpha < 1e-9 else 1 if alpha > 1 - 1e-9 else 0.5)
+        assert total(got) <= ref.fun * (1 + 1e-13)
+        np.testing.assert_allclose(alpha, ref.x, atol=1e-5)  # the time is flat at its minimum
+    assert ends == {0, 0.5, 1}  # every case was met
+
+
 def _problem_of(wps, limits, robot, b):
     import importlib
 
