@@ -16,7 +16,8 @@ the rows are linearised at the iterate xbar (the tangent of the convex mean step
 subproblem is solved from a strictly interior start, and an exact line search on the true time along [xbar, x]
 gives the next feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`.
 Lazy rows: at most two rows per node bind at these optima, so each subproblem keeps only a few rows per node of
-least slack in its Newton systems (at xbar; in the jerk-free one at TOPP-RA's estimate, `reach`), swaps in
+least slack in its Newton systems (at xbar; in the jerk-free one at TOPP-RA's estimate, `reach`, which,
+lifted to a uniform profile inside the rows, also starts it), swaps in
 whatever the solution violates and re-solves; paths whose reduced problems do not settle are solved again with
 every row. A Newton step costs about linearly in the rows kept.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
@@ -478,12 +479,14 @@ def _scatter(z, sel, n_sets):
     return full.at[:, -1].set(z[:, -1])
 
 
-def _interior_start(bases, G, lo, hi, a, xmin):
+def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
     """A strictly interior point: the fastest of theta * base (each base (m, N+1); theta = 0.99, 0.9, 0.5) and a
     ladder of uniform profiles c * min(cap) (c = 0.5^j, j = 1..39) that satisfy every row strictly; found=False
     if none does. (A start at 0.5^j x0 for larger j stalled a torque-rate-limited solve at the boundary of its
     rows.) The rows are linear in c, so the ladder is checked only from the first rung below the largest c that
-    they allow: the rungs above it fail, and those below are slower."""
+    they allow: the rungs above it fail, and those below are slower. Profiles `lifted` (m', N+1) join the bases
+    raised to that first rung and to the next, max(profile, rung): an estimate of the optimum with dips to the
+    floor is no start (its solves broke down), lifted it is a good one."""
     cap = a["cap"]
     n1 = bases.shape[1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
@@ -491,6 +494,9 @@ def _interior_start(bases, G, lo, hi, a, xmin):
     uniform = jnp.where(jnp.isfinite(uniform), uniform, jnp.where(inner, 1.0, 0.0))
     c_max = rows.power_cap(_apply(G, uniform).ravel(), lo.ravel(), hi.ravel(), 1.0)  # lo < c G u < hi
     first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
+    if lifted is not None:
+        rungs = (0.5 ** (first + jnp.arange(2)))[:, None, None] * uniform
+        bases = jnp.concatenate([bases, jnp.maximum(lifted[None], rungs).reshape(-1, n1)])
     theta = jnp.array([0.99, 0.9, 0.5])
     cands = jnp.concatenate([(theta[:, None, None] * bases[None]).reshape(-1, n1),
                              (0.5 ** (first + jnp.arange(4)))[:, None] * uniform[None]])
@@ -581,14 +587,16 @@ def _initial(a, plan):
 def _open(a, st, plan, stage, k):
     """A path's next subproblem and its interior-point state: in stage 0 the jerk-free rows; later the
     third-order rows linearised at xbar (the tangent of the convex h: conservative). With lazy rows (`k` > 0),
-    the k per node of least slack at a point: xbar (stage 0: the estimate of `reach`), or, re-solving, the
-    last solution y, which then warms the start."""
+    the k per node of least slack at a point: xbar (stage 0: the estimate of `reach`, which, lifted, is also a
+    start), or, re-solving, the last solution y, which then warms the start."""
     xmin, n1 = _xmin(a), a["cap"].shape[0]
-    sel = jnp.zeros((1, n1), jnp.int32)
+    sel, lifted = jnp.zeros((1, n1), jnp.int32), None
     if stage == 0:
         G, lo, hi = _rows(a, None, False, xmin)
         bases = jnp.where(st["again"], st["y"], 0.0)[None]
         point = st["y"]  # re-solving: the last solution; first: the estimate of `_initial`
+        if plan.first:  # the estimate, lifted, as a start (re-solving: the ladder's rungs again, no new start)
+            lifted = jnp.where(st["again"], 0.0, st["y"])[None]
     else:
         G, lo, hi = _rows(a, st["xbar"], True, xmin)
         point = jnp.where(st["again"], st["y"], st["xbar"])
@@ -596,7 +604,7 @@ def _open(a, st, plan, stage, k):
     if k:
         sel = _select(G, lo, hi, point, k)
         G, lo, hi = _gather(G, lo, hi, sel)
-    y0, found = _interior_start(bases, G, lo, hi, a, xmin)
+    y0, found = _interior_start(bases, G, lo, hi, a, xmin, lifted)
     sub = {**_subproblem(G, lo, hi), "sel": sel}
     return sub, _centre_start(sub, y0, a["delta"]), found
 

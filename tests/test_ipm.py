@@ -181,10 +181,11 @@ def test_the_ipm_kernels_equal_their_plain_forms():
             xbar = jnp.asarray(res.x[b])
             for G, lo, hi in (ipm._rows(a, None, False, xmin), ipm._rows(a, xbar, True, xmin)):
                 for bases in (jnp.zeros((2, len(xbar))), jnp.stack([xbar, 0.5 * xbar])):
-                    got, found = ipm._interior_start(bases, G, lo, hi, a, xmin)
-                    want = _ladder_start(bases, G, lo, hi, a, xmin)
-                    assert bool(found) == (want is not None)
-                    np.testing.assert_array_equal(got, want)
+                    for lifted in (None, 0.5 * xbar[None]):
+                        got, found = ipm._interior_start(bases, G, lo, hi, a, xmin, lifted)
+                        want = _ladder_start(bases, G, lo, hi, a, xmin, lifted)
+                        assert bool(found) == (want is not None)
+                        np.testing.assert_array_equal(got, want)
 
 
 def test_the_line_search_is_the_exact_minimiser_of_the_time():
@@ -222,23 +223,31 @@ def _problem_of(wps, limits, robot, b):
     return rt._problem(batch, b, bounds, rt._time_unit(batch, bounds)[b], True)
 
 
-def _ladder_start(bases, G, lo, hi, a, xmin):
+def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
     """The fastest strictly interior candidate of theta * base and of every rung 0.5^j (j = 1..39) of the uniform
-    profile, checked one by one in numpy."""
+    profile, checked one by one in numpy; with `lifted`, theta * max(profile, rung) for the first rung inside
+    and the next join the bases."""
     from jtotp import ipm, timing
 
     cap, n1 = np.asarray(a["cap"]), bases.shape[1]
     inner = (np.arange(n1) > 0) & (np.arange(n1) < n1 - 1)
     low = np.min(np.where(inner, cap, np.inf))
     uniform = np.where(inner, low if np.isfinite(low) else 1.0, 0.0)
-    cands = [t * np.asarray(base) for t in (0.99, 0.9, 0.5) for base in bases] + [0.5**j * uniform for j in range(1, 40)]
+
+    def inside(c):
+        gx = np.asarray(ipm._apply(G, jnp.asarray(c)))
+        return np.all(np.where(np.isfinite(hi), hi - gx > 0, True) & np.where(np.isfinite(lo), gx - lo > 0, True))
+
+    bases = [np.asarray(base) for base in bases]
+    if lifted is not None:
+        j = next(j for j in range(1, 40) if inside(0.5**j * uniform))
+        bases += [np.maximum(np.asarray(p), 0.5**i * uniform) for i in (j, j + 1) for p in lifted]
+    cands = [t * base for t in (0.99, 0.9, 0.5) for base in bases] + [0.5**j * uniform for j in range(1, 40)]
     best, best_t = None, np.inf
     for c in cands:
         c = np.where(inner, np.maximum(c, 1.5 * np.asarray(xmin)), 0.0)
-        gx = np.asarray(ipm._apply(G, jnp.asarray(c)))
-        inside = np.all(np.where(np.isfinite(hi), hi - gx > 0, True) & np.where(np.isfinite(lo), gx - lo > 0, True))
         t = float(np.sum(timing.segment_times(jnp.asarray(c), a["delta"])))
-        if inside and t < best_t:
+        if inside(c) and t < best_t:
             best, best_t = c, t
     return best
 
