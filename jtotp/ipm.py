@@ -295,35 +295,48 @@ def _strictly_inside(x, G, lo, hi):
     return jnp.all(_slacks(G, lo, hi, x) > 0)
 
 
-def _band_factor(diag, off1, off2):
+def _band_factor(diag, off1, off2, rhs):
     """Banded Cholesky factor L (rows: L[i,i], L[i,i-1], L[i,i-2]) of a symmetric positive-definite pentadiagonal
-    matrix (diag (n,), off1[i] = H[i,i+1] (n-1,), off2[i] = H[i,i+2] (n-2,)), by a scan over the rows."""
+    matrix (diag (n,), off1[i] = H[i,i+1] (n-1,), off2[i] = H[i,i+2] (n-2,)), by a scan over the rows, and in
+    the same scan the forward substitution L z = rhs (n,) of one right-hand side (a scan fewer per Newton step)."""
     o1 = jnp.concatenate([jnp.zeros(1), off1])  # o1[i] = H[i, i-1]
     o2 = jnp.concatenate([jnp.zeros(2), off2])  # o2[i] = H[i, i-2]
 
     def row(carry, h):
-        (l11, l10), l00 = carry  # previous row: L[i-1,i-1], L[i-1,i-2]; and L[i-2,i-2]
-        d, a1, a2 = h
+        (l11, l10), l00, (z1, z2) = carry  # previous row: L[i-1,i-1], L[i-1,i-2]; L[i-2,i-2]; z[i-1], z[i-2]
+        d, a1, a2, r = h
         c2 = a2 / l00
         c1 = (a1 - c2 * l10) / l11
         c0 = jnp.sqrt(jnp.maximum(d - c1**2 - c2**2, 1e-300))
-        return ((c0, c1), l11), (c0, c1, c2)
+        z = (r - c1 * z1 - c2 * z2) / c0
+        return ((c0, c1), l11, (z, z1)), (c0, c1, c2, z)
 
-    return jax.lax.scan(row, ((1.0, 0.0), 1.0), (diag, o1, o2))[1]
+    zero = jnp.zeros(())
+    *factor, z = jax.lax.scan(row, ((1.0, 0.0), 1.0, (zero, zero)), (diag, o1, o2, rhs))[1]
+    return tuple(factor), z
 
 
 def _band_apply(factor, rhs):
     """Solves L L^T y = rhs (n,) by forward and backward substitution scans."""
-    l0, l1, l2 = factor
-    zero = jnp.zeros(())
+    return _band_back(factor, _band_forward(factor, rhs))
 
+
+def _band_forward(factor, rhs):
+    """Solves L z = rhs by a scan."""
     def forward(carry, r):
         z1, z2 = carry
         c0, c1, c2, ri = r
         z = (ri - c1 * z1 - c2 * z2) / c0
         return (z, z1), z
 
-    _, z = jax.lax.scan(forward, (zero, zero), (l0, l1, l2, rhs))
+    zero = jnp.zeros(())
+    return jax.lax.scan(forward, (zero, zero), (*factor, rhs))[1]
+
+
+def _band_back(factor, z):
+    """Solves L^T y = z by a reverse scan."""
+    l0, l1, l2 = factor
+    zero = jnp.zeros(())
     l1n = jnp.concatenate([l1[1:], jnp.zeros(1)])  # L[i+1, i]
     l2n = jnp.concatenate([l2[2:], jnp.zeros(2)])  # L[i+2, i]
 
@@ -376,8 +389,9 @@ def _centre_step(sub, c, delta, tol):
     x, s, z, gT, rd, done, primal = (c[k] for k in ("x", "s", "z", "gT", "rd", "done", "primal"))
     ds_of = lambda d: (lambda gd: jnp.where(live, jnp.stack([-gd, gd]), 0.0))(_apply(G, d))
 
-    def factorise(z):
-        """The banded Cholesky factor of the Newton matrix in x at (x, s, z): H_T + G^T diag(w) G."""
+    def factorise(z, rhs):
+        """The banded Cholesky factor of the Newton matrix in x at (x, s, z), H_T + G^T diag(w) G, and the forward
+        substitution of rhs."""
         _, dT, oT = _time_derivatives(x, delta)
         w = _fold(jnp.add, jnp.where(live, z / s, 0.0))
         g11, g00, g22, g12, g01, g02 = _fold(jnp.add, jnp.moveaxis(sub["prods"] * w[None], 1, 0))
@@ -385,12 +399,13 @@ def _centre_step(sub, c, delta, tol):
         diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
         off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
         off2 = g02[1:-1].at[0].set(0.0).at[-1].set(0.0)
-        return _band_factor(diag, off1, off2)
+        return _band_factor(diag, off1, off2, rhs)
 
-    def directions(factor, rd, z, rc):
-        """(dx, ds, dz) for the complementarity target rc (2, S, N+1), at primal-feasible (x, s)."""
-        rhs = _fix_ends(-rd - _gt(G, jnp.where(live, rc / s, 0.0)))
-        dx = _fix_ends(_band_apply(factor, rhs))
+    rhs_of = lambda rd, rc: _fix_ends(-rd - _gt(G, jnp.where(live, rc / s, 0.0)))
+
+    def directions(dx, z, rc):
+        """(dx, ds, dz) for the complementarity target rc (2, S, N+1), at primal-feasible (x, s), from dx."""
+        dx = _fix_ends(dx)
         ds = ds_of(dx)
         return dx, ds, jnp.where(live, (rc - z * ds) / s, 0.0)
 
@@ -402,12 +417,14 @@ def _centre_step(sub, c, delta, tol):
     # which always does; otherwise Mehrotra's predictor and corrector
     z1 = jnp.where(primal, jnp.where(live, 0.5 * mu / s, 0.0), z)
     rd1 = jax.lax.cond(primal, lambda: _fix_ends(gT + _gt(G, z1)), lambda: rd)  # a branch when not vmapped
-    factor = factorise(z1)
-    dx1, ds1, dz1 = directions(factor, rd1, z1, jnp.where(primal, 0.0, -s * z))
+    rc1 = jnp.where(primal, 0.0, -s * z)
+    factor, forward = factorise(z1, rhs_of(rd1, rc1))
+    dx1, ds1, dz1 = directions(_band_back(factor, forward), z1, rc1)
     a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
     mu_aff = _total(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
     sigma = (mu_aff / mu) ** 3
-    dx2, ds2, dz2 = directions(factor, rd, z, -s * z - ds1 * dz1 + sigma * mu)
+    rc2 = -s * z - ds1 * dz1 + sigma * mu
+    dx2, ds2, dz2 = directions(_band_apply(factor, rhs_of(rd, rc2)), z, rc2)
     pick = lambda u, v: jnp.where(primal, u, v)
     dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
     target = pick(0.5 * mu, sigma * mu)
