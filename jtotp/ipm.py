@@ -55,7 +55,7 @@ JERK_FREE_ROWS = 4  # rows per node in the jerk-free subproblem, chosen at the e
 LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
-FIT_MIN = 0.3  # see `_interior_start`; 0.15 and 0.45 gave about the same Newton steps
+FIT_MIN = 0.3  # see `_interior_start`
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 
 
@@ -498,14 +498,16 @@ def _scatter(z, sel, n_sets):
 
 
 def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
-    """A strictly interior point: the fastest of theta * base (each base (m, N+1); theta = 0.99, 0.9, 0.5; a base
-    that the rows do not allow first scaled to the largest multiple that they do, or dropped where that is below
-    FIT_MIN of it) and a ladder of uniform profiles c * min(cap) (c = 0.5^j, j = 1..39) that satisfy every row strictly; found=False
+    """A strictly interior point: the fastest of theta * base (each base (m, N+1); theta = 0.99, 0.9, 0.5) and a
+    ladder of uniform profiles c * min(cap) (c = 0.5^j, j = 1..39) that satisfy every row strictly; found=False
     if none does. (A start at 0.5^j x0 for larger j stalled a torque-rate-limited solve at the boundary of its
     rows.) The rows are linear in c, so the ladder is checked only from the first rung below the largest c that
     they allow: the rungs above it fail, and those below are slower. Profiles `lifted` (m', N+1) join the bases
-    raised to that first rung and to the next, max(profile, rung): an estimate of the optimum with dips to the
-    floor is no start (its solves broke down), lifted it is a good one."""
+    raised to that first rung and to the next, max(profile, rung), and scaled into the rows where they leave
+    them (dropped where that takes less than FIT_MIN of them): an estimate of the optimum with dips to the floor
+    is no start (its solves broke down), lifted it is a good one. (Scaling every base so, x0 in the first
+    third-order subproblem too, saved more steps, but 3 of 64 kinematic paths at N = 2000 then ran out of
+    Newton steps.)"""
     cap = a["cap"]
     n1 = bases.shape[1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
@@ -515,12 +517,13 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
     first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
     if lifted is not None:
         rungs = (0.5 ** (first + jnp.arange(2)))[:, None, None] * uniform
-        bases = jnp.concatenate([bases, jnp.maximum(lifted[None], rungs).reshape(-1, n1)])
+        lifted = jnp.maximum(lifted[None], rungs).reshape(-1, n1)
+        # a lifted profile that the rows do not allow is scaled down to the largest multiple that they do (they
+        # are linear in the scale), unless that is below FIT_MIN of it: then it is too far off to be a good start
+        fit = jax.vmap(lambda b: rows.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0))(lifted)
+        scale = jnp.where(fit >= 1, 1.0, jnp.where(fit >= FIT_MIN, fit, 0.0))
+        bases = jnp.concatenate([bases, scale[:, None] * lifted])
     theta = jnp.array([0.99, 0.9, 0.5])
-    # a base that the rows do not allow is scaled down to the largest multiple that they do (they are linear in
-    # the scale), unless that is below FIT_MIN of it: then it is too far off to be a good start
-    fit = jax.vmap(lambda b: rows.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0))(bases)
-    bases = jnp.where(fit >= 1, 1.0, jnp.where(fit >= FIT_MIN, fit, 0.0))[:, None] * bases
     cands = jnp.concatenate([(theta[:, None, None] * bases[None]).reshape(-1, n1),
                              (0.5 ** (first + jnp.arange(4)))[:, None] * uniform[None]])
     cands = jnp.where(inner, jnp.maximum(cands, xmin * 1.5), 0.0)

@@ -181,7 +181,7 @@ def test_the_ipm_kernels_equal_their_plain_forms():
             xbar = jnp.asarray(res.x[b])
             for G, lo, hi in (ipm._rows(a, None, False, xmin), ipm._rows(a, xbar, True, xmin)):
                 for bases in (jnp.zeros((2, len(xbar))), jnp.stack([xbar, 0.5 * xbar]), jnp.stack([2 * xbar, 9 * xbar])):
-                    for lifted in (None, 0.5 * xbar[None]):
+                    for lifted in (None, 0.5 * xbar[None], jnp.stack([2 * xbar, 9 * xbar])):
                         got, found = ipm._interior_start(bases, G, lo, hi, a, xmin, lifted)
                         want = _ladder_start(bases, G, lo, hi, a, xmin, lifted)
                         assert bool(found) == (want is not None)
@@ -226,7 +226,7 @@ def _problem_of(wps, limits, robot, b):
 def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
     """The fastest strictly interior candidate of theta * base and of every rung 0.5^j (j = 1..39) of the uniform
     profile, checked one by one in numpy; with `lifted`, max(profile, rung) for the first rung inside and the
-    next join the bases; a base outside the rows is scaled into them (or dropped, see `ipm._interior_start`)."""
+    next join the bases, scaled into the rows where they leave them (or dropped, see `ipm._interior_start`)."""
     from jtotp import ipm, timing
 
     cap, n1 = np.asarray(a["cap"]), bases.shape[1]
@@ -238,17 +238,17 @@ def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
         gx = np.asarray(ipm._apply(G, jnp.asarray(c)))
         return np.all(np.where(np.isfinite(hi), hi - gx > 0, True) & np.where(np.isfinite(lo), gx - lo > 0, True))
 
-    bases = [np.asarray(base) for base in bases]
-    if lifted is not None:
-        j = next(j for j in range(1, 40) if inside(0.5**j * uniform))
-        bases += [np.maximum(np.asarray(p), 0.5**i * uniform) for i in (j, j + 1) for p in lifted]
     def fitted(base):  # the largest multiple c of base with lo < c G base < hi (lo < 0 < hi) where below 1
         gb = np.asarray(ipm._apply(G, jnp.asarray(base)))
         with np.errstate(divide="ignore", invalid="ignore"):
             c = np.min(np.where(gb > 0, hi / gb, np.where(gb < 0, lo / gb, np.inf)))
         return base if c >= 1 else c * base if c >= ipm.FIT_MIN else 0 * base
 
-    cands = [t * fitted(base) for t in (0.99, 0.9, 0.5) for base in bases] + [0.5**j * uniform for j in range(1, 40)]
+    bases = [np.asarray(base) for base in bases]
+    if lifted is not None:
+        j = next(j for j in range(1, 40) if inside(0.5**j * uniform))
+        bases += [fitted(np.maximum(np.asarray(p), 0.5**i * uniform)) for i in (j, j + 1) for p in lifted]
+    cands = [t * base for t in (0.99, 0.9, 0.5) for base in bases] + [0.5**j * uniform for j in range(1, 40)]
     best, best_t = None, np.inf
     for c in cands:
         c = np.where(inner, np.maximum(c, 1.5 * np.asarray(xmin)), 0.0)
