@@ -149,7 +149,7 @@ def main():
     stages, total = stage_profile(robot, limits, 64)
     print("stages (ms per path, 1 thread, B = 64):", stages, flush=True)
     rows1 = case1(robot, args.sizes, args.workers)
-    rows3, exponent = case3(args.grids)
+    rows3, exponent = case3(args.grids) if args.grids else ([], None)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "batch.json").write_text(json.dumps(dict(case1=rows1, stages_ms_per_path=stages, stages_total=total,
@@ -163,10 +163,11 @@ def main():
                      f"{r['toppra_ms']:.2f} | {r['throughput_vs_toppra']:.2f}x / {r['ipm_throughput_vs_toppra']:.2f}x | "
                      f"{r['lps_mean']:.1f}/{r['lps_max']} | {r['peak_rss_mb']:.0f} |")
     lines += ["", "Stages (single thread, B = 64, ms per path, from a profile): " +
-              ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + f"; total {total:.2f}", "",
-              f"Case 3: kinematic v/a/j, 16 paths, 1 thread; fitted exponent of ms/path ~ N^p: p = {exponent:.2f}", "",
-              "| N | ms/path | LPs mean |", "|---|---|---|"]
-    lines += [f"| {r['N']} | {r['ms_per_path']:.1f} | {r['lps_mean']:.1f} |" for r in rows3]
+              ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + f"; total {total:.2f}"]
+    if rows3:
+        lines += ["", "Case 3: kinematic v/a/j, 16 paths, 1 thread; fitted exponent of ms/path ~ N^p: "
+                  f"p = {exponent:.2f}", "", "| N | ms/path | LPs mean |", "|---|---|---|"]
+        lines += [f"| {r['N']} | {r['ms_per_path']:.1f} | {r['lps_mean']:.1f} |" for r in rows3]
     (out / "batch.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
