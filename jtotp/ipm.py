@@ -308,7 +308,7 @@ def _band_factor(diag, off1, off2, rhs):
         c2 = a2 / l00
         c1 = (a1 - c2 * l10) / l11
         c0 = jnp.sqrt(jnp.maximum(d - c1**2 - c2**2, 1e-300))
-        z = (r - c1 * z1 - c2 * z2) / c0
+        z = _substitute(c0, c1, c2, r, z1, z2)
         return ((c0, c1), l11, (z, z1)), (c0, c1, c2, z)
 
     zero = jnp.zeros(())
@@ -321,12 +321,16 @@ def _band_apply(factor, rhs):
     return _band_back(factor, _band_forward(factor, rhs))
 
 
+def _substitute(c0, c1, c2, r, z1, z2):
+    """One row of a banded substitution: z_i from row i's coefficients and the two values before it."""
+    return (r - c1 * z1 - c2 * z2) / c0
+
+
 def _band_forward(factor, rhs):
     """Solves L z = rhs by a scan."""
     def forward(carry, r):
         z1, z2 = carry
-        c0, c1, c2, ri = r
-        z = (ri - c1 * z1 - c2 * z2) / c0
+        z = _substitute(*r, z1, z2)
         return (z, z1), z
 
     zero = jnp.zeros(())
@@ -342,8 +346,7 @@ def _band_back(factor, z):
 
     def backward(carry, r):
         y1, y2 = carry
-        c0, d1, d2, zi = r
-        y = (zi - d1 * y1 - d2 * y2) / c0
+        y = _substitute(*r, y1, y2)
         return (y, y1), y
 
     _, y = jax.lax.scan(backward, (zero, zero), (l0, l1n, l2n, z), reverse=True)
@@ -513,14 +516,15 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     uniform = jnp.where(inner, jnp.min(jnp.where(inner, cap, jnp.inf)), 0.0)
     uniform = jnp.where(jnp.isfinite(uniform), uniform, jnp.where(inner, 1.0, 0.0))
-    c_max = rows.power_cap(_apply(G, uniform).ravel(), lo.ravel(), hi.ravel(), 1.0)  # lo < c G u < hi
+    largest = lambda b: rows.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0)  # c: lo < c G b < hi
+    c_max = largest(uniform)
     first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
     if lifted is not None:
         rungs = (0.5 ** (first + jnp.arange(2)))[:, None, None] * uniform
         lifted = jnp.maximum(lifted[None], rungs).reshape(-1, n1)
         # a lifted profile that the rows do not allow is scaled down to the largest multiple that they do (they
         # are linear in the scale), unless that is below FIT_MIN of it: then it is too far off to be a good start
-        fit = jax.vmap(lambda b: rows.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0))(lifted)
+        fit = jax.vmap(largest)(lifted)
         scale = jnp.where(fit >= 1, 1.0, jnp.where(fit >= FIT_MIN, fit, 0.0))
         bases = jnp.concatenate([bases, scale[:, None] * lifted])
     theta = jnp.array([0.99, 0.9, 0.5])

@@ -7,10 +7,12 @@ allow. This is not the LP's optimum. Where a row couples both nodes with the sam
 dip at x_{k+1} (seen: x at its floor 1e-9 between 0.34 and 0.14): with exact sets the profile was 0.03-4% slower
 than the LP's on the bundled robot's paths. And the backward pass leaves out the bounds of node k's rows among
 themselves (the maximum velocity curve: every pair of rows, O(S^2) per node: 0.35 against 0.1 ms per path on one
-core, for 1.5 Newton steps, about 75 us, fewer), so where that curve binds the estimate may violate rows. It only
-chooses which rows the jerk-free subproblem keeps in its Newton systems (`ipm._open`); the lazy rounds then correct
-the choice. At this point instead of a quarter of the velocity cap, the subproblem needs fewer rounds (measured on
-256 paths: 34 -> 24 Newton steps on average at jerk 1000, 39 -> 28 at jerk 100).
+core, for 1.5 Newton steps, about 75 us, fewer), so where that curve binds the estimate may violate rows. It
+chooses which rows the jerk-free subproblem keeps in its Newton systems (`ipm._open`; the lazy rounds then correct
+the choice), and, lifted off its dips and scaled into the rows, it is a start of that subproblem
+(`ipm._interior_start`). At this point instead of a quarter of the velocity cap, the subproblem needs fewer
+rounds (measured on 256 paths: 34 -> 24 Newton steps on average at jerk 1000, 39 -> 28 at jerk 100); as a start
+too, 6-8 fewer again (24.4 -> 18.0 and 27.7 -> 19.7).
 """
 
 from __future__ import annotations
