@@ -539,8 +539,10 @@ def _assemble(batch: _Batch, outs, tau, single) -> RetimeResult:
             m, c, g = (d[i] for d in batch.dyn)
             t_self, t_other = rows.acceleration_terms(m, c, delta)
             fields["tau"].append(slp.Second(t_self, t_other, None, None).values(x) + g)
-        values = dict(duration=float(dt.sum()), status=int(status), message=msg, iterations=it, gap=gap, x=x,
-                      sdot=np.sqrt(x), t=np.concatenate([[0.0], np.cumsum(dt)]),
+        t = np.concatenate([[0.0], np.cumsum(dt)])
+        t[-1] = dt.sum()  # the duration itself (pairwise summation), not the running sum's rounding of it
+        values = dict(duration=float(t[-1]), status=int(status), message=msg, iterations=it, gap=gap, x=x,
+                      sdot=np.sqrt(x), t=t,
                       qd=batch.dq[i] * np.sqrt(x)[:, None], qdd=qdd, jerk=jerk, jerk_start=j_start, jerk_end=j_end)
         for k, v in values.items():
             fields[k].append(v)

@@ -76,14 +76,17 @@ def time_law(res, t):
     # exact integration piece by piece: sdot and s at the breakpoints
     v = np.concatenate([[0.0], np.cumsum(0.5 * (bv[:-1] + bv[1:]) * width)])
     pos = np.concatenate([[0.0], np.cumsum(v[:-1] * width + bv[:-1] * width**2 / 2 + slope * width**3 / 6)])
-    scale = 1.0 / pos[-1]  # ends exactly at s = 1 (see the module doc)
     i = np.clip(np.searchsorted(bt, t, side="right") - 1, 0, len(width) - 1)
     d = np.clip(t - bt[i], 0.0, width[i])
     jerk = slope[i]
     acc = bv[i] + jerk * d
     vel = v[i] + bv[i] * d + jerk * d**2 / 2
-    s = pos[i] + v[i] * d + bv[i] * d**2 / 2 + jerk * d**3 / 6
-    return np.clip(s * scale, 0.0, 1.0), np.maximum(vel * scale, 0.0), acc * scale, jerk * scale
+    # from the end on, the end itself: the last piece's sum differs from the cumulative one by rounding
+    s = np.where(t >= bt[-1], pos[-1], pos[i] + v[i] * d + bv[i] * d**2 / 2 + jerk * d**3 / 6)
+    # rescaled so that the motion ends at exactly s = 1 (see the module doc); pos[-1] / pos[-1] is 1, a
+    # product with 1 / pos[-1] need not be
+    scale = pos[-1]
+    return np.clip(s / scale, 0.0, 1.0), np.maximum(vel / scale, 0.0), acc / scale, jerk / scale
 
 
 def sample_batch(res, rate_hz: float = 1000.0) -> Trajectory:
