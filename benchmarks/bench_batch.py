@@ -66,7 +66,7 @@ STAGES = {"LP solve (HiGHS run)": ("highspy._core.run",),
           "LP assembly": ("highspy._core.addRows", "highspy._core.addVars", "highspy._core.changeColsCost"),
           "line search": ("_line_search",), "JAX stage (spline, MJX)": ("_sample",)}
 # plus the cumulative time of the numpy-side row building and in-place updates (they call no other stage)
-ASSEMBLY_CUM = ("_problem", "_second_rows", "_third_rows", "_cut_rows", "_relinearise")
+ASSEMBLY_CUM = ("_problems", "_second_rows", "_third_rows", "_cut_rows", "_relinearise")
 
 
 def stage_profile(robot, limits, b):

@@ -41,7 +41,7 @@ def problems(paths, limits, robot, n_grid=100):
         batch, _ = rt._sample(paths, None, n_grid, None, "not-a-knot", robot, True)
     bounds = normalise(limits, paths.shape[-1])
     tau = rt._time_unit(batch, bounds)
-    return [rt._problem(batch, i, bounds, tau[i], True) for i in range(len(paths))]
+    return rt._problems(batch, np.arange(len(paths)), bounds, tau, True)
 
 
 def timed(f):

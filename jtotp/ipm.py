@@ -80,10 +80,10 @@ class IpmBackend:
 
     batched = True
 
-    def solve_batch(self, problems: list, duals: bool = False) -> list:
-        """One `slp.Solution` per problem (problems of one batch share N and their row families). On a CPU the
-        paths are spread over `workers` threads (XLA releases the GIL). Paths whose reduced (lazy-row) problems
-        did not settle are solved again with every row."""
+    def solve_batch(self, problems: slp.Problem, duals: bool = False) -> list:
+        """One `slp.Solution` per path of a batched problem (`retime._problems`). On a CPU the paths are spread
+        over `workers` threads (XLA releases the GIL). Paths whose reduced (lazy-row) problems did not settle are
+        solved again with every row."""
         packed = pack(problems)
         return unpack(packed, self.solve_packed(packed.arrays), problems, duals)
 
@@ -122,54 +122,53 @@ class Packed:
     layout: tuple  # per family: (kind "second"/"third", slice of its row sets (one per joint), joints J)
 
 
-def pack(problems: list) -> Packed:
-    """Stacks the problems' rows as row sets centred on the nodes: a row set holds one row per node c = 0..N,
-    with coefficients on (x_{c-1}, x_c, x_{c+1}) (x_{-1} = x_{N+1} = 0), one set per family and joint, stored
-    coefficient-major, (3, sets, N+1), so that the node axis is the contiguous one. Second-order rows at node k
-    are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are padding, with no bounds)."""
-    n = problems[0].n
+def pack(problems: slp.Problem) -> Packed:
+    """The rows of a batched problem (arrays (B, ...)) as row sets centred on the nodes: a row set holds one row
+    per node c = 0..N, with coefficients on (x_{c-1}, x_c, x_{c+1}) (x_{-1} = x_{N+1} = 0), one set per family
+    and joint, stored coefficient-major, (B, 3, sets, N+1), so that the node axis is the contiguous one.
+    Second-order rows at node k are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are
+    padding, with no bounds)."""
+    b, n1 = problems.x_cap.shape
+    nodes_last = lambda v: np.moveaxis(v, 1, -1)  # (B, N+1, ...) -> (B, ..., N+1)
+    pad = lambda v, fill: np.pad(v, [(0, 0), (1, 1)] + [(0, 0)] * (v.ndim - 2), constant_values=fill)
     layout, sets = [], 0
     a2, lo2, hi2, c3, o3, lo3, hi3 = ([] for _ in range(7))
-    for fi, f in enumerate(problems[0].second):
-        J = f.self_.shape[1]
+    for f in problems.second:
+        J = f.self_.shape[-1]
         layout.append(("second", slice(sets, sets + J), J))
         sets += J
-        coef = np.zeros((len(problems), 3, J, n + 1))
-        self_ = np.stack([p.second[fi].self_ for p in problems]).transpose(0, 2, 1)  # (B, J, N+1)
-        other = np.stack([p.second[fi].other for p in problems]).transpose(0, 2, 1)
-        coef[:, 1] = self_
+        coef = np.zeros((b, 3, J, n1))
+        coef[:, 1] = nodes_last(f.self_)
+        other = nodes_last(f.other)
         coef[:, 2, :, :-1] = other[..., :-1]
         coef[:, 0, :, -1] = other[..., -1]  # node N: `other` multiplies x_{N-1}
         a2.append(coef)
-        lo2.append(np.stack([np.broadcast_to(p.second[fi].lower, (n + 1, J)).T for p in problems]))
-        hi2.append(np.stack([np.broadcast_to(p.second[fi].upper, (n + 1, J)).T for p in problems]))
+        lo2.append(nodes_last(np.broadcast_to(f.lower, f.self_.shape)))
+        hi2.append(nodes_last(np.broadcast_to(f.upper, f.self_.shape)))
     sets3 = 0
-    for fi, f in enumerate(problems[0].third):
-        J = f.offset.shape[1]
+    for f in problems.third:
+        J = f.offset.shape[-1]
         layout.append(("third", slice(sets3, sets3 + J), J))
         sets3 += J
-        pad = lambda v, fill: np.concatenate([np.full((1,) + v.shape[1:], fill), v, np.full((1,) + v.shape[1:], fill)])
-        c3.append(np.stack([pad(p.third[fi].coef, 0.0).transpose(1, 2, 0) for p in problems]))
-        o3.append(np.stack([pad(p.third[fi].offset, 0.0).T for p in problems]))
-        side = lambda p, name, fill: pad(np.broadcast_to(getattr(p.third[fi], name), p.third[fi].offset.shape), fill).T
-        lo3.append(np.stack([side(p, "lower", -np.inf) for p in problems]))
-        hi3.append(np.stack([side(p, "upper", np.inf) for p in problems]))
-    b = len(problems)
+        c3.append(np.moveaxis(pad(f.coef, 0.0), 1, -1))  # (B, N+1, 3, J) -> (B, 3, J, N+1)
+        o3.append(nodes_last(pad(f.offset, 0.0)))
+        lo3.append(nodes_last(pad(np.broadcast_to(f.lower, f.offset.shape), -np.inf)))
+        hi3.append(nodes_last(pad(np.broadcast_to(f.upper, f.offset.shape), np.inf)))
     cat = lambda parts, axis, shape: np.concatenate(parts, axis=axis) if parts else np.zeros((b,) + shape)
-    arrays = dict(delta=np.stack([p.delta for p in problems]), cap=np.stack([p.x_cap for p in problems]),
-                  a2=cat(a2, 2, (3, 0, n + 1)), lo2=cat(lo2, 1, (0, n + 1)), hi2=cat(hi2, 1, (0, n + 1)),
-                  c3=cat(c3, 2, (3, 0, n + 1)), o3=cat(o3, 1, (0, n + 1)), lo3=cat(lo3, 1, (0, n + 1)),
-                  hi3=cat(hi3, 1, (0, n + 1)))
+    arrays = dict(delta=np.broadcast_to(problems.delta, (b, n1 - 1)).copy(), cap=np.array(problems.x_cap),
+                  a2=cat(a2, 2, (3, 0, n1)), lo2=cat(lo2, 1, (0, n1)), hi2=cat(hi2, 1, (0, n1)),
+                  c3=cat(c3, 2, (3, 0, n1)), o3=cat(o3, 1, (0, n1)), lo3=cat(lo3, 1, (0, n1)),
+                  hi3=cat(hi3, 1, (0, n1)))
     return Packed(arrays, tuple(layout))
 
 
-def unpack(packed: Packed, out: dict, problems: list, duals: bool) -> list:
+def unpack(packed: Packed, out: dict, problems: slp.Problem, duals: bool) -> list:
     sols = []
-    for i, p in enumerate(problems):
+    for i in range(len(problems.x_cap)):
         status = str(slp.LPStatus.INFEASIBLE if out["infeasible"][i] else slp.LPStatus.OPTIMAL)
         mult = None
         if duals and out["ok"][i]:
-            cap = np.zeros(p.n + 1)
+            cap = np.zeros(problems.n + 1)
             cap[1:-1] = out["mu_cap"][i][1:-1]
             second, third = [], []
             for kind, sets, _ in packed.layout:

@@ -65,6 +65,11 @@ class Bounds:
         f = {k: tau ** order[k] for k in KINDS}
         return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()})
 
+    def take(self, idx) -> "Bounds":
+        """Paths idx's bounds, (len(idx), dof) each."""
+        pick = lambda v: v[idx] if v.ndim == 2 else np.broadcast_to(v, (len(idx),) + v.shape)
+        return Bounds({k: pick(v) for k, v in self.lower.items()}, {k: pick(v) for k, v in self.upper.items()})
+
     def path(self, i: int) -> "Bounds":
         """Path i's (dof,) bounds."""
         pick = lambda v: v[i] if v.ndim == 2 else v

@@ -92,67 +92,76 @@ def _time_unit(b: _Batch, bounds) -> np.ndarray:
 
 
 def _limited(lower, upper):
-    return np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+    """The joints limited on some side in some path, for (n, dof) bounds."""
+    return np.flatnonzero(np.any(np.isfinite(lower) | np.isfinite(upper), axis=0))
 
 
-def _problem(b: _Batch, i: int, bounds, tau: float, boundary_jerk: bool, derate=None,
-             jerk_sides: str = "forward") -> slp.Problem:
-    """Path i's rows in its own time unit. `derate` (optional) maps a limit kind to per-node factors (N+1, dof)
-    in (0, 1] on its bounds (the dense-check repair); third-order rows k and the ramps use the factors of the
-    node where the acceleration jumps (k + 1; 0 and N - 1 for the ramps). `jerk_sides="both"` adds the jerk and
-    torque-rate rows of the one-sided values from the left (`rows.left_jerk_terms`)."""
-    sb = bounds.scaled(tau)
-    n1 = len(b.s)
-    lo = lambda kind: sb.lower[kind] * (1.0 if derate is None or kind not in derate else derate[kind])
-    hi = lambda kind: sb.upper[kind] * (1.0 if derate is None or kind not in derate else derate[kind])
-    node = lambda v: np.broadcast_to(v, (n1, len(sb.lower["velocity"])))  # (N+1, dof) per-node bounds
+def _problems(b: _Batch, idx, bounds, tau, boundary_jerk: bool, derate=None,
+              jerk_sides: str = "forward") -> slp.Problem:
+    """The rows of paths idx (n,), each in its own time unit tau[idx], built for all of them at once: one
+    Problem whose arrays lead with the path axis (delta, the grid's, is shared); `.take(k)` is path idx[k]'s.
+    A joint limited in some of the paths only has infinite bounds in the others. `derate` (optional, one per
+    path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair);
+    third-order rows k and the ramps use the factors of the node where the acceleration jumps (k + 1; 0 and
+    N - 1 for the ramps). `jerk_sides="both"` adds the jerk and torque-rate rows of the one-sided values from
+    the left (`rows.left_jerk_terms`)."""
+    idx = np.asarray(idx)
+    sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
+    n1, dof = len(b.s), b.dq.shape[-1]
+    derated = lambda kind: (1.0 if derate is None or all(kind not in d for d in derate) else
+                            np.stack([d.get(kind, np.ones((n1, dof))) for d in derate]))
+    lo = lambda kind: sb.lower[kind][:, None] * derated(kind)  # (n, N+1, dof) per-node bounds
+    hi = lambda kind: sb.upper[kind][:, None] * derated(kind)
+    node = lambda v: np.broadcast_to(v, (len(idx), n1, dof))
     delta = np.diff(b.s)
-    a_self, a_other = rows.acceleration_terms(b.dq[i], b.ddq[i], delta)
-    cap = rows.power_cap(b.dq[i], node(lo("velocity")), node(hi("velocity")), 0.5)
+    dq, ddq = b.dq[idx], b.ddq[idx]
+    a_self, a_other = rows.acceleration_terms(dq, ddq, delta)
+    cap = rows.power_cap(dq, node(lo("velocity")), node(hi("velocity")), 0.5)  # (n, N+1)
     second, third = [], []
 
     def ramps(t_self, t_other, kind, jj, second_last):
-        lower, upper = node(lo(kind))[:, jj], node(hi(kind))[:, jj]
-        first, _ = rows.boundary_caps(t_self, t_other, delta, lower[0], upper[0], second_last)
-        _, last = rows.boundary_caps(t_self, t_other, delta, np.maximum(lower[-2], lower[-1]),
-                                     np.minimum(upper[-2], upper[-1]), second_last)
-        cap[1], cap[-2] = min(cap[1], first), min(cap[-2], last)
+        lower, upper = node(lo(kind))[..., jj], node(hi(kind))[..., jj]
+        first, _ = rows.boundary_caps(t_self, t_other, delta, lower[:, 0], upper[:, 0], second_last)
+        _, last = rows.boundary_caps(t_self, t_other, delta, np.maximum(lower[:, -2], lower[:, -1]),
+                                     np.minimum(upper[:, -2], upper[:, -1]), second_last)
+        cap[:, 1], cap[:, -2] = np.minimum(cap[:, 1], first), np.minimum(cap[:, -2], last)
 
     def third_order(kind, jj, forward, left, offset):
-        """The rows of limit `kind` on joints jj: the `forward` coefficients (N-1, 3, dof) (the paper's) and, with
-        jerk_sides="both", those of `left()`, with their offsets (N-1, dof), one family per side."""
+        """The rows of limit `kind` on joints jj: the `forward` coefficients (n, N-1, 3, dof) (the paper's) and,
+        with jerk_sides="both", those of `left()`, with their offsets (n, N-1, dof), one family per side."""
         families = [(forward, offset[0], kind)]
         if jerk_sides == "both":
             families.append((left(), offset[1], kind + "_left"))
         for coef, off, name in families:
-            third.append(slp.Third(coef[..., jj], off[:, jj], node(lo(kind))[1:-1, jj], node(hi(kind))[1:-1, jj],
-                                   jj, name))
+            third.append(slp.Third(coef[..., jj], off[..., jj], node(lo(kind))[:, 1:-1, jj],
+                                   node(hi(kind))[:, 1:-1, jj], jj, name))
 
     jj = _limited(sb.lower["acceleration"], sb.upper["acceleration"])
     if len(jj):
-        second.append(slp.Second(a_self[:, jj], a_other[:, jj], node(lo("acceleration"))[:, jj],
-                                 node(hi("acceleration"))[:, jj], jj, "acceleration"))
+        second.append(slp.Second(a_self[..., jj], a_other[..., jj], node(lo("acceleration"))[..., jj],
+                                 node(hi("acceleration"))[..., jj], jj, "acceleration"))
     jj = _limited(sb.lower["jerk"], sb.upper["jerk"])
     if len(jj):
-        none = np.zeros((n1 - 2, b.dq.shape[-1]))
+        none = np.zeros((len(idx), n1 - 2, dof))
         third_order("jerk", jj, rows.jerk_terms(a_self, a_other),
-                    lambda: rows.left_jerk_terms(b.dq[i], b.ddq[i], delta), (none, none))
+                    lambda: rows.left_jerk_terms(dq, ddq, delta), (none, none))
         if boundary_jerk:
-            ramps(a_self[:, jj], a_other[:, jj], "jerk", jj, True)
+            ramps(a_self[..., jj], a_other[..., jj], "jerk", jj, True)
     if b.dyn is not None:
-        m, c, g = (d[i] for d in b.dyn)
+        m, c, g = (d[idx] for d in b.dyn)
         t_self, t_other = rows.acceleration_terms(m, c, delta)
-        g_scaled = g * tau**2  # tau - g = (t_self x + t_other x_next) / tau^2 in scaled units
+        g_scaled = g * (tau[idx] ** 2)[:, None, None]  # tau - g = (t_self x + t_other x_next) / tau^2, scaled
         jj = _limited(sb.lower["torque"], sb.upper["torque"])
         if len(jj):
-            second.append(slp.Second(t_self[:, jj], t_other[:, jj], node(lo("torque"))[:, jj] - g_scaled[:, jj],
-                                     node(hi("torque"))[:, jj] - g_scaled[:, jj], jj, "torque"))
+            second.append(slp.Second(t_self[..., jj], t_other[..., jj],
+                                     node(lo("torque"))[..., jj] - g_scaled[..., jj],
+                                     node(hi("torque"))[..., jj] - g_scaled[..., jj], jj, "torque"))
         jj = _limited(sb.lower["torque_rate"], sb.upper["torque_rate"])
         if len(jj):
             third_order("torque_rate", jj, rows.jerk_terms(t_self, t_other),
                         lambda: rows.left_jerk_terms(m, c, delta),
-                        (np.diff(g_scaled[:-1], axis=0), np.diff(g_scaled[1:], axis=0)))
-            ramps(t_self[:, jj], t_other[:, jj], "torque_rate", jj, False)
+                        (np.diff(g_scaled[:, :-1], axis=1), np.diff(g_scaled[:, 1:], axis=1)))
+            ramps(t_self[..., jj], t_other[..., jj], "torque_rate", jj, False)
     return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
@@ -336,8 +345,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
-    def prepare(i, derate=None):
-        """Path i's Problem, or its final (None, status, message) when there is nothing to solve."""
+    def screen(i):
+        """Path i's final (None, status, message) when there is nothing to solve, else None."""
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
         held = _gravity_excess(batch, i, bounds.path(i), nodes=[0, len(batch.s) - 1])
@@ -348,7 +357,12 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
-        return _problem(batch, i, bounds.path(i), tau[i], boundary_jerk, derate, jerk_sides)
+        return None
+
+    def build(items):
+        """The problems of items (i,) or (i, derate), as one batched Problem."""
+        derate = [item[1] if len(item) > 1 else {} for item in items]
+        return _problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate, jerk_sides)
 
     def finish_one(i, p, sol):
         excess = _gravity_excess(batch, i, bounds.path(i))
@@ -365,9 +379,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         return run
 
     def solve_one(i, derate=None):
-        p = prepare(i, derate)
-        if isinstance(p, tuple):
-            return p
+        done = screen(i)
+        if done is not None:
+            return done
+        p = build([(i, derate or {})]).take(0)
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order))
 
@@ -378,7 +393,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     try:
         def solve_all(items, desc="retime"):
             if batched:  # every path's problem in one call of the backend
-                return _solve_batched(items, guarded(prepare), guarded(finish_one), backend, duals)
+                return _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals)
             run = guarded(solve_one)
             outs = pool.map(lambda a: run(*a), items) if pool else (run(*a) for a in items)
             if progress:
@@ -403,19 +418,20 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity
 
 
-def _solve_batched(items, prepare, finish_one, backend, duals):
-    """Solves the items' problems in one call of a batched backend (e.g. `IpmBackend`)."""
-    prepared = [prepare(*item) for item in items]
-    todo = [k for k, p in enumerate(prepared) if not isinstance(p, tuple)]
+def _solve_batched(items, screen, build, finish_one, backend, duals):
+    """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`)."""
+    outs = [screen(item[0]) for item in items]
+    todo = [k for k, out in enumerate(outs) if out is None]
     try:
-        sols = backend.solve_batch([prepared[k] for k in todo], duals=duals) if todo else []
+        problems = build([items[k] for k in todo]) if todo else None
+        sols = backend.solve_batch(problems, duals=duals) if todo else []
     except Exception as e:  # the batch's failure is each path's status, not an exception out of retime
         for k in todo:
-            prepared[k] = None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
-        return prepared
-    for k, sol in zip(todo, sols):
-        prepared[k] = finish_one(items[k][0], prepared[k], sol)
-    return prepared
+            outs[k] = None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
+        return outs
+    for j, (k, sol) in enumerate(zip(todo, sols)):
+        outs[k] = finish_one(items[k][0], problems.take(j), sol)
+    return outs
 
 
 def _dense_repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
@@ -517,41 +533,39 @@ def _check_sampled(p: path_mod.SampledPath):
 
 
 def _assemble(batch: _Batch, outs, tau, single) -> RetimeResult:
-    n1 = len(batch.s)
+    """The result of every path, computed for all of them at once from their profiles x (in seconds)."""
+    b, n1 = len(outs), len(batch.s)
     delta = np.diff(batch.s)
-    fields = {k: [] for k in ("duration", "status", "message", "iterations", "gap", "x", "sdot", "t", "qd", "qdd",
-                              "jerk", "jerk_start", "jerk_end", "tau")}
-    for i, (solved, status, msg) in enumerate(outs):
-        x, it, gap = np.zeros(n1), 0, (0.0 if status == Status.OK else np.nan)
+    x, iterations = np.zeros((b, n1)), np.zeros(b, dtype=np.int64)
+    status = np.array([int(st) for _, st, _ in outs])
+    gap = np.where(status == Status.OK, 0.0, np.nan)
+    for i, (solved, _, _) in enumerate(outs):
         if solved is not None:
-            _, sol = solved
-            x, it, gap = sol.x / tau[i] ** 2, sol.iterations, sol.gap  # back to seconds: x' = x tau^2
-        dt = timing.segment_times(x, delta)
-        dt = np.where(np.isfinite(dt), dt, 0.0)
-        a_self, a_other = rows.acceleration_terms(batch.dq[i], batch.ddq[i], delta)
-        qdd = slp.Second(a_self, a_other, None, None).values(x)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            h = timing.mean_steps(dt)[:, None]
-            jerk = np.where(h > 0, np.diff(qdd[:-1], axis=0) / np.where(h > 0, h, 1.0), 0.0)
-            ramp = lambda a, d: np.where(d > 0, a / np.where(d > 0, d / 2, 1.0), 0.0)
-            j_start, j_end = ramp(qdd[0], dt[0]), np.stack([ramp(qdd[-2], dt[-1]), ramp(qdd[-1], dt[-1])])
-        if batch.dyn is not None:
-            m, c, g = (d[i] for d in batch.dyn)
-            t_self, t_other = rows.acceleration_terms(m, c, delta)
-            fields["tau"].append(slp.Second(t_self, t_other, None, None).values(x) + g)
-        t = np.concatenate([[0.0], np.cumsum(dt)])
-        t[-1] = dt.sum()  # the duration itself (pairwise summation), not the running sum's rounding of it
-        values = dict(duration=float(t[-1]), status=int(status), message=msg, iterations=it, gap=gap, x=x,
-                      sdot=np.sqrt(x), t=t,
-                      qd=batch.dq[i] * np.sqrt(x)[:, None], qdd=qdd, jerk=jerk, jerk_start=j_start, jerk_end=j_end)
-        for k, v in values.items():
-            fields[k].append(v)
-    out = {}
-    for k, v in fields.items():
-        if k == "tau" and not v:
-            out[k] = None
-        elif single:
-            out[k] = v[0] if k in ("message",) else (Status(v[0]) if k == "status" else np.asarray(v[0]))
-        else:
-            out[k] = tuple(v) if k == "message" else np.asarray(v)
-    return RetimeResult(s=batch.s, q=batch.q[0] if single else batch.q, **out)
+            sol = solved[1]
+            x[i], iterations[i], gap[i] = sol.x / tau[i] ** 2, sol.iterations, sol.gap  # seconds: x' = x tau^2
+    dt = timing.segment_times(x, delta)
+    dt = np.where(np.isfinite(dt), dt, 0.0)
+    a_self, a_other = rows.acceleration_terms(batch.dq, batch.ddq, delta)
+    qdd = slp.Second(a_self, a_other, None, None).values(x)
+    positive = lambda v: np.where(v > 0, v, 1.0)
+    h = timing.mean_steps(dt)[..., None]
+    jerk = np.where(h > 0, np.diff(qdd[:, :-1], axis=1) / positive(h), 0.0)
+    ramp = lambda a, d: np.where(d > 0, a / positive(d / 2), 0.0)  # from or to rest within d
+    first, last = dt[:, :1], dt[:, -1:]
+    jerk_start, jerk_end = ramp(qdd[:, 0], first), np.stack([ramp(qdd[:, -2], last), ramp(qdd[:, -1], last)], 1)
+    torque = None
+    if batch.dyn is not None:
+        m, c, g = batch.dyn
+        torque = slp.Second(*rows.acceleration_terms(m, c, delta), None, None).values(x) + g
+    t = np.concatenate([np.zeros((b, 1)), np.cumsum(dt, axis=1)], axis=1)
+    t[:, -1] = dt.sum(axis=1)  # the duration itself (pairwise summation), not the running sum's rounding of it
+    sdot = np.sqrt(x)
+    fields = dict(duration=t[:, -1], status=status, iterations=iterations, gap=gap, x=x, sdot=sdot, t=t,
+                  qd=batch.dq * sdot[..., None], qdd=qdd, jerk=jerk, jerk_start=jerk_start, jerk_end=jerk_end,
+                  tau=torque)
+    messages = tuple(msg for _, _, msg in outs)
+    if single:
+        fields = {k: None if v is None else np.asarray(v[0]) for k, v in fields.items()}
+        fields["status"] = Status(int(fields["status"]))
+        return RetimeResult(s=batch.s, q=batch.q[0], message=messages[0], **fields)
+    return RetimeResult(s=batch.s, q=batch.q, message=messages, **fields)

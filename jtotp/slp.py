@@ -34,7 +34,8 @@ X_MIN = 1e-9
 
 @dataclasses.dataclass(frozen=True)
 class Second:
-    """Rows lower_k <= self_k x_k + other_k x_{k+1} <= upper_k (node N: other_N multiplies x_{N-1}): (N+1, J)."""
+    """Rows lower_k <= self_k x_k + other_k x_{k+1} <= upper_k (node N: other_N multiplies x_{N-1}): (N+1, J),
+    or (B, N+1, J) for a batch."""
 
     self_: np.ndarray
     other: np.ndarray
@@ -44,7 +45,12 @@ class Second:
     kind: str = ""
 
     def values(self, x):
-        return self.self_ * x[:, None] + self.other * np.concatenate([x[1:], x[-2:-1]])[:, None]
+        """The row values (..., N+1, J) at x (..., N+1)."""
+        return self.self_ * x[..., None] + self.other * np.concatenate([x[..., 1:], x[..., -2:-1]], axis=-1)[..., None]
+
+    def take(self, k: int) -> "Second":
+        return dataclasses.replace(self, self_=self.self_[k], other=self.other[k], lower=self.lower[k],
+                                   upper=self.upper[k])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,11 +69,17 @@ class Third:
         k = np.arange(len(x) - 2)
         return np.einsum("kij,ki->kj", self.coef, np.stack([x[k], x[k + 1], x[k + 2]], axis=1)) + self.offset
 
+    def take(self, k: int) -> "Third":
+        return dataclasses.replace(self, coef=self.coef[k], offset=self.offset[k], lower=self.lower[k],
+                                   upper=self.upper[k])
+
 
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """One path's discretised problem in nondimensional units (numpy, float64): grid steps delta (N,), exact caps
-    on x (N+1,), and families of second- and third-order rows (only the joints that have limits)."""
+    on x (N+1,), and families of second- and third-order rows (only the joints that have limits). The problems
+    of a batch, as `retime._problems` builds them, are one Problem whose arrays lead with the path axis, except
+    the shared delta; `take(k)` is path k's."""
 
     delta: np.ndarray
     x_cap: np.ndarray
@@ -77,6 +89,10 @@ class Problem:
     @property
     def n(self) -> int:
         return len(self.delta)
+
+    def take(self, k: int) -> "Problem":
+        return Problem(delta=self.delta, x_cap=self.x_cap[k], second=tuple(f.take(k) for f in self.second),
+                       third=tuple(f.take(k) for f in self.third))
 
 
 @dataclasses.dataclass(frozen=True)

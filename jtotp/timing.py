@@ -15,10 +15,10 @@ from ._array import xp_of as _xp
 
 
 def segment_times(x, delta):
-    """dt (N,) for x (N+1,) and Delta (N,); inf where both ends of a segment are at rest."""
+    """dt (..., N) for x (..., N+1) and Delta (N,); inf where both ends of a segment are at rest."""
     xp = _xp(x)
     r = xp.sqrt(xp.maximum(x, 0.0))
-    den = r[:-1] + r[1:]
+    den = r[..., :-1] + r[..., 1:]
     return xp.where(den > 0, 2 * delta / _safe(xp, den), xp.inf)
 
 
@@ -38,8 +38,8 @@ def total_time(x, delta):
 
 
 def mean_steps(dt):
-    """h_k = (dt_k + dt_{k+1}) / 2, k = 0..N-2."""
-    return 0.5 * (dt[:-1] + dt[1:])
+    """h_k = (dt_k + dt_{k+1}) / 2, k = 0..N-2 (over the last axis)."""
+    return 0.5 * (dt[..., :-1] + dt[..., 1:])
 
 
 def mean_step_partials(lead, trail):

@@ -93,6 +93,21 @@ def test_per_path_limits_equal_single_path_solves(backend):
         jtotp.motion_time(wps, lim, n_grid=40)
 
 
+@pytest.mark.parametrize("backend", ["highs", "ipm"])
+def test_a_joint_limited_in_some_paths_only(backend):
+    """Per-path limits may leave a joint unlimited (inf) in some paths: those paths get the solves of their own
+    limits (the batched rows carry infinite bounds there, which are no rows)."""
+    wps = np.repeat(np.random.default_rng(4).uniform(-0.5, 0.5, (1, 6, 2)), 3, axis=0)  # one path, 3 limits
+    jerk = np.array([[80.0, 60.0], [80.0, np.inf], [np.inf, np.inf]])
+    res = jtotp.retime(wps, jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=jerk), n_grid=40, backend=backend)
+    assert np.all(res.ok), res.message
+    for b in range(3):
+        lim = jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=None if b == 2 else jerk[b])
+        one = jtotp.retime(wps[b], lim, n_grid=40, backend="highs")
+        np.testing.assert_allclose(res.duration[b], one.duration, rtol=1e-8)
+    assert res.duration[0] > res.duration[1] > res.duration[2]  # fewer limits, faster
+
+
 def test_jerk_none_is_the_jerk_free_optimum():
     wp = np.random.default_rng(6).uniform(-2, 2, (5, 3))
     free = jtotp.retime(wp, jtotp.Limits(velocity=2.0, acceleration=10.0))

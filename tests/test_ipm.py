@@ -176,7 +176,7 @@ def test_the_ipm_kernels_equal_their_plain_forms():
         res = jtotp.retime(wps, limits, robot=robot, n_grid=40)
         assert np.all(res.ok), res.message
         for b in range(len(wps)):
-            a = {k: jnp.asarray(v[0]) for k, v in ipm.pack([_problem_of(wps, limits, robot, b)]).arrays.items()}
+            a = {k: jnp.asarray(v[0]) for k, v in ipm.pack(_problem_of(wps, limits, robot, b)).arrays.items()}
             xmin = ipm._xmin(a)
             xbar = jnp.asarray(res.x[b])
             for G, lo, hi in (ipm._rows(a, None, False, xmin), ipm._rows(a, xbar, True, xmin)):
@@ -220,7 +220,7 @@ def _problem_of(wps, limits, robot, b):
 
     batch, _ = rt._sample(wps, None, 40, None, "not-a-knot", robot, True)
     bounds = normalise(limits, wps.shape[-1])
-    return rt._problem(batch, b, bounds, rt._time_unit(batch, bounds)[b], True)
+    return rt._problems(batch, [b], bounds, rt._time_unit(batch, bounds), True)  # batched: path b alone
 
 
 def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
@@ -268,7 +268,7 @@ def test_the_jerk_free_estimate_is_the_lp_optimum_on_a_straight_line(limits):
 
     wps = np.linspace([0.0, 0.5], [1.2, -0.3], 5)[None]  # collinear: the spline is the line
     p = _problem_of(wps, limits, None, 0)
-    want = slp.solve(p, jtotp.HighsBackend()).x
-    a = {k: jnp.asarray(v[0]) for k, v in ipm.pack([p]).arrays.items()}
+    want = slp.solve(p.take(0), jtotp.HighsBackend()).x
+    a = {k: jnp.asarray(v[0]) for k, v in ipm.pack(p).arrays.items()}
     got = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], ipm._xmin(a))
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
