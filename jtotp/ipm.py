@@ -27,8 +27,8 @@ The loops are flat: a path's phase (jerk-free, outer iteration, lazy round) is p
 iteration steps every path of a vmapped chunk, which starts its next subproblem as soon as its last one ends
 (nested loops under vmap would make every path wait for the slowest at each level). The subproblems come in
 three sizes (jerk-free rows; `rows_per_node`, then LATER_ROWS lazy rows per node), one stage each, so a chunk
-waits for its slowest path twice. On a CPU each path is one call, spread over threads; on a GPU the paths
-are vmapped in chunks of 10000.
+waits for its slowest path twice. On a CPU the chunks hold one path each and run one after another, up to
+CPU_GROUP of them per call, in calls spread over threads; on a GPU the paths are vmapped in chunks of 10000.
 """
 
 from __future__ import annotations
@@ -67,8 +67,8 @@ class IpmBackend:
     tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress;
     rows_per_node: rows per node in the first third-order subproblem's Newton systems (0: all rows in every
     subproblem; the jerk-free one keeps at most JERK_FREE_ROWS, the later ones LATER_ROWS; see `_close`);
-    chunk: paths vmapped together (None: 1 on a CPU, one path per call, so that no path waits for the slowest of
-    its chunk; 10000 on a GPU); workers: CPU threads (None: all cores).
+    chunk: paths vmapped together (None: 1 on a CPU, so that no path waits for the slowest of its chunk; 10000
+    on a GPU); workers: CPU threads (None: all cores).
     """
 
     newton: int = 200
@@ -99,18 +99,26 @@ class IpmBackend:
 
     def _run(self, arrays: dict, rows_per_node: int) -> dict:
         cpu = jax.default_backend() == "cpu"
-        chunk = self.chunk or (1 if cpu else GPU_CHUNK)
-        workers = (self.workers or os.cpu_count() or 1) if cpu else 1
         b = len(arrays["delta"])
+        chunk = self.chunk or 1 if cpu else min(self.chunk or GPU_CHUNK, b)
+        workers = (self.workers or os.cpu_count() or 1) if cpu else 1
         opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node)
+        # a call's paths come padded to `rows`: on a CPU a group of up to CPU_GROUP paths per call (one compiled
+        # shape for every batch size), a few calls per thread so that the threads end about together; on a GPU
+        # all paths in one call
+        whole = lambda n: -(-n // chunk) * chunk
+        rows = per_task = whole(b)
+        if cpu:
+            rows = whole(CPU_GROUP)
+            per_task = min(rows, whole(-(-b // (TASKS_PER_WORKER * workers))))
+        tasks = [np.arange(i, min(i + per_task, b)) for i in range(0, b, per_task)]
 
         def run(idx):
             with jax.enable_x64(True):  # a thread-local setting
-                part = {k: v[idx] for k, v in arrays.items()}  # numpy: jit moves it to the device in one go
-                return jax.device_get(_solve(part, chunk=chunk, **opts))
+                take = np.concatenate([idx, np.full(rows - len(idx), idx[-1])])  # numpy: one transfer per call
+                out = jax.device_get(_solve({k: v[take] for k, v in arrays.items()}, len(idx), chunk=chunk, **opts))
+                return {k: v[:len(idx)] for k, v in out.items()}
 
-        tasks = ([np.array([i]) for i in range(b)] if chunk == 1 else
-                 np.array_split(np.arange(b), min(workers, max(1, b // chunk))))
         with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
             outs = list(pool.map(run, tasks))
         return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
@@ -698,7 +706,9 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
     open_ = jax.vmap(lambda a, st: _open(a, st, plan, stage, k))
     close = jax.vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
     step = jax.vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))
-    sub, c, found = open_(arrays, st)
+    opened = lambda: open_(arrays, st)
+    nothing = lambda: jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(opened))
+    sub, c, found = jax.lax.cond(jnp.any(active(st)), opened, nothing)  # a stage may have no path to run
     c = {**c, "done": c["done"] | ~active(st)}
 
     def body(carry):
@@ -712,7 +722,10 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
         end = ended(c)
         st = _where(end, close(arrays, st, sub, c, found), st)
         reopen = end & active(st)
-        sub, c, found = _where(reopen, open_(arrays, st), (sub, c, found))
+        # a real branch (its predicate is the chunk's): at a stage's end no path reopens, and on a CPU (chunks
+        # of one path) that saves an opening per stage
+        sub, c, found = jax.lax.cond(jnp.any(reopen), lambda: _where(reopen, open_(arrays, st), (sub, c, found)),
+                                     lambda: (sub, c, found))
         return st, sub, {**c, "done": c["done"] | ~active(st)}, found
 
     st, *_ = jax.lax.while_loop(lambda carry: jnp.any(active(carry[0])), body, (st, sub, c, found))
@@ -733,15 +746,18 @@ def _flat(arrays, newton, outer, tol, rows_per_node):
 
 
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator
+CPU_GROUP = 32  # on a CPU: paths per call (solved one after another in it: fewer calls, measured faster)
+TASKS_PER_WORKER = 4  # on a CPU: calls per thread at least, so that the threads end about together
 
 
 @functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node"))
-def _solve(arrays, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
-    """All paths of arrays (B, ...), in chunks of `chunk` paths that run one after another."""
+def _solve(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
+    """The first `count` paths of arrays (B, ...), B a multiple of chunk, in chunks of `chunk` paths that run
+    one after another; the outputs of the other paths are zeros."""
     b = arrays["delta"].shape[0]
-    chunk = min(chunk, b)
-    n_chunks = -(-b // chunk)
-    pad = lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], n_chunks * chunk - b, axis=0)])  # repeat the last path
-    chunks = {k: pad(v).reshape((n_chunks, chunk) + v.shape[1:]) for k, v in arrays.items()}
-    out = jax.lax.map(lambda a: _flat(a, newton, outer, tol, rows_per_node), chunks)
-    return {k: v.reshape((n_chunks * chunk,) + v.shape[2:])[:b] for k, v in out.items()}
+    solve = lambda i: _flat({k: jax.lax.dynamic_slice_in_dim(v, i * chunk, chunk) for k, v in arrays.items()},
+                            newton, outer, tol, rows_per_node)
+    zeros = jax.tree_util.tree_map(lambda v: jnp.zeros((b,) + v.shape[1:], v.dtype), jax.eval_shape(solve, 0))
+    put = lambda i, out: jax.tree_util.tree_map(
+        lambda whole, part: jax.lax.dynamic_update_slice_in_dim(whole, part, i * chunk, 0), out, solve(i))
+    return jax.lax.fori_loop(0, (count + chunk - 1) // chunk, put, zeros)
