@@ -115,14 +115,10 @@ def test_unknown_backend_is_an_error():
         jtotp.retime(np.zeros((2, 2)) + [[0, 0], [1, 1]], KIN[0], backend="gurobi")
 
 
-@pytest.mark.parametrize("batched", [0.0, 0.5])
-def test_vmapped_chunks_give_the_per_path_results(monkeypatch, request, batched):
-    """The accelerator's way (paths vmapped in chunks, each path's phases flattened into one loop) gives what
-    one path per call gives: the same times, Newton steps and statuses, with an infeasible path in the chunk;
-    whether the paths move on as soon as one subproblem ends or wait, frozen, for half of them."""
-    monkeypatch.setattr(jtotp.ipm, "BATCHED", batched)
-    jtotp.ipm._solve.clear_cache()  # BATCHED is read when tracing
-    request.addfinalizer(jtotp.ipm._solve.clear_cache)
+@pytest.fixture(scope="module")
+def chunk_case():
+    """Five bundled paths with torque limits, one of them infeasible, and their solves one path per chunk (what
+    BATCHED does not change: a chunk of one path never waits for others), computed once for both cases below."""
     robot = jtotp.Robot.default()
     paths = example_paths()[:5]
     # path 2's own torque limit holds the robot at its ends but not at some node between (found by the method)
@@ -134,11 +130,23 @@ def test_vmapped_chunks_give_the_per_path_results(monkeypatch, request, batched)
     torque[2, j] = 0.5 * (g[[0, -1], j].max() + g[1:-1, j].max())
     limits = robot.limits.replace(torque_rate=None, jerk=100.0, torque=torque)
     one = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend())
+    assert np.sum(one.ok) == 4 and one.status[2] == jtotp.Status.INFEASIBLE, one.message
+    return robot, paths, limits, torque, one
+
+
+@pytest.mark.parametrize("batched", [0.0, 0.5])
+def test_vmapped_chunks_give_the_per_path_results(monkeypatch, request, chunk_case, batched):
+    """The accelerator's way (paths vmapped in chunks, each path's phases flattened into one loop) gives what
+    one path per call gives: the same times, Newton steps and statuses, with an infeasible path in the chunk;
+    whether the paths move on as soon as one subproblem ends or wait, frozen, for half of them."""
+    robot, paths, limits, torque, one = chunk_case
+    monkeypatch.setattr(jtotp.ipm, "BATCHED", batched)
+    jtotp.ipm._solve.clear_cache()  # BATCHED is read when tracing
+    request.addfinalizer(jtotp.ipm._solve.clear_cache)
     chunked = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(chunk=5))
     np.testing.assert_array_equal(chunked.status, one.status)
     np.testing.assert_array_equal(chunked.iterations, one.iterations)
     np.testing.assert_allclose(chunked.duration, one.duration, rtol=1e-10)
-    assert np.sum(one.ok) == 4 and one.status[2] == jtotp.Status.INFEASIBLE, one.message
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
     for b in np.flatnonzero(chunked.ok):  # torques recomputed with MuJoCo C hold at every node
         tau = joint_torques(model, paths[b], chunked.s, chunked.x[b], robot.qpos_index, robot.dof_index)
