@@ -100,7 +100,7 @@ class IpmBackend:
     def _run(self, arrays: dict, rows_per_node: int) -> dict:
         cpu = jax.default_backend() == "cpu"
         b = len(arrays["delta"])
-        chunk = self.chunk or 1 if cpu else min(self.chunk or GPU_CHUNK, b)
+        chunk = (self.chunk or 1) if cpu else min(self.chunk or GPU_CHUNK, b)
         workers = (self.workers or os.cpu_count() or 1) if cpu else 1
         opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node)
         # a call's paths come padded to `rows`: on a CPU a group of up to CPU_GROUP paths per call (one compiled

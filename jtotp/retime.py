@@ -19,6 +19,7 @@ import numpy as np
 
 from . import path as path_mod
 from . import rows, slp, timing, trajectory
+from ._array import safe
 from .backend import HighsBackend, LPStatus
 from .ipm import IpmBackend
 from .limits import Limits, normalise
@@ -108,10 +109,10 @@ def _problems(b: _Batch, idx, bounds, tau, boundary_jerk: bool, derate=None,
     idx = np.asarray(idx)
     sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
     n1, dof = len(b.s), b.dq.shape[-1]
-    derated = lambda kind: (1.0 if derate is None or all(kind not in d for d in derate) else
-                            np.stack([d.get(kind, np.ones((n1, dof))) for d in derate]))
-    lo = lambda kind: sb.lower[kind][:, None] * derated(kind)  # (n, N+1, dof) per-node bounds
-    hi = lambda kind: sb.upper[kind][:, None] * derated(kind)
+    shrunk = {kind for d in (derate or ()) for kind in d}
+    factor = {kind: np.stack([d.get(kind, np.ones((n1, dof))) for d in derate]) for kind in shrunk}
+    lo = lambda kind: sb.lower[kind][:, None] * factor.get(kind, 1.0)  # (n, N+1, dof) per-node bounds
+    hi = lambda kind: sb.upper[kind][:, None] * factor.get(kind, 1.0)
     node = lambda v: np.broadcast_to(v, (len(idx), n1, dof))
     delta = np.diff(b.s)
     dq, ddq = b.dq[idx], b.ddq[idx]
@@ -422,9 +423,11 @@ def _solve_batched(items, screen, build, finish_one, backend, duals):
     """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`)."""
     outs = [screen(item[0]) for item in items]
     todo = [k for k, out in enumerate(outs) if out is None]
+    if not todo:
+        return outs
     try:
-        problems = build([items[k] for k in todo]) if todo else None
-        sols = backend.solve_batch(problems, duals=duals) if todo else []
+        problems = build([items[k] for k in todo])
+        sols = backend.solve_batch(problems, duals=duals)
     except Exception as e:  # the batch's failure is each path's status, not an exception out of retime
         for k in todo:
             outs[k] = None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
@@ -547,10 +550,9 @@ def _assemble(batch: _Batch, outs, tau, single) -> RetimeResult:
     dt = np.where(np.isfinite(dt), dt, 0.0)
     a_self, a_other = rows.acceleration_terms(batch.dq, batch.ddq, delta)
     qdd = slp.Second(a_self, a_other, None, None).values(x)
-    positive = lambda v: np.where(v > 0, v, 1.0)
     h = timing.mean_steps(dt)[..., None]
-    jerk = np.where(h > 0, np.diff(qdd[:, :-1], axis=1) / positive(h), 0.0)
-    ramp = lambda a, d: np.where(d > 0, a / positive(d / 2), 0.0)  # from or to rest within d
+    jerk = np.where(h > 0, np.diff(qdd[:, :-1], axis=1) / safe(np, h), 0.0)
+    ramp = lambda a, d: np.where(d > 0, a / safe(np, d / 2), 0.0)  # from or to rest within d
     first, last = dt[:, :1], dt[:, -1:]
     jerk_start, jerk_end = ramp(qdd[:, 0], first), np.stack([ramp(qdd[:, -2], last), ramp(qdd[:, -1], last)], 1)
     torque = None

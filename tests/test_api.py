@@ -105,6 +105,9 @@ def test_a_joint_limited_in_some_paths_only(backend):
         lim = jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=None if b == 2 else jerk[b])
         one = jtotp.retime(wps[b], lim, n_grid=40, backend="highs")
         np.testing.assert_allclose(res.duration[b], one.duration, rtol=1e-8)
+        # each path's own limits, recomputed from scipy's spline, hold at every node (inf: no limit)
+        worst, _ = worst_ratios(wps[b], res.s, res.x[b], v=1.5, a=6.0, j=jerk[b])
+        assert all(r <= 1 + 1e-6 for r in worst.values()), worst
     assert res.duration[0] > res.duration[1] > res.duration[2]  # fewer limits, faster
 
 
