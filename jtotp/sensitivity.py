@@ -49,8 +49,10 @@ def _pair(mu, value, lo, hi):
     return jnp.sum(mu[0] * (value - _finite(hi))) + jnp.sum(mu[1] * (_finite(lo) - value))
 
 
-def lagrangian(waypoints, limits: Limits, x, mu: dict, *, s, knots, bc_type, boundary_jerk, robot):
-    """sum_i mu_i G_i(x, theta) for one path (W, dof) in seconds; x (N+1,) and mu are constants."""
+def lagrangian(waypoints, limits: Limits, x, mu: dict, *, s, knots, bc_type, boundary_jerk, m_end=None):
+    """sum_i mu_i G_i(x, theta) for one path (W, dof) in seconds, x (N+1,) and mu constants, except the torque
+    values' terms (`_batch_lagrangian` adds them); with torque-rate limits, `m_end` (2, dof) is M q' at the end
+    nodes (`_dynamics`)."""
     delta = jnp.asarray(np.diff(s))
     k = path_mod.chord_knots(waypoints) if knots is None else jnp.asarray(knots)
     p = path_mod.evaluate_spline(k, path_mod.spline_coefficients(k, waypoints, bc_type), jnp.asarray(s))
@@ -74,21 +76,17 @@ def lagrangian(waypoints, limits: Limits, x, mu: dict, *, s, knots, bc_type, bou
         if boundary_jerk:
             first, last = rows.boundary_caps(a_self, a_other, delta, *b["jerk"])
             cap = cap.at[1].min(first).at[-2].min(last)
-    if robot is not None and ("torque" in b or "torque_rate" in b):
-        # the torque values enter through `torque_weights` . tau (see `_torque_term`); here are the bound terms
-        if "torque" in b:
-            total += jnp.sum(-mu["torque"][0] * _finite(b["torque"][1]) + mu["torque"][1] * _finite(b["torque"][0]))
-        if "torque_rate" in b:
-            lo, hi = b["torque_rate"]
-            total += jnp.sum(-mu["torque_rate"][0] * hi * h + mu["torque_rate"][1] * lo * h)
-            # the end ramps |m_0 u_0|, |m_N u_{N-1}| <= r dt / 2 bound x_1, x_{N-1}: m = M q' at the end nodes
-            ends = jnp.stack([0, len(s) - 1])
-            zeros = jnp.zeros((2, dof))
-            m_end = (robot.inverse_function(p.q[ends], zeros, p.dq[ends])
-                     - robot.inverse_function(p.q[ends], zeros, zeros)) / (2 * delta[jnp.stack([0, -1])])[:, None]
-            m_full = jnp.zeros((len(s), dof)).at[ends].set(m_end)
-            first, last = rows.boundary_caps(m_full, m_full, delta, lo, hi, second_last=False)
-            cap = cap.at[1].min(first).at[-2].min(last)
+    # the torque values enter through `torque_weights` . tau (`_batch_lagrangian`); here are the bound terms
+    if "torque" in b:
+        total += jnp.sum(-mu["torque"][0] * _finite(b["torque"][1]) + mu["torque"][1] * _finite(b["torque"][0]))
+    if "torque_rate" in b:
+        lo, hi = b["torque_rate"]
+        total += jnp.sum(-mu["torque_rate"][0] * hi * h + mu["torque_rate"][1] * lo * h)
+        # the end ramps |m_0 u_0|, |m_N u_{N-1}| <= r dt / 2 bound x_1, x_{N-1}
+        ends = jnp.stack([0, len(s) - 1])
+        m_full = jnp.zeros((len(s), dof)).at[ends].set(m_end / (2 * delta[jnp.stack([0, -1])])[:, None])
+        first, last = rows.boundary_caps(m_full, m_full, delta, lo, hi, second_last=False)
+        cap = cap.at[1].min(first).at[-2].min(last)
     return total + jnp.sum(mu["cap"] * (x - _finite(cap)))
 
 
@@ -105,7 +103,7 @@ class _Static:
 
     def kwargs(self):
         return dict(s=np.asarray(self.s), knots=None if self.knots is None else np.asarray(self.knots),
-                    bc_type=self.bc_type, boundary_jerk=self.boundary_jerk, robot=self.robot)
+                    bc_type=self.bc_type, boundary_jerk=self.boundary_jerk)
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
@@ -141,15 +139,17 @@ def _batch_lagrangian(waypoints, leaves, x, mu, ok, nodes, keep, static: _Static
     leading path axis (one copy of the limits per path)."""
     # a failed path (NaN waypoints, ...) is replaced by a harmless one: zero gradient, never NaN
     safe = jnp.where(ok[..., None, None], waypoints, jnp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
-    one = lambda w, lv, xb, mb: lagrangian(w, jax.tree_util.tree_unflatten(static.treedef, lv), xb, mb,
-                                           **static.kwargs())
-    total = jax.vmap(one)(safe, leaves, x, mu)
+    tau, m_end = _dynamics(safe, x, static, kinds, nodes) if kinds else (None, None)
+    one = lambda w, lv, xb, mb, me: lagrangian(w, jax.tree_util.tree_unflatten(static.treedef, lv), xb, mb, m_end=me,
+                                               **static.kwargs())
+    total = jax.vmap(one)(safe, leaves, x, mu, m_end)
     if kinds:
         w = torque_weights(mu, kinds) * ok[:, None, None]
-        if nodes is not None:
-            b, k = nodes
-            w = w.at[b, k].multiply(keep[:, None])  # padding copies carry no weight
-        total = total + _torque_term(safe, x, w, static, nodes)
+        if nodes is None:
+            return total + jnp.sum(w * tau, axis=(-1, -2))
+        b, k = nodes
+        per_node = jnp.sum(w[b, k] * keep[:, None] * tau, axis=-1)  # padding copies carry no weight
+        total = total + jax.ops.segment_sum(per_node, jnp.asarray(b), num_segments=waypoints.shape[0])
     return total
 
 
@@ -166,28 +166,42 @@ def torque_weights(mu: dict, kinds) -> jax.Array:
 
 
 def _node_states(waypoints, x, static: "_Static"):
-    """q, v = q' sdot, a = q'' x + q' u at the nodes of one path, for x (and u) fixed."""
+    """q, v = q' sdot, a = q'' x + q' u, and q' at the nodes of one path, for x (and u) fixed."""
     kw = static.kwargs()
     s, delta = jnp.asarray(kw["s"]), jnp.asarray(np.diff(kw["s"]))
     k = path_mod.chord_knots(waypoints) if kw["knots"] is None else jnp.asarray(kw["knots"])
     p = path_mod.evaluate_spline(k, path_mod.spline_coefficients(k, waypoints, static.bc_type), s)
     u = jnp.diff(x) / (2 * delta)
     u = jnp.concatenate([u, u[-1:]])
-    return p.q, p.dq * jnp.sqrt(x)[:, None], p.ddq * x[:, None] + p.dq * u[:, None]
+    return p.q, p.dq * jnp.sqrt(x)[:, None], p.ddq * x[:, None] + p.dq * u[:, None], p.dq
 
 
-def _torque_term(waypoints, x, w, static: "_Static", nodes=None):
-    """sum over paths and nodes of w . tau, tau from one inverse-dynamics call per node (x and u fixed).
-    `nodes` (concrete (b, k) index arrays, padded) restricts the MJX evaluation to the nodes where w != 0."""
-    states = jax.vmap(lambda wb, xb: _node_states(wb, xb, static))(waypoints, x)
-    n_paths = waypoints.shape[0]
+def _dynamics(waypoints, x, static: "_Static", kinds, nodes=None):
+    """What the Lagrangian needs of the dynamics, from one inverse-dynamics call (one traced MJX: its reverse mode
+    is most of the gradient's compile time): tau (B, N+1, dof) at every node, or (n, dof) at `nodes` (concrete (b, k)
+    index arrays, padded: the nodes where w != 0); and, with torque-rate limits, M q' (B, 2, dof) at the end nodes,
+    from tau(q, 0, q') - tau(q, 0, 0) (else None)."""
+    q, v, a, dq = jax.vmap(lambda wb, xb: _node_states(wb, xb, static))(waypoints, x)
+    n_paths, dof = waypoints.shape[0], waypoints.shape[-1]
+    flat = lambda arr: arr.reshape(-1, dof)
     if nodes is None:
-        flat = tuple(a.reshape(-1, a.shape[-1]) for a in states)
-        tau = static.robot.inverse_function(*flat).reshape(w.shape)
-        return jnp.sum(w * tau, axis=(-1, -2))
-    b, k = nodes
-    per_node = jnp.sum(w[b, k] * static.robot.inverse_function(*(a[b, k] for a in states)), axis=-1)
-    return jax.ops.segment_sum(per_node, jnp.asarray(b), num_segments=n_paths)
+        states = [flat(q), flat(v), flat(a)]
+    else:
+        b, k = nodes
+        states = [q[b, k], v[b, k], a[b, k]]
+    n = states[0].shape[0]
+    if "torque_rate" in kinds:
+        q_end, dq_end = flat(q[:, [0, -1]]), flat(dq[:, [0, -1]])
+        zero = jnp.zeros_like(q_end)
+        extra = ((q_end, q_end), (zero, zero), (dq_end, zero))  # (q, 0, q') and (q, 0, 0) at the ends
+        states = [jnp.concatenate([st, *more]) for st, more in zip(states, extra)]
+    tau = static.robot.inverse_function(*states)
+    m_end = None
+    if "torque_rate" in kinds:
+        e = len(q_end)
+        m_end = (tau[n:n + e] - tau[n + e:]).reshape(n_paths, 2, dof)
+    tau = tau[:n]
+    return (tau.reshape(q.shape) if nodes is None else tau), m_end
 
 
 def _active_nodes(w, ok):
