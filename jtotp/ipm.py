@@ -706,13 +706,15 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
     open_ = jax.vmap(lambda a, st: _open(a, st, plan, stage, k))
     close = jax.vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
     step = jax.vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))
-    opened = lambda: open_(arrays, st)
-    nothing = lambda: jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(opened))
-    sub, c, found = jax.lax.cond(jnp.any(active(st)), opened, nothing)  # a stage may have no path to run
-    c = {**c, "done": c["done"] | ~active(st)}
+    # the subproblems' arrays before the first opening, which the loop's body does (one traced opening per stage)
+    blank = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(open_, arrays, st))
 
     def body(carry):
-        st, sub, c, found = carry
+        st, sub, c, found, reopen = carry
+        # a real branch (its predicate is the chunk's): skipped where the paths that ended all left the stage
+        sub, c, found = jax.lax.cond(jnp.any(reopen), lambda: _where(reopen, open_(arrays, st), (sub, c, found)),
+                                     lambda: (sub, c, found))
+        c = {**c, "done": c["done"] | ~active(st)}
         ended = lambda c: active(st) & (c["done"] | (c["k"] >= newton) | ~found)
         # Newton steps in a tight loop until a share BATCHED of the active paths (at least one) has ended its
         # subproblem; those wait, frozen, and then all move on at once
@@ -721,22 +723,18 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
                                lambda c: _where(ended(c), c, step(sub, c, arrays["delta"])), c)
         end = ended(c)
         st = _where(end, close(arrays, st, sub, c, found), st)
-        reopen = end & active(st)
-        # a real branch (its predicate is the chunk's): at a stage's end no path reopens, and on a CPU (chunks
-        # of one path) that saves an opening per stage
-        sub, c, found = jax.lax.cond(jnp.any(reopen), lambda: _where(reopen, open_(arrays, st), (sub, c, found)),
-                                     lambda: (sub, c, found))
-        return st, sub, {**c, "done": c["done"] | ~active(st)}, found
+        return st, sub, c, found, end & active(st)
 
-    st, *_ = jax.lax.while_loop(lambda carry: jnp.any(active(carry[0])), body, (st, sub, c, found))
+    st, *_ = jax.lax.while_loop(lambda carry: jnp.any(active(carry[0])), body, (st, *blank, active(st)))
     return st
 
 
-def _flat(arrays, newton, outer, tol, rows_per_node):
-    """Every path of arrays (B, ...): the jerk-free optimum, then the globalised loop of the third-order rows."""
+def _flat(arrays, newton, outer, tol, rows_per_node, run=True):
+    """Every path of arrays (B, ...): the jerk-free optimum, then the globalised loop of the third-order rows.
+    run=False: the outputs of the initial state, whose shapes the stages keep (cheap to trace, for sizing)."""
     plan = _Plan.of(arrays, rows_per_node)
     st = jax.vmap(lambda a: _initial(a, plan))(arrays)
-    for stage in ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 else (0,):
+    for stage in ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 and run else (0,) if run else ():
         st = _stage(arrays, st, plan, stage, newton, outer, tol)
     n1 = arrays["cap"].shape[-1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
@@ -755,9 +753,10 @@ def _solve(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROW
     """The first `count` paths of arrays (B, ...), B a multiple of chunk, in chunks of `chunk` paths that run
     one after another; the outputs of the other paths are zeros."""
     b = arrays["delta"].shape[0]
-    solve = lambda i: _flat({k: jax.lax.dynamic_slice_in_dim(v, i * chunk, chunk) for k, v in arrays.items()},
-                            newton, outer, tol, rows_per_node)
-    zeros = jax.tree_util.tree_map(lambda v: jnp.zeros((b,) + v.shape[1:], v.dtype), jax.eval_shape(solve, 0))
+    part = lambda i: {k: jax.lax.dynamic_slice_in_dim(v, i * chunk, chunk) for k, v in arrays.items()}
+    solve = lambda i, run=True: _flat(part(i), newton, outer, tol, rows_per_node, run)
+    shapes = jax.eval_shape(lambda: solve(0, run=False))
+    zeros = jax.tree_util.tree_map(lambda v: jnp.zeros((b,) + v.shape[1:], v.dtype), shapes)
     put = lambda i, out: jax.tree_util.tree_map(
         lambda whole, part: jax.lax.dynamic_update_slice_in_dim(whole, part, i * chunk, 0), out, solve(i))
     return jax.lax.fori_loop(0, (count + chunk - 1) // chunk, put, zeros)
