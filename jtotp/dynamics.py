@@ -99,6 +99,9 @@ def _torque_limits(m, jnt_ids):
     return np.array(lo), np.array(hi), tuple(src)
 
 
+_COMPILED: dict = {}  # (Robot.key, name) -> a jitted MJX function, shared by the robots of one model
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Robot:
     """A robot for retiming: which joints are retimed, its dynamics (MuJoCo) and its limits.
@@ -195,7 +198,36 @@ class Robot:
         return mjx.com_pos(mx, mjx.kinematics(mx, d))
 
     @functools.cached_property
+    def key(self) -> str:
+        """A fingerprint of the dynamics model (its MJB bytes) and of the retimed joints: robots with equal keys
+        share their compiled MJX functions (a robot loaded again compiles nothing again)."""
+        import hashlib
+
+        import mujoco
+
+        mjb = np.empty(mujoco.mj_sizeModel(self.mj_model), np.uint8)
+        mujoco.mj_saveModel(self.mj_model, None, mjb)
+        h = hashlib.sha256(mjb.tobytes())
+        for a in (self.qpos_index, self.dof_index, self.qpos_template):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        return h.hexdigest()
+
+    def _shared(self, name, build):
+        """The jitted function `name` of this robot's model, built once per key (see `key`)."""
+        key = (self.key, name)
+        if key not in _COMPILED:
+            _COMPILED[key] = build()
+        return _COMPILED[key]
+
+    @functools.cached_property
     def _coefficients(self):
+        return self._shared("coefficients", self._coefficients_function)
+
+    @functools.cached_property
+    def _inverse(self):
+        return self._shared("inverse", self._inverse_function)
+
+    def _coefficients_function(self):
         mjx, mx = _mjx(), self._mjx_model
         vadr = self._constants[1]
         full = lambda values: jnp.zeros(self.mj_model.nv).at[vadr].set(values)
@@ -209,8 +241,7 @@ class Robot:
 
         return jax.jit(jax.vmap(node))
 
-    @functools.cached_property
-    def _inverse(self):
+    def _inverse_function(self):
         mjx, mx = _mjx(), self._mjx_model
         vadr = self._constants[1]
 

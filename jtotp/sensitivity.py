@@ -98,8 +98,9 @@ class _Static:
     knots: tuple | None
     bc_type: str
     boundary_jerk: bool
-    robot: object  # hashed by identity
     treedef: object
+    robot_key: str | None  # `Robot.key`: robots of one model share the compilation
+    robot: object = dataclasses.field(compare=False)
 
     def kwargs(self):
         return dict(s=np.asarray(self.s), knots=None if self.knots is None else np.asarray(self.knots),
@@ -264,7 +265,7 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
                                          *[jax.lax.stop_gradient(leaf) for leaf in leaves], vmap_method="expand_dims")
     ok = status == int(Status.OK)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, boundary_jerk,
-                     robot, treedef)
+                     treedef, None if robot is None else robot.key, robot)
 
 
     @jax.custom_jvp

@@ -169,6 +169,18 @@ def test_locked_joints_and_wrong_dof():
         jtotp.retime(np.zeros((3, 6)), robot.limits, robot=robot)
 
 
+def test_robots_of_one_model_share_their_compiled_dynamics():
+    """A model loaded again compiles nothing again (its MJX functions are shared); a robot whose locked joints
+    sit elsewhere is another model, with its own torques."""
+    a, b = jtotp.Robot.default(), jtotp.Robot.default()
+    assert a is not b and a.key == b.key and a._coefficients is b._coefficients
+    arm = lambda p: jtotp.Robot.from_file(erd_urdf("panda.urdf"), joints=PANDA_ARM, locked={"panda_finger_joint1": p})
+    shut, open_ = arm(0.0), arm(0.04)
+    assert len({a.key, shut.key, open_.key}) == 3 and shut._coefficients is not open_._coefficients
+    q, dq, ddq = random_states(7, np.random.default_rng(2))
+    assert rel(shut.coefficients(q, dq, ddq)[2], open_.coefficients(q, dq, ddq)[2]) > 1e-6  # the fingers weigh
+
+
 @pytest.mark.parametrize("content,words", [(None, "not found"), ("not xml at all", "cannot load"),
                                            ("<robot name='x'><link name='a'/></robot>", "no joints"),
                                            ("<mujoco><worldbody><body><freejoint/><geom size='0.1'/></body>"
