@@ -72,14 +72,14 @@ def test_per_path_limits_equal_single_path_solves(backend):
     """(B, dof) limit arrays give each path its own limits: the same times as one solve per path, and results
     whose per-path view carries that path's limits."""
     rng = np.random.default_rng(9)
-    wps = rng.uniform(-0.5, 0.5, (3, 6, 2))
-    f = rng.uniform(0.7, 1.3, (3, 2))
+    wps = rng.uniform(-0.5, 0.5, (3, 6, 7))  # 7 joints and N = 60, as in test_ipm.py: one IPM compilation
+    f = rng.uniform(0.7, 1.3, (3, 7))
     lim = jtotp.Limits(velocity=1.5 * f, acceleration=(-5.0 * f[::-1], 6.0 * f), jerk=80.0)
-    res = jtotp.retime(wps, lim, n_grid=40, backend=backend)
+    res = jtotp.retime(wps, lim, n_grid=60, backend=backend)
     assert np.all(res.ok), res.message
     for b in range(3):
         one = jtotp.retime(wps[b], jtotp.Limits(velocity=1.5 * f[b], acceleration=(-5.0 * f[::-1][b], 6.0 * f[b]),
-                                                jerk=80.0), n_grid=40, backend="highs")
+                                                jerk=80.0), n_grid=60, backend="highs")
         np.testing.assert_allclose(res.duration[b], one.duration, rtol=1e-8)
         np.testing.assert_array_equal(res[b].limits.velocity, 1.5 * f[b])
         ratio = lambda r: r.check(500.0)["velocity"]["ratio"]  # the dense check reads the path's own limits
@@ -87,23 +87,24 @@ def test_per_path_limits_equal_single_path_solves(backend):
         # each path's own velocity and jerk limits, recomputed from scipy's spline, hold at every node
         worst, _ = worst_ratios(wps[b], res.s, res.x[b], v=1.5 * f[b], j=80.0)
         assert all(r <= 1 + 1e-6 for r in worst.values()), worst
-    with pytest.raises(ValueError, match=r"\(3, 2\) for one row per path"):
-        jtotp.retime(wps, jtotp.Limits(velocity=np.ones((4, 2))))
+    with pytest.raises(ValueError, match=r"\(3, 7\) for one row per path"):
+        jtotp.retime(wps, jtotp.Limits(velocity=np.ones((4, 7))))
     with pytest.raises(ValueError, match="jax.vmap"):
-        jtotp.motion_time(wps, lim, n_grid=40)
+        jtotp.motion_time(wps, lim, n_grid=60)
 
 
 @pytest.mark.parametrize("backend", ["highs", "ipm"])
 def test_a_joint_limited_in_some_paths_only(backend):
     """Per-path limits may leave a joint unlimited (inf) in some paths: those paths get the solves of their own
     limits (the batched rows carry infinite bounds there, which are no rows)."""
-    wps = np.repeat(np.random.default_rng(4).uniform(-0.5, 0.5, (1, 6, 2)), 3, axis=0)  # one path, 3 limits
-    jerk = np.array([[80.0, 60.0], [80.0, np.inf], [np.inf, np.inf]])
-    res = jtotp.retime(wps, jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=jerk), n_grid=40, backend=backend)
+    wps = np.repeat(np.random.default_rng(4).uniform(-0.5, 0.5, (1, 6, 7)), 3, axis=0)  # one path, 3 limits
+    jerk = np.full((3, 7), 80.0)
+    jerk[0, 1::2], jerk[1, 3:], jerk[2] = 60.0, np.inf, np.inf
+    res = jtotp.retime(wps, jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=jerk), n_grid=60, backend=backend)
     assert np.all(res.ok), res.message
     for b in range(3):
         lim = jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=None if b == 2 else jerk[b])
-        one = jtotp.retime(wps[b], lim, n_grid=40, backend="highs")
+        one = jtotp.retime(wps[b], lim, n_grid=60, backend="highs")
         np.testing.assert_allclose(res.duration[b], one.duration, rtol=1e-8)
         # each path's own limits, recomputed from scipy's spline, hold at every node (inf: no limit)
         worst, _ = worst_ratios(wps[b], res.s, res.x[b], v=1.5, a=6.0, j=jerk[b])

@@ -13,6 +13,7 @@ import jtotp
 from jtotp.examples import example_paths
 from reference import joint_torques, worst_ratios
 
+# The kinematic tests share one grid size (N = 60) and 7 joints: the IPM compiles once per row shape.
 KIN = [jtotp.Limits(velocity=2.0, acceleration=10.0),
        jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=100.0),
        jtotp.Limits(velocity=(np.full(7, -1.5), np.full(7, 2.0)), acceleration=(np.full(7, -8.0), np.full(7, 10.0)),
@@ -22,14 +23,17 @@ KIN = [jtotp.Limits(velocity=2.0, acceleration=10.0),
 @pytest.mark.parametrize("limits", KIN, ids=["jerk-free", "jerk 100", "asymmetric, jerk 1000"])
 def test_same_times_and_limits_hold_at_every_node(limits):
     wps = np.random.default_rng(5).uniform(-2, 2, (12, 5, 7))
-    h = jtotp.retime(wps, limits, n_grid=80)
-    p = jtotp.retime(wps, limits, n_grid=80, backend="ipm")
+    h = jtotp.retime(wps, limits, n_grid=60)
+    p = jtotp.retime(wps, limits, n_grid=60, backend="ipm")
     assert np.all(h.ok) and np.all(p.ok), p.message
     np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
-    v = 2.0 if limits.velocity == 2.0 else 2.0
-    for b in range(len(wps)):
-        worst, _ = worst_ratios(wps[b], p.s, p.x[b], v=v, a=10.0, j=None if limits.jerk is None else limits.jerk)
+    bound = lambda v: v if isinstance(v, tuple) else (-v, v)
+    (v_lo, v_hi), (a_lo, a_hi) = bound(limits.velocity), bound(limits.acceleration)
+    for b in range(len(wps)):  # each side of each limit, recomputed from scipy's spline, holds at every node
+        worst, k = worst_ratios(wps[b], p.s, p.x[b], j=limits.jerk)
         assert all(r <= 1 + 1e-6 for r in worst.values()), worst
+        for value, lo, hi in ((k["qd"], v_lo, v_hi), (k["qdd"], a_lo, a_hi)):
+            assert np.all(value <= hi * (1 + 1e-6)) and np.all(value >= lo * (1 + 1e-6))
 
 
 def test_same_times_with_the_bundled_robot():
@@ -68,10 +72,9 @@ def test_lazy_rows_give_the_full_problems_solution():
 
 
 def test_paths_whose_reduced_problems_do_not_settle_are_solved_with_every_row(monkeypatch):
-    """With torque and jerk rows, one row per node is too few for every path: those paths are solved again with
-    all rows, and end as the HiGHS backend's."""
-    robot = jtotp.Robot.default()
-    limits = robot.limits.replace(torque_rate=None, jerk=100.0)
+    """With acceleration and jerk rows, one row per node is too few for some paths: those paths are solved again
+    with all rows, and end as the HiGHS backend's (the rows of the test above: its compilations)."""
+    limits = KIN[2].replace(jerk=100.0)
     calls = []
     run = jtotp.IpmBackend._run
 
@@ -81,10 +84,11 @@ def test_paths_whose_reduced_problems_do_not_settle_are_solved_with_every_row(mo
         return out
 
     monkeypatch.setattr(jtotp.IpmBackend, "_run", spy)
-    paths = example_paths()[:4]
-    p = jtotp.retime(paths, limits, robot=robot, n_grid=50, backend=jtotp.IpmBackend(rows_per_node=1))
-    h = jtotp.retime(paths, limits, robot=robot, n_grid=50)
-    assert calls[0][0] == 1 and calls[0][2] < 4 and calls[1][0] == 0  # the retry ran, with all rows
+    wps = np.random.default_rng(7).uniform(-2, 2, (12, 5, 7))
+    p = jtotp.retime(wps, limits, n_grid=60, backend=jtotp.IpmBackend(rows_per_node=1))
+    h = jtotp.retime(wps, limits, n_grid=60)
+    assert calls[0][0] == 1 and calls[0][2] < len(wps) and calls[1][0] == 0  # the retry ran, with all rows
+    assert calls[1][1] == len(wps) - calls[0][2]  # for the paths that did not settle only
     assert np.all(p.ok), p.message
     np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
 
@@ -102,7 +106,7 @@ def test_statuses_agree_on_bad_and_infeasible_inputs():
 
 def test_gradients_agree():
     jax.config.update("jax_enable_x64", True)
-    wps = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (3, 4, 3)))
+    wps = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (3, 4, 7)))
     limits = jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=80.0)
     f = lambda w, backend: jtotp.motion_time(w, limits, n_grid=60, backend=backend).sum()
     gh = jax.grad(f)(wps, "highs")
@@ -117,8 +121,9 @@ def test_unknown_backend_is_an_error():
 
 @pytest.fixture(scope="module")
 def chunk_case():
-    """Five bundled paths with torque limits, one of them infeasible, and their solves one path per chunk (what
-    BATCHED does not change: a chunk of one path never waits for others), computed once for both cases below."""
+    """Five bundled paths with the data sheet's limits (the rows of `test_same_times_with_the_bundled_robot`: one
+    compilation less), one of them infeasible, and their solves one path per chunk (what BATCHED does not change:
+    a chunk of one path never waits for others), computed once for both cases below."""
     robot = jtotp.Robot.default()
     paths = example_paths()[:5]
     # path 2's own torque limit holds the robot at its ends but not at some node between (found by the method)
@@ -128,7 +133,7 @@ def chunk_case():
     assert g[1:-1, j].max() > 1.1 * g[[0, -1], j].max()
     torque = np.tile(np.asarray(robot.limits.torque), (5, 1))
     torque[2, j] = 0.5 * (g[[0, -1], j].max() + g[1:-1, j].max())
-    limits = robot.limits.replace(torque_rate=None, jerk=100.0, torque=torque)
+    limits = robot.limits.replace(torque=torque)
     one = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend())
     assert np.sum(one.ok) == 4 and one.status[2] == jtotp.Status.INFEASIBLE, one.message
     return robot, paths, limits, torque, one
@@ -180,6 +185,7 @@ def test_the_ipm_kernels_equal_their_plain_forms():
     robot = jtotp.Robot.default()
     wps = example_paths()[:3]
     cases = [robot.limits.replace(jerk=None, torque_rate=None), robot.limits.replace(torque_rate=None, jerk=1000.0)]
+    interior_start = jax.jit(ipm._interior_start)  # one compilation per row shape, not op-by-op dispatch
     for limits in cases:
         res = jtotp.retime(wps, limits, robot=robot, n_grid=40)
         assert np.all(res.ok), res.message
@@ -190,10 +196,10 @@ def test_the_ipm_kernels_equal_their_plain_forms():
             for G, lo, hi in (ipm._rows(a, None, False, xmin), ipm._rows(a, xbar, True, xmin)):
                 for bases in (jnp.zeros((2, len(xbar))), jnp.stack([xbar, 0.5 * xbar]), jnp.stack([2 * xbar, 9 * xbar])):
                     for lifted in (None, 0.5 * xbar[None], jnp.stack([2 * xbar, 9 * xbar])):
-                        got, found = ipm._interior_start(bases, G, lo, hi, a, xmin, lifted)
+                        got, found = interior_start(bases, G, lo, hi, a, xmin, lifted)
                         want = _ladder_start(bases, G, lo, hi, a, xmin, lifted)
                         assert bool(found) == (want is not None)
-                        np.testing.assert_array_equal(got, want)
+                        np.testing.assert_allclose(got, want, rtol=1e-13, atol=0)  # jit: rounding
 
 
 def test_the_line_search_is_the_exact_minimiser_of_the_time():
@@ -201,16 +207,17 @@ def test_the_line_search_is_the_exact_minimiser_of_the_time():
     time along [xbar, xnew], on random profiles: interior minima, and both ends."""
     from scipy.optimize import minimize_scalar
 
-    from jtotp import ipm, timing
+    from jtotp import ipm
 
     rng = np.random.default_rng(5)
-    delta = jnp.full(60, 1 / 60)
-    total = lambda x: float(timing.total_time(jnp.asarray(x), delta))
+    delta = np.full(60, 1 / 60)
+    total = lambda x: np.sum(2 * delta / (np.sqrt(x[:-1]) + np.sqrt(x[1:])))  # the true time, in numpy
+    line_search = jax.jit(ipm._line_search)
     ends = set()
     for _ in range(40):
         xbar = np.concatenate([[0], rng.uniform(0.01, 2, 59) ** rng.uniform(1, 4), [0]])
         xnew = np.concatenate([[0], xbar[1:-1] * np.exp(rng.normal(rng.uniform(-0.5, 0.5), rng.uniform(0.01, 2), 59)), [0]])
-        got = np.asarray(ipm._line_search(jnp.asarray(xbar), jnp.asarray(xnew), delta))
+        got = np.asarray(line_search(jnp.asarray(xbar), jnp.asarray(xnew), jnp.asarray(delta)))
         ref = minimize_scalar(lambda al: total(xbar + al * (xnew - xbar)), bounds=(0, 1), method="bounded",
                               options=dict(xatol=1e-12))
         alpha = np.max(np.abs(got - xbar)) / np.max(np.abs(xnew - xbar))
@@ -235,19 +242,24 @@ def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
     """The fastest strictly interior candidate of theta * base and of every rung 0.5^j (j = 1..39) of the uniform
     profile, checked one by one in numpy; with `lifted`, max(profile, rung) for the first rung inside and the
     next join the bases, scaled into the rows where they leave them (or dropped, see `ipm._interior_start`)."""
-    from jtotp import ipm, timing
+    from jtotp import ipm
 
-    cap, n1 = np.asarray(a["cap"]), bases.shape[1]
+    cap, n1, delta = np.asarray(a["cap"]), bases.shape[1], np.asarray(a["delta"])
+    G, lo, hi, xmin = (np.asarray(v) for v in (G, lo, hi, xmin))
     inner = (np.arange(n1) > 0) & (np.arange(n1) < n1 - 1)
     low = np.min(np.where(inner, cap, np.inf))
     uniform = np.where(inner, low if np.isfinite(low) else 1.0, 0.0)
 
+    def apply(x):  # the row values: row set j at node c is G[:, j, c] . (x_{c-1}, x_c, x_{c+1})
+        nb = np.stack([np.concatenate([[0.0], x[:-1]]), x, np.concatenate([x[1:], [0.0]])])
+        return G[0] * nb[0] + G[1] * nb[1] + G[2] * nb[2]
+
     def inside(c):
-        gx = np.asarray(ipm._apply(G, jnp.asarray(c)))
+        gx = apply(c)
         return np.all(np.where(np.isfinite(hi), hi - gx > 0, True) & np.where(np.isfinite(lo), gx - lo > 0, True))
 
     def fitted(base):  # the largest multiple c of base with lo < c G base < hi (lo < 0 < hi) where below 1
-        gb = np.asarray(ipm._apply(G, jnp.asarray(base)))
+        gb = apply(base)
         with np.errstate(divide="ignore", invalid="ignore"):
             c = np.min(np.where(gb > 0, hi / gb, np.where(gb < 0, lo / gb, np.inf)))
         return base if c >= 1 else c * base if c >= ipm.FIT_MIN else 0 * base
@@ -260,7 +272,7 @@ def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
     best, best_t = None, np.inf
     for c in cands:
         c = np.where(inner, np.maximum(c, 1.5 * np.asarray(xmin)), 0.0)
-        t = float(np.sum(timing.segment_times(jnp.asarray(c), a["delta"])))
+        t = np.sum(2 * delta / (np.sqrt(c[:-1]) + np.sqrt(c[1:])))
         if inside(c) and t < best_t:
             best, best_t = c, t
     return best
