@@ -447,6 +447,9 @@ def _centre_step(sub, c, delta, tol):
     slope = jnp.dot(gT, dx) - target * _total(jnp.where(live, ds / s, 0.0))
     t0, (logs0, logs0_abs) = jnp.sum(timing.segment_times(x, delta)), c["logs"]
     f0 = t0 - target * logs0
+    # a direction that does not descend the merit gets no step (backtracking would halve it STEPS times for
+    # nothing); the next step is then a primal one
+    alpha = jnp.where(slope < 0, alpha, 0.0)
     # merit changes below its rounding error count as descent: near the optimum they are noise, and
     # backtracking on noise would cost every path in the batch up to STEPS merit evaluations per step
     noise = ROUNDING * (t0 + target * logs0_abs)
@@ -694,6 +697,15 @@ def _where(mask, new, old):
         new, old)
 
 
+def _over_paths(f, size):
+    """f mapped over the leading (path) axis of its arguments: `jax.vmap(f)`, or for a chunk of one path f itself on
+    the squeezed arrays (on a CPU, a vmapped batch of one made a Newton step take 1.7-1.8x as long)."""
+    if size != 1:
+        return jax.vmap(f)
+    lead = lambda tree: jax.tree_util.tree_map(lambda v: v[None], tree)
+    return lambda *args: lead(f(*jax.tree_util.tree_map(lambda v: v[0], args)))
+
+
 def _stage(arrays, st, plan, stage, newton, outer, tol):
     """Runs one stage for every path of arrays (B, ...): 0 the jerk-free solve, 1 the first outer iteration of
     the third-order rows, 2 the later ones (their subproblems differ in size: few rows per node later). Within a
@@ -703,9 +715,10 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
     k = (plan.first, plan.rows, plan.later)[stage]
     active = {0: lambda st: st["phase"] == 0, 1: lambda st: (st["phase"] == 1) & (st["it"] == 0),
               2: lambda st: st["phase"] == 1}[stage]  # without lazy rows there is no stage 1 (see `_flat`)
-    open_ = jax.vmap(lambda a, st: _open(a, st, plan, stage, k))
-    close = jax.vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
-    step = jax.vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))
+    vmap = functools.partial(_over_paths, size=arrays["delta"].shape[0])
+    open_ = vmap(lambda a, st: _open(a, st, plan, stage, k))
+    close = vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
+    step = vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))
     # the subproblems' arrays before the first opening, which the loop's body does (one traced opening per stage)
     blank = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(open_, arrays, st))
 
@@ -733,7 +746,7 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True):
     """Every path of arrays (B, ...): the jerk-free optimum, then the globalised loop of the third-order rows.
     run=False: the outputs of the initial state, whose shapes the stages keep (cheap to trace, for sizing)."""
     plan = _Plan.of(arrays, rows_per_node)
-    st = jax.vmap(lambda a: _initial(a, plan))(arrays)
+    st = _over_paths(lambda a: _initial(a, plan), arrays["delta"].shape[0])(arrays)
     for stage in ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 and run else (0,) if run else ():
         st = _stage(arrays, st, plan, stage, newton, outer, tol)
     n1 = arrays["cap"].shape[-1]
