@@ -3,7 +3,8 @@
 Case 1 (paper-like): the bundled Panda, B in {1, 16, 64, 256, 1024} candidate paths (the bundled ones with
 normal noise of 0.05 rad per waypoint), N = 100, velocity/acceleration/torque limits from the model, jerk 1000.
 jtotp (HiGHS backend, `--workers` threads; and the IPM backend, all cores) against toppra (second order only: velocity,
-acceleration, and torque through its inverse-dynamics constraint with MuJoCo C's mj_rne) in the same process.
+acceleration, and torque through its inverse-dynamics constraint with MuJoCo C's mj_rne) in the same process;
+the IPM and toppra are timed as the median of REPEATS alternated runs, HiGHS once.
 Stage times come from a single-thread profile of B = 64 (cProfile, by function). Peak memory is the process's
 maximum resident set size.
 Case 3: time per path against N in {50, ..., 2000} (16 paths, kinematic v/a/j limits of the core issue, jerk
@@ -88,6 +89,9 @@ def stage_profile(robot, limits, b):
     return {k: 1e3 * v / b for k, v in out.items()}, 1e3 * total / b
 
 
+REPEATS = 3  # the IPM and toppra: the median of this many alternated runs (run-to-run spread here: 10-30%)
+
+
 def case1(robot, sizes, workers):
     limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
     free = limits.replace(jerk=None)
@@ -104,10 +108,14 @@ def case1(robot, sizes, workers):
         res_free = jtotp.retime(paths, free, **highs)
         t_free = time.perf_counter() - t0
         jtotp.retime(paths, limits, robot=robot, backend="ipm")  # compile for this B
-        t0 = time.perf_counter()
-        res_ipm = jtotp.retime(paths, limits, robot=robot, backend="ipm")
-        t_ipm = time.perf_counter() - t0
-        t_toppra, d_toppra = toppra_time(robot, paths, free, 100)
+        t_ipm, t_toppra = [], []
+        for _ in range(REPEATS):  # alternated, so that the machine's drift meets both
+            t0 = time.perf_counter()
+            res_ipm = jtotp.retime(paths, limits, robot=robot, backend="ipm")
+            t_ipm.append(time.perf_counter() - t0)
+            t, d_toppra = toppra_time(robot, paths, free, 100)
+            t_toppra.append(t)
+        t_ipm, t_toppra = float(np.median(t_ipm)), float(np.median(t_toppra))
         rows.append(dict(B=b, jtotp_ms=1e3 * t_jtotp / b, jtotp_jerk_free_ms=1e3 * t_free / b,
                          ipm_ms=1e3 * t_ipm / b, toppra_ms=1e3 * t_toppra / b,
                          throughput_vs_toppra=t_toppra / t_jtotp, ipm_throughput_vs_toppra=t_toppra / t_ipm,

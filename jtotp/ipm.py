@@ -115,7 +115,9 @@ class IpmBackend:
 
         def run(idx):
             with jax.enable_x64(True):  # a thread-local setting
-                take = np.concatenate([idx, np.full(rows - len(idx), idx[-1])])  # numpy: one transfer per call
+                # numpy: one transfer per call; a full group is a slice (the tasks are ranges), not a copy
+                take = (slice(idx[0], idx[-1] + 1) if len(idx) == rows else
+                        np.concatenate([idx, np.full(rows - len(idx), idx[-1])]))
                 out = jax.device_get(_solve({k: v[take] for k, v in arrays.items()}, len(idx), chunk=chunk, **opts))
                 return {k: v[:len(idx)] for k, v in out.items()}
 
