@@ -749,7 +749,8 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True):
     run=False: the outputs of the initial state, whose shapes the stages keep (cheap to trace, for sizing)."""
     plan = _Plan.of(arrays, rows_per_node)
     st = _over_paths(lambda a: _initial(a, plan), arrays["delta"].shape[0])(arrays)
-    for stage in ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 and run else (0,) if run else ():
+    stages = ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 else (0,)
+    for stage in stages if run else ():
         st = _stage(arrays, st, plan, stage, newton, outer, tol)
     n1 = arrays["cap"].shape[-1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
