@@ -251,10 +251,17 @@ class Robot:
 
         return jax.jit(jax.vmap(node))
 
-    def inverse_function(self, q, v, a):
-        """Joint torques M(q) a + C(q, v) v + g(q) for (n, dof) jax arrays, traceable and differentiable (one RNE
-        pass per node; the sensitivity uses it with x and u fixed)."""
-        return self._inverse(q, v, a)
+    def inverse_coefficients(self, q, dq, ddq):
+        """(m, c, g) like `coefficients`, traceable and differentiable (the sensitivity's): one inverse-dynamics
+        call (an RNE pass per state) at three states per node, tau(q, 0, 0) = g, tau(q, 0, q') = m + g and
+        tau(q, q', q'') = c + g, for jax arrays (..., dof)."""
+        shape = q.shape
+        q, dq, ddq = (a.reshape(-1, self.dof) for a in (q, dq, ddq))
+        zero = jnp.zeros_like(q)
+        tau = self._inverse(jnp.concatenate([q, q, q]), jnp.concatenate([zero, zero, dq]),
+                            jnp.concatenate([zero, dq, ddq]))
+        g, mg, cg = jnp.split(tau, 3)
+        return (mg - g).reshape(shape), (cg - g).reshape(shape), g.reshape(shape)
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""

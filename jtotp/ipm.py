@@ -1,6 +1,6 @@
 """A batched interior-point backend in JAX: every path's subproblem solved by one jitted computation (CPU or GPU).
 
-Each path's problem is the HiGHS backend's (`slp.Problem`, from the same row builder), packed into arrays of one
+Each path's problem is the HiGHS backend's (`constraints.Problem`, from the same constraint definitions), packed into arrays of one
 shape per batch. In x = sdot^2 on the nodes (x_0 = x_N = 0 fixed) every row is centred on a node c,
 lo <= g . (x_{c-1}, x_c, x_{c+1}) <= hi: second-order rows (acceleration, torque) touch two nodes, linearised
 third-order rows (jerk, torque rate) three, bounds one. Rows are stored as row sets (one row per node, one set
@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import reach, rows, slp, timing
+from . import constraints, reach, slp, timing
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
@@ -80,7 +80,7 @@ class IpmBackend:
 
     batched = True
 
-    def solve_batch(self, problems: slp.Problem, duals: bool = False) -> list:
+    def solve_batch(self, problems: constraints.Problem, duals: bool = False) -> list:
         """One `slp.Solution` per path of a batched problem (`retime._problems`). On a CPU the paths are spread
         over `workers` threads (XLA releases the GIL). Paths whose reduced (lazy-row) problems did not settle are
         solved again with every row."""
@@ -132,7 +132,7 @@ class Packed:
     layout: tuple  # per family: (kind "second"/"third", slice of its row sets (one per joint), joints J)
 
 
-def pack(problems: slp.Problem) -> Packed:
+def pack(problems: constraints.Problem) -> Packed:
     """The rows of a batched problem (arrays (B, ...)) as row sets centred on the nodes: a row set holds one row
     per node c = 0..N, with coefficients on (x_{c-1}, x_c, x_{c+1}) (x_{-1} = x_{N+1} = 0), one set per family
     and joint, stored coefficient-major, (B, 3, sets, N+1), so that the node axis is the contiguous one.
@@ -172,7 +172,7 @@ def pack(problems: slp.Problem) -> Packed:
     return Packed(arrays, tuple(layout))
 
 
-def unpack(packed: Packed, out: dict, problems: slp.Problem, duals: bool) -> list:
+def unpack(packed: Packed, out: dict, problems: constraints.Problem, duals: bool) -> list:
     sols = []
     for i in range(len(problems.x_cap)):
         status = str(slp.LPStatus.INFEASIBLE if out["infeasible"][i] else slp.LPStatus.OPTIMAL)
@@ -528,7 +528,7 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     uniform = jnp.where(inner, jnp.min(jnp.where(inner, cap, jnp.inf)), 0.0)
     uniform = jnp.where(jnp.isfinite(uniform), uniform, jnp.where(inner, 1.0, 0.0))
-    largest = lambda b: rows.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0)  # c: lo < c G b < hi
+    largest = lambda b: constraints.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0)  # c: lo < c G b < hi
     c_max = largest(uniform)
     first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
     if lifted is not None:

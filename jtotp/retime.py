@@ -18,11 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import path as path_mod
-from . import rows, slp, timing, trajectory
-from ._array import safe
+from . import constraints, slp, timing, trajectory
 from .backend import HighsBackend, LPStatus
 from .ipm import IpmBackend
-from .limits import Limits, normalise
+from .limits import KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
 
@@ -92,81 +91,32 @@ def _time_unit(b: _Batch, bounds) -> np.ndarray:
     return 1.0 / np.sqrt(scale)
 
 
-def _limited(lower, upper):
-    """The joints limited on some side in some path, for (n, dof) bounds."""
-    return np.flatnonzero(np.any(np.isfinite(lower) | np.isfinite(upper), axis=0))
-
-
 def _problems(b: _Batch, idx, bounds, tau, boundary_jerk: bool, derate=None,
-              jerk_sides: str = "forward") -> slp.Problem:
+              jerk_sides: str = "forward") -> constraints.Problem:
     """The rows of paths idx (n,), each in its own time unit tau[idx], built for all of them at once: one
     Problem whose arrays lead with the path axis (delta, the grid's, is shared); `.take(k)` is path idx[k]'s.
     A joint limited in some of the paths only has infinite bounds in the others. `derate` (optional, one per
-    path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair);
-    third-order rows k and the ramps use the factors of the node where the acceleration jumps (k + 1; 0 and
-    N - 1 for the ramps). `jerk_sides="both"` adds the jerk and torque-rate rows of the one-sided values from
-    the left (`rows.left_jerk_terms`)."""
+    path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair)."""
     idx = np.asarray(idx)
     sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
     n1, dof = len(b.s), b.dq.shape[-1]
     shrunk = {kind for d in (derate or ()) for kind in d}
     factor = {kind: np.stack([d.get(kind, np.ones((n1, dof))) for d in derate]) for kind in shrunk}
-    lo = lambda kind: sb.lower[kind][:, None] * factor.get(kind, 1.0)  # (n, N+1, dof) per-node bounds
-    hi = lambda kind: sb.upper[kind][:, None] * factor.get(kind, 1.0)
-    node = lambda v: np.broadcast_to(v, (len(idx), n1, dof))
-    delta = np.diff(b.s)
-    dq, ddq = b.dq[idx], b.ddq[idx]
-    a_self, a_other = rows.acceleration_terms(dq, ddq, delta)
-    cap = rows.power_cap(dq, node(lo("velocity")), node(hi("velocity")), 0.5)  # (n, N+1)
-    second, third = [], []
-
-    def ramps(t_self, t_other, kind, jj, second_last):
-        lower, upper = node(lo(kind))[..., jj], node(hi(kind))[..., jj]
-        first, _ = rows.boundary_caps(t_self, t_other, delta, lower[:, 0], upper[:, 0], second_last)
-        _, last = rows.boundary_caps(t_self, t_other, delta, np.maximum(lower[:, -2], lower[:, -1]),
-                                     np.minimum(upper[:, -2], upper[:, -1]), second_last)
-        cap[:, 1], cap[:, -2] = np.minimum(cap[:, 1], first), np.minimum(cap[:, -2], last)
-
-    def third_order(kind, jj, forward, left, offset):
-        """The rows of limit `kind` on joints jj: the `forward` coefficients (n, N-1, 3, dof) (the paper's) and,
-        with jerk_sides="both", those of `left()`, with their offsets (n, N-1, dof), one family per side."""
-        families = [(forward, offset[0], kind)]
-        if jerk_sides == "both":
-            families.append((left(), offset[1], kind + "_left"))
-        for coef, off, name in families:
-            third.append(slp.Third(coef[..., jj], off[..., jj], node(lo(kind))[:, 1:-1, jj],
-                                   node(hi(kind))[:, 1:-1, jj], jj, name))
-
-    jj = _limited(sb.lower["acceleration"], sb.upper["acceleration"])
-    if len(jj):
-        second.append(slp.Second(a_self[..., jj], a_other[..., jj], node(lo("acceleration"))[..., jj],
-                                 node(hi("acceleration"))[..., jj], jj, "acceleration"))
-    jj = _limited(sb.lower["jerk"], sb.upper["jerk"])
-    if len(jj):
-        none = np.zeros((len(idx), n1 - 2, dof))
-        third_order("jerk", jj, rows.jerk_terms(a_self, a_other),
-                    lambda: rows.left_jerk_terms(dq, ddq, delta), (none, none))
-        if boundary_jerk:
-            ramps(a_self[..., jj], a_other[..., jj], "jerk", jj, True)
-    if b.dyn is not None:
+    lower = {kind: v[:, None] * factor.get(kind, 1.0) for kind, v in sb.lower.items()}  # (n, 1 or N+1, dof)
+    upper = {kind: v[:, None] * factor.get(kind, 1.0) for kind, v in sb.upper.items()}
+    dq = b.dq[idx]
+    quantities = {"path": constraints.Affine(dq, b.ddq[idx], np.zeros_like(dq))}
+    kinds = KINDS
+    if b.dyn is not None:  # tau - g = (c x + m u) / tau^2 in seconds: g is scaled by tau^2 with the rest
         m, c, g = (d[idx] for d in b.dyn)
-        t_self, t_other = rows.acceleration_terms(m, c, delta)
-        g_scaled = g * (tau[idx] ** 2)[:, None, None]  # tau - g = (t_self x + t_other x_next) / tau^2, scaled
-        jj = _limited(sb.lower["torque"], sb.upper["torque"])
-        if len(jj):
-            second.append(slp.Second(t_self[..., jj], t_other[..., jj],
-                                     node(lo("torque"))[..., jj] - g_scaled[..., jj],
-                                     node(hi("torque"))[..., jj] - g_scaled[..., jj], jj, "torque"))
-        jj = _limited(sb.lower["torque_rate"], sb.upper["torque_rate"])
-        if len(jj):
-            third_order("torque_rate", jj, rows.jerk_terms(t_self, t_other),
-                        lambda: rows.left_jerk_terms(m, c, delta),
-                        (np.diff(g_scaled[:, :-1], axis=1), np.diff(g_scaled[:, 1:], axis=1)))
-            ramps(t_self[..., jj], t_other[..., jj], "torque_rate", jj, False)
-    return slp.Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
+        quantities["torque"] = constraints.Affine(m, c, g * (tau[idx] ** 2)[:, None, None])
+    else:
+        kinds = tuple(k for k in KINDS if k not in ("torque", "torque_rate"))
+    names = constraints.families(kinds, jerk_sides, boundary_jerk)
+    return constraints.problem(quantities, np.diff(b.s), lower, upper, names)
 
 
-JERK_SIDES = ("forward", "both")
+JERK_SIDES = constraints.JERK_SIDES
 IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM from this many paths on (see the README)
 
 
@@ -319,8 +269,6 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         jerk_sides = "forward" if dense_check is None else "both"
     if jerk_sides not in JERK_SIDES:
         raise ValueError(f"jerk_sides: expected one of {JERK_SIDES}, got {jerk_sides!r}")
-    if duals and jerk_sides != "forward":
-        raise ValueError("the sensitivity (duals) supports jerk_sides='forward' only")
     if dense_check is not None:
         if isinstance(waypoints, path_mod.SampledPath):
             raise ValueError("dense_check needs the spline: pass waypoints, not a SampledPath")
@@ -375,7 +323,11 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         excess = excesses[i]
         note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
                                           f"{names[excess[1]]!r}, node {excess[0]} exceeds its limit")
-        return (p, sol), *_status(sol, note)
+        status, message = _status(sol, note)
+        if duals and status == Status.OK and sol.duals is None:  # never a silent zero gradient
+            status, message = Status.SOLVER_ERROR, (f"{message}, but the solve for its KKT multipliers failed: no "
+                                                    "gradient (the profile and motion time are valid)")
+        return (p, sol), status, message
 
     def guarded(f):
         def run(*args):
@@ -418,7 +370,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     finally:
         if pool:
             pool.shutdown()
-    multipliers = _multipliers(batch, outs, tau, dof) if duals else None
+    multipliers = _multipliers(batch, outs, tau, family_names(limits, robot is not None, jerk_sides, boundary_jerk)) if duals else None
     return res, multipliers
 
 
@@ -500,26 +452,29 @@ def _spline_fields(batch: _Batch, single: bool) -> dict:
     return dict(knots=knots[0], coeffs=coeffs[0]) if single else dict(knots=knots, coeffs=coeffs)
 
 
-MULTIPLIER_SHAPES = {"cap": lambda n1, dof: (n1,), "acceleration": lambda n1, dof: (2, n1, dof),
-                     "torque": lambda n1, dof: (2, n1, dof), "jerk": lambda n1, dof: (2, n1 - 2, dof),
-                     "torque_rate": lambda n1, dof: (2, n1 - 2, dof)}
+def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:
+    """The constraint families (`constraints.families`) of the limits that are given (not None); the torque
+    terms only with a robot. They name the multipliers that the sensitivity receives."""
+    kinds = [k for k in KINDS if getattr(limits, k) is not None and (robot or k not in ("torque", "torque_rate"))]
+    return constraints.families(kinds, jerk_sides, boundary_jerk)
 
 
-def _multipliers(batch: _Batch, outs, tau, dof) -> dict:
-    """KKT multipliers in seconds, per kind, (B, ...) arrays shaped as MULTIPLIER_SHAPES; zero for paths that are
-    not OK (their gradient is then zero). A row written G <= 0 in scaled units equals tau^2 G in seconds and
-    T = tau T', hence multiplier = tau^3 x scaled multiplier."""
-    n1 = len(batch.s)
-    out = {k: np.zeros((len(outs),) + f(n1, dof)) for k, f in MULTIPLIER_SHAPES.items()}
+def _multipliers(batch: _Batch, outs, tau, names) -> dict:
+    """KKT multipliers in seconds, per family, (B, ...) arrays shaped as `constraints.multiplier_shapes`; zero
+    for paths that are not OK (their gradient is then zero). A row written G <= 0 in scaled units equals
+    tau^2 G in seconds and T = tau T', hence multiplier = tau^3 x scaled multiplier."""
+    n1, dof = len(batch.s), batch.dq.shape[-1]
+    out = {k: np.zeros((len(outs),) + f) for k, f in constraints.multiplier_shapes(names, n1, dof).items()}
     for i, (solved, status, _) in enumerate(outs):
-        if solved is None or status != Status.OK or solved[1].duals is None:
+        if solved is None or status != Status.OK:
             continue
         p, sol = solved
         f3 = tau[i] ** 3
-        out["cap"][i] = f3 * sol.duals.cap
-        for fam, mult in zip(p.second + p.third, sol.duals.second + sol.duals.third):
-            out[fam.kind][i][0][:, fam.joints] = f3 * mult[0]
-            out[fam.kind][i][1][:, fam.joints] = f3 * mult[1]
+        cap, *rows = constraints.active(p, sol.x)  # an inactive row's multiplier is 0 (not the solver's noise)
+        out["cap"][i] = f3 * sol.duals.cap * cap
+        for fam, mult, on in zip(p.second + p.third, sol.duals.second + sol.duals.third, rows[0] + rows[1]):
+            out[fam.name][i][0][:, fam.joints] = f3 * mult[0] * on[0]
+            out[fam.name][i][1][:, fam.joints] = f3 * mult[1] * on[1]
     return out
 
 
@@ -554,17 +509,14 @@ def _assemble(batch: _Batch, outs, tau, single) -> RetimeResult:
             x[i], iterations[i], gap[i] = sol.x / tau[i] ** 2, sol.iterations, sol.gap  # seconds: x' = x tau^2
     dt = timing.segment_times(x, delta)
     dt = np.where(np.isfinite(dt), dt, 0.0)
-    a_self, a_other = rows.acceleration_terms(batch.dq, batch.ddq, delta)
-    qdd = slp.Second(a_self, a_other, None, None).values(x)
-    h = timing.mean_steps(dt)[..., None]
-    jerk = np.where(h > 0, np.diff(qdd[:, :-1], axis=1) / safe(np, h), 0.0)
-    ramp = lambda a, d: np.where(d > 0, a / safe(np, d / 2), 0.0)  # from or to rest within d
-    first, last = dt[:, :1], dt[:, -1:]
-    jerk_start, jerk_end = ramp(qdd[:, 0], first), np.stack([ramp(qdd[:, -2], last), ramp(qdd[:, -1], last)], 1)
-    torque = None
+    quantities = {"path": constraints.Affine(batch.dq, batch.ddq, np.zeros_like(batch.dq))}
+    names = ("acceleration", "jerk", "jerk_ramps")
     if batch.dyn is not None:
         m, c, g = batch.dyn
-        torque = slp.Second(*rows.acceleration_terms(m, c, delta), None, None).values(x) + g
+        quantities["torque"], names = constraints.Affine(m, c, g), names + ("torque",)
+    vals = constraints.values(quantities, delta, x, names)
+    qdd, jerk, torque = vals["acceleration"], vals["jerk"], vals.get("torque")
+    jerk_start, jerk_end = vals["jerk_ramps"]
     t = np.concatenate([np.zeros((b, 1)), np.cumsum(dt, axis=1)], axis=1)
     t[:, -1] = dt.sum(axis=1)  # the duration itself (pairwise summation), not the running sum's rounding of it
     sdot = np.sqrt(x)

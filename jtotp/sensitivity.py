@@ -17,77 +17,27 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from . import constraints
 from . import path as path_mod
-from . import rows, timing
 from .limits import KINDS, Limits
 from .result import Status
-from .retime import MULTIPLIER_SHAPES, _check_knots, _grid, solve_batch
+from .retime import _check_knots, _grid, family_names, solve_batch
 
 
-def _bounds(limits: Limits, dof: int) -> dict:
-    """(lower, upper) jax arrays (dof,) per limited kind; differentiable in the limits."""
-    out = {}
+def _bounds(limits: Limits, dof: int):
+    """(lower, upper): {kind: (1, dof)} jax arrays, +-inf where there is no limit; differentiable in the limits."""
+    lower, upper = {}, {}
     for kind in KINDS:
         v = getattr(limits, kind)
         if v is None:
-            continue
-        if isinstance(v, tuple):
+            lo, hi = jnp.full(dof, -jnp.inf), jnp.full(dof, jnp.inf)
+        elif isinstance(v, tuple):
             lo, hi = (jnp.broadcast_to(jnp.asarray(a, jnp.float64), (dof,)) for a in v)
         else:
             hi = jnp.broadcast_to(jnp.asarray(v, jnp.float64), (dof,))
             lo = -hi
-        out[kind] = (lo, hi)
-    return out
-
-
-def _finite(a):
-    return jnp.where(jnp.isfinite(a), a, 0.0)
-
-
-def _pair(mu, value, lo, hi):
-    """mu[0] (value - upper) + mu[1] (lower - value), with infinite bounds (and their zero multipliers) left out."""
-    return jnp.sum(mu[0] * (value - _finite(hi))) + jnp.sum(mu[1] * (_finite(lo) - value))
-
-
-def lagrangian(waypoints, limits: Limits, x, mu: dict, *, s, knots, bc_type, boundary_jerk, m_end=None):
-    """sum_i mu_i G_i(x, theta) for one path (W, dof) in seconds, x (N+1,) and mu constants, except the torque
-    values' terms (`_batch_lagrangian` adds them); with torque-rate limits, `m_end` (2, dof) is M q' at the end
-    nodes (`_dynamics`)."""
-    delta = jnp.asarray(np.diff(s))
-    k = path_mod.chord_knots(waypoints) if knots is None else jnp.asarray(knots)
-    p = path_mod.evaluate_spline(k, path_mod.spline_coefficients(k, waypoints, bc_type), jnp.asarray(s))
-    dof = waypoints.shape[-1]
-    b = _bounds(limits, dof)
-    x_next = jnp.concatenate([x[1:], x[-2:-1]])
-    h = timing.mean_steps(timing.segment_times(x, delta))[:, None]
-    i = jnp.arange(len(s) - 2)
-    x3 = jnp.stack([x[i], x[i + 1], x[i + 2]], axis=1)
-
-    a_self, a_other = rows.acceleration_terms(p.dq, p.ddq, delta)
-    cap = jnp.full(len(s), jnp.inf)
-    if "velocity" in b:
-        cap = jnp.minimum(cap, rows.velocity_cap(p.dq, *b["velocity"]))
-    total = 0.0
-    if "acceleration" in b:
-        total += _pair(mu["acceleration"], a_self * x[:, None] + a_other * x_next[:, None], *b["acceleration"])
-    if "jerk" in b:
-        value = jnp.einsum("kij,ki->kj", rows.jerk_terms(a_self, a_other), x3)
-        total += _pair(mu["jerk"], value, b["jerk"][0] * h, b["jerk"][1] * h)
-        if boundary_jerk:
-            first, last = rows.boundary_caps(a_self, a_other, delta, *b["jerk"])
-            cap = cap.at[1].min(first).at[-2].min(last)
-    # the torque values enter through `torque_weights` . tau (`_batch_lagrangian`); here are the bound terms
-    if "torque" in b:
-        total += jnp.sum(-mu["torque"][0] * _finite(b["torque"][1]) + mu["torque"][1] * _finite(b["torque"][0]))
-    if "torque_rate" in b:
-        lo, hi = b["torque_rate"]
-        total += jnp.sum(-mu["torque_rate"][0] * hi * h + mu["torque_rate"][1] * lo * h)
-        # the end ramps |m_0 u_0|, |m_N u_{N-1}| <= r dt / 2 bound x_1, x_{N-1}
-        ends = jnp.stack([0, len(s) - 1])
-        m_full = jnp.zeros((len(s), dof)).at[ends].set(m_end / (2 * delta[jnp.stack([0, -1])])[:, None])
-        first, last = rows.boundary_caps(m_full, m_full, delta, lo, hi, second_last=False)
-        cap = cap.at[1].min(first).at[-2].min(last)
-    return total + jnp.sum(mu["cap"] * (x - _finite(cap)))
+        lower[kind], upper[kind] = lo[None], hi[None]
+    return lower, upper
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,14 +47,10 @@ class _Static:
     s: tuple
     knots: tuple | None
     bc_type: str
-    boundary_jerk: bool
+    names: tuple  # the constraint families (`constraints.families`)
     treedef: object
     robot_key: str | None  # `Robot.key`: robots of one model share the compilation
     robot: object = dataclasses.field(compare=False)
-
-    def kwargs(self):
-        return dict(s=np.asarray(self.s), knots=None if self.knots is None else np.asarray(self.knots),
-                    bc_type=self.bc_type, boundary_jerk=self.boundary_jerk)
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
@@ -115,117 +61,55 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
     single = waypoints.ndim == 2
     if single:
         waypoints, dw, x, mu, ok = (jax.tree_util.tree_map(lambda a: a[None], v) for v in (waypoints, dw, x, mu, ok))
-    limits = jax.tree_util.tree_unflatten(static.treedef, leaves)
-    kinds = frozenset(k for k in ("torque", "torque_rate") if static.robot is not None and getattr(limits, k) is not None)
-    found = _active_nodes(torque_weights(mu, kinds), ok) if kinds else None
-    nodes, keep = found if found is not None else (None, None)
-    g_w, g_leaves = _gradients(waypoints, leaves, x, mu, ok, nodes, keep, static, kinds)
+    g_w, g_leaves = _gradients(waypoints, leaves, x, mu, ok, static)
     out = jnp.sum(g_w * dw, axis=(-1, -2))
     for g, d in zip(g_leaves, dleaves):
         out = out + jnp.sum((g * d).reshape(g.shape[0], -1), axis=1)
     return out[0] if single else out
 
 
-@functools.partial(jax.jit, static_argnames=("static", "kinds"))
-def _gradients(waypoints, leaves, x, mu, ok, nodes, keep, static, kinds):
+@functools.partial(jax.jit, static_argnames="static")
+def _gradients(waypoints, leaves, x, mu, ok, static):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof) and, with the limits
     broadcast to one copy per path, wrt each path's limits (B, *leaf)."""
     per_path = [jnp.broadcast_to(leaf, (waypoints.shape[0],) + leaf.shape) for leaf in leaves]
-    total = lambda w, lv: jnp.sum(_batch_lagrangian(w, lv, x, mu, ok, nodes, keep, static, kinds))
+    total = lambda w, lv: jnp.sum(_batch_lagrangian(w, lv, x, mu, ok, static))
     return jax.grad(total, argnums=(0, 1))(waypoints, per_path)
 
 
-def _batch_lagrangian(waypoints, leaves, x, mu, ok, nodes, keep, static: _Static, kinds):
-    """Each path's Lagrangian (B,): the per-path rows plus w . tau from the MJX torque term. `leaves` carry a
-    leading path axis (one copy of the limits per path)."""
+def _batch_lagrangian(waypoints, leaves, x, mu, ok, static: _Static):
+    """Each path's Lagrangian sum_i mu_i G_i(x, theta) (B,): `constraints.lagrangian` of the rows that
+    `constraints.problem` builds from the spline's q', q'' and, with a robot, MJX's m, c, g (every node, one
+    inverse-dynamics call: static shapes). `leaves` carry a leading path axis (one copy of the limits per path)."""
     # a failed path (NaN waypoints, ...) is replaced by a harmless one: zero gradient, never NaN
     safe = jnp.where(ok[..., None, None], waypoints, jnp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
-    tau, m_end = _dynamics(safe, x, static, kinds, nodes) if kinds else (None, None)
-    one = lambda w, lv, xb, mb, me: lagrangian(w, jax.tree_util.tree_unflatten(static.treedef, lv), xb, mb, m_end=me,
-                                               **static.kwargs())
-    total = jax.vmap(one)(safe, leaves, x, mu, m_end)
-    if kinds:
-        w = torque_weights(mu, kinds) * ok[:, None, None]
-        if nodes is None:
-            return total + jnp.sum(w * tau, axis=(-1, -2))
-        b, k = nodes
-        per_node = jnp.sum(w[b, k] * keep[:, None] * tau, axis=-1)  # padding copies carry no weight
-        total = total + jax.ops.segment_sum(per_node, jnp.asarray(b), num_segments=waypoints.shape[0])
-    return total
+    s = np.asarray(static.s)
+    knots = None if static.knots is None else jnp.asarray(static.knots)
+    q, dq, ddq = jax.vmap(lambda w: _samples(w, s, knots, static.bc_type))(safe)
+    terms = {"path": (dq, ddq, jnp.zeros_like(dq))}
+    if static.robot is not None:
+        terms["torque"] = static.robot.inverse_coefficients(q, dq, ddq)  # (m, c, g)
+    dof = waypoints.shape[-1]
+
+    def one(terms, lv, xb, mb):
+        lower, upper = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
+        quantities = {k: constraints.Affine(*v) for k, v in terms.items()}
+        p = constraints.problem(quantities, jnp.asarray(np.diff(s)), lower, upper, static.names, select=False)
+        return constraints.lagrangian(p, xb, mb)
+
+    return jax.vmap(one)(terms, leaves, x, mu) * ok
 
 
-def torque_weights(mu: dict, kinds) -> jax.Array:
-    """w (..., N+1, dof) with sum_i mu_i G_i = w . tau + (terms without tau) for the torque and torque-rate rows."""
-    w = 0.0
-    if "torque" in kinds:
-        w = w + mu["torque"][..., 0, :, :] - mu["torque"][..., 1, :, :]
-    if "torque_rate" in kinds:
-        r = mu["torque_rate"][..., 0, :, :] - mu["torque_rate"][..., 1, :, :]  # rows k: tau_{k+1} - tau_k
-        pad = jnp.zeros(r.shape[:-2] + (1, r.shape[-1]))
-        w = w + jnp.concatenate([pad, r, pad], axis=-2) - jnp.concatenate([r, pad, pad], axis=-2)
-    return w
-
-
-def _node_states(waypoints, x, static: "_Static"):
-    """q, v = q' sdot, a = q'' x + q' u, and q' at the nodes of one path, for x (and u) fixed."""
-    kw = static.kwargs()
-    s, delta = jnp.asarray(kw["s"]), jnp.asarray(np.diff(kw["s"]))
-    k = path_mod.chord_knots(waypoints) if kw["knots"] is None else jnp.asarray(kw["knots"])
-    p = path_mod.evaluate_spline(k, path_mod.spline_coefficients(k, waypoints, static.bc_type), s)
-    u = jnp.diff(x) / (2 * delta)
-    u = jnp.concatenate([u, u[-1:]])
-    return p.q, p.dq * jnp.sqrt(x)[:, None], p.ddq * x[:, None] + p.dq * u[:, None], p.dq
-
-
-def _dynamics(waypoints, x, static: "_Static", kinds, nodes=None):
-    """What the Lagrangian needs of the dynamics, from one inverse-dynamics call (one traced MJX: its reverse mode
-    is most of the gradient's compile time): tau (B, N+1, dof) at every node, or (n, dof) at `nodes` (concrete (b, k)
-    index arrays, padded: the nodes where w != 0); and, with torque-rate limits, M q' (B, 2, dof) at the end nodes,
-    from tau(q, 0, q') - tau(q, 0, 0) (else None)."""
-    q, v, a, dq = jax.vmap(lambda wb, xb: _node_states(wb, xb, static))(waypoints, x)
-    n_paths, dof = waypoints.shape[0], waypoints.shape[-1]
-    flat = lambda arr: arr.reshape(-1, dof)
-    if nodes is None:
-        states = [flat(q), flat(v), flat(a)]
-    else:
-        b, k = nodes
-        states = [q[b, k], v[b, k], a[b, k]]
-    n = states[0].shape[0]
-    if "torque_rate" in kinds:
-        q_end, dq_end = flat(q[:, [0, -1]]), flat(dq[:, [0, -1]])
-        zero = jnp.zeros_like(q_end)
-        extra = ((q_end, q_end), (zero, zero), (dq_end, zero))  # (q, 0, q') and (q, 0, 0) at the ends
-        states = [jnp.concatenate([st, *more]) for st, more in zip(states, extra)]
-    tau = static.robot.inverse_function(*states)
-    m_end = None
-    if "torque_rate" in kinds:
-        e = len(q_end)
-        m_end = (tau[n:n + e] - tau[n + e:]).reshape(n_paths, 2, dof)
-    tau = tau[:n]
-    return (tau.reshape(q.shape) if nodes is None else tau), m_end
-
-
-def _active_nodes(w, ok):
-    """(b, k) of the nodes with w != 0 on OK paths, padded (with weight-0 copies) to a power of two; or None
-    when w is not concrete (under jit or vmap): then every node is evaluated."""
-    try:
-        w = np.asarray(w)
-        ok = np.asarray(ok)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return None
-    active = np.argwhere(np.any(w != 0, axis=-1) & ok[:, None])
-    size = 1 << max(3, int(np.ceil(np.log2(max(len(active), 1)))))
-    if size >= w.shape[0] * w.shape[1]:
-        return None
-    pad = np.zeros((size - len(active), 2), int)  # node (0, 0) again; its copies get weight 0 below
-    idx = np.concatenate([active, pad])
-    keep = np.concatenate([np.ones(len(active), bool), np.zeros(len(pad), bool)])
-    return (idx[:, 0], idx[:, 1]), keep
+def _samples(waypoints, s, knots, bc_type):
+    """q, q', q'' of one path's spline on the grid (the default knots follow the waypoints)."""
+    k = path_mod.chord_knots(waypoints) if knots is None else knots
+    p = path_mod.evaluate_spline(k, path_mod.spline_coefficients(k, waypoints, bc_type), jnp.asarray(s))
+    return p.q, p.dq, p.ddq
 
 
 def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int = 100, boundary_jerk: bool = True,
                 *, grid=None, bc_type: str = "not-a-knot", has_aux: bool = False, tol: float = 1e-9,
-                max_iter: int = 100, workers: int | None = None, backend=None):
+                max_iter: int = 100, workers: int | None = None, backend=None, jerk_sides: str = "forward"):
     """The optimal motion time T, () for one path (W, dof) or (B,) for a batch, differentiable in the waypoints
     (all of them, endpoints included) and in the limits (array fields of `limits`).
 
@@ -235,11 +119,14 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     chord length of the waypoints and are differentiated with them. A path that is not OK has gradient 0;
     with `has_aux=True` the per-path `Status` codes come too: `(T, status)`. Needs `jax_enable_x64`.
     `backend` ("highs", "ipm" or a backend object) solves the forward problems and gives the multipliers.
+    `jerk_sides` as in `retime` ("both": the problem whose profiles `dense_check` starts from).
     """
     if not jax.config.jax_enable_x64:
         raise ValueError("motion_time needs float64: call jax.config.update('jax_enable_x64', True) first")
     if bc_type not in path_mod.BC_TYPES:
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
+    if jerk_sides not in constraints.JERK_SIDES:
+        raise ValueError(f"jerk_sides: expected one of {constraints.JERK_SIDES}, got {jerk_sides!r}")
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
     if limits.per_path:
@@ -255,18 +142,19 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     leaves, treedef = jax.tree_util.tree_flatten(limits)
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
+    names = family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
               jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
-              {k: jax.ShapeDtypeStruct(batch + f(n1, dof), jnp.float64) for k, f in MULTIPLIER_SHAPES.items()})
+              {k: jax.ShapeDtypeStruct(batch + f, jnp.float64)
+               for k, f in constraints.multiplier_shapes(names, n1, dof).items()})
     host = _Host(wp.ndim, [leaf.ndim for leaf in leaves], treedef, dict(
         knots=knots, n_grid=n_grid, grid=grid, boundary_jerk=boundary_jerk, bc_type=bc_type, robot=robot, tol=tol,
-        max_iter=max_iter, workers=workers, backend=backend))
+        max_iter=max_iter, workers=workers, backend=backend, jerk_sides=jerk_sides))
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
                                          *[jax.lax.stop_gradient(leaf) for leaf in leaves], vmap_method="expand_dims")
     ok = status == int(Status.OK)
-    static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, boundary_jerk,
-                     treedef, None if robot is None else robot.key, robot)
-
+    static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
+                     None if robot is None else robot.key, robot)
 
     @jax.custom_jvp
     def envelope(theta, t_star):

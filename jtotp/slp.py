@@ -26,71 +26,11 @@ from scipy.optimize import brentq
 
 from . import timing
 from .backend import CSR, LPStatus
+from .constraints import Problem, Second, Third
 
 # Interior nodes never rest: x_k >= X_MIN (nondimensional units, where x is of order one). At x_k = 0 the tangents
 # of dt and h are vertical, so an iterate at rest inside the path could not be linearised conservatively.
 X_MIN = 1e-9
-
-
-@dataclasses.dataclass(frozen=True)
-class Second:
-    """Rows lower_k <= self_k x_k + other_k x_{k+1} <= upper_k (node N: other_N multiplies x_{N-1}): (N+1, J),
-    or (B, N+1, J) for a batch."""
-
-    self_: np.ndarray
-    other: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    joints: np.ndarray | None = None  # the path's joint index of each column (J,)
-    kind: str = ""
-
-    def values(self, x):
-        """The row values (..., N+1, J) at x (..., N+1)."""
-        return self.self_ * x[..., None] + self.other * np.concatenate([x[..., 1:], x[..., -2:-1]], axis=-1)[..., None]
-
-    def take(self, k: int) -> "Second":
-        return Second(self.self_[k], self.other[k], self.lower[k], self.upper[k], self.joints, self.kind)
-
-
-@dataclasses.dataclass(frozen=True)
-class Third:
-    """Rows lower h_k <= coef_k . (x_k, x_{k+1}, x_{k+2}) + offset_k <= upper h_k, k = 0..N-2 (coef (N-1, 3, J));
-    lower/upper (J,), or (N-1, J) where the dense-check repair shrinks them per node."""
-
-    coef: np.ndarray
-    offset: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    joints: np.ndarray | None = None
-    kind: str = ""
-
-    def values(self, x):
-        k = np.arange(len(x) - 2)
-        return np.einsum("kij,ki->kj", self.coef, np.stack([x[k], x[k + 1], x[k + 2]], axis=1)) + self.offset
-
-    def take(self, k: int) -> "Third":
-        return Third(self.coef[k], self.offset[k], self.lower[k], self.upper[k], self.joints, self.kind)
-
-
-@dataclasses.dataclass(frozen=True)
-class Problem:
-    """One path's discretised problem in nondimensional units (numpy, float64): grid steps delta (N,), exact caps
-    on x (N+1,), and families of second- and third-order rows (only the joints that have limits). The problems
-    of a batch, as `retime._problems` builds them, are one Problem whose arrays lead with the path axis, except
-    the shared delta; `take(k)` is path k's."""
-
-    delta: np.ndarray
-    x_cap: np.ndarray
-    second: tuple
-    third: tuple
-
-    @property
-    def n(self) -> int:
-        return len(self.delta)
-
-    def take(self, k: int) -> "Problem":
-        return Problem(delta=self.delta, x_cap=self.x_cap[k], second=tuple(f.take(k) for f in self.second),
-                       third=tuple(f.take(k) for f in self.third))
 
 
 @dataclasses.dataclass(frozen=True)

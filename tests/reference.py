@@ -22,36 +22,55 @@ def spline_derivatives(waypoints, s, knots=None, bc_type="not-a-knot"):
     return cs(s), cs(s, 1), cs(s, 2)
 
 
+def sides(limit):
+    """(lower, upper) of a limit given as a scalar or array (symmetric) or a (lower, upper) tuple."""
+    return limit if isinstance(limit, tuple) else (-np.asarray(limit), np.asarray(limit))
+
+
+def signed_ratio(value, limit):
+    """value / upper where value >= 0, value / lower where value < 0: <= 1 inside the signed limits."""
+    lo, hi = sides(limit)
+    return np.where(value >= 0, value / hi, value / lo)
+
+
+def steps(x, s):
+    """Segment times dt (N,) and mean steps h (N-1, 1) of a profile x on the grid s."""
+    delta = np.diff(s)
+    dt = 2 * delta / (np.sqrt(x[:-1]) + np.sqrt(x[1:]))
+    return dt, (0.5 * (dt[:-1] + dt[1:]))[:, None]
+
+
 def kinematics(dq, ddq, s, x):
-    """qd, qdd, jerk rows, boundary ramps (the issue's definitions), from x = sdot^2 on the grid s."""
+    """qd, qdd, jerk rows, boundary ramps (the issue's definitions), from x = sdot^2 on the grid s. The ramps are
+    signed, (value after - value before) / duration: qdd_0 / (dt_0 / 2) from rest, -qdd_{N-1} / (dt_{N-1} / 2) and
+    -qdd_N / (dt_{N-1} / 2) to rest."""
     delta = np.diff(s)
     u = np.diff(x) / (2 * delta)
     u_node = np.concatenate([u, u[-1:]])
     qd = dq * np.sqrt(x)[:, None]
     qdd = ddq * x[:, None] + dq * u_node[:, None]
-    dt = 2 * delta / (np.sqrt(x[:-1]) + np.sqrt(x[1:]))
-    h = (0.5 * (dt[:-1] + dt[1:]))[:, None]
+    dt, h = steps(x, s)
     jerk = np.diff(qdd[:-1], axis=0) / h
     # the accelerations at nodes 1..N from the left (the previous segment's u) and their jerk, rows k = 0..N-2
     qdd_left = ddq[1:] * x[1:, None] + dq[1:] * u[:, None]
     jerk_left = np.diff(qdd_left, axis=0) / h
-    ramps = np.stack([qdd[0] / (dt[0] / 2), qdd[-2] / (dt[-1] / 2), qdd[-1] / (dt[-1] / 2)])
+    ramps = np.stack([qdd[0] / (dt[0] / 2), -qdd[-2] / (dt[-1] / 2), -qdd[-1] / (dt[-1] / 2)])
     return dict(qd=qd, qdd=qdd, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
 
 
 def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None):
-    """max |value| / limit for each kind (symmetric scalar or per-joint limits)."""
+    """max value / limit, signed (see `signed_ratio`), for each kind (scalar, per-joint or (lower, upper))."""
     _, dq, ddq = spline_derivatives(waypoints, s, knots)
     k = kinematics(dq, ddq, s, x)
     out = {}
     if v is not None:
-        out["velocity"] = np.max(np.abs(k["qd"]) / v)
+        out["velocity"] = np.max(signed_ratio(k["qd"], v))
     if a is not None:
-        out["acceleration"] = np.max(np.abs(k["qdd"]) / a)
+        out["acceleration"] = np.max(signed_ratio(k["qdd"], a))
     if j is not None:
-        out["jerk"] = np.max(np.abs(k["jerk"]) / j)
+        out["jerk"] = np.max(signed_ratio(k["jerk"], j))
         if boundary_jerk:
-            out["ramps"] = np.max(np.abs(k["ramps"]) / j)
+            out["ramps"] = np.max(signed_ratio(k["ramps"], j))
     return out, k
 
 
@@ -149,12 +168,13 @@ def mujoco_coefficients(model, qpos, dq, ddq, dof_index):
     return m[dof_index], c[dof_index], g[dof_index]
 
 
-def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, knots=None):
-    """Joint torques (N+1, dof) along a retimed path from MuJoCo C, with the issue's u_k at the nodes."""
+def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, knots=None, left=False):
+    """Joint torques (N+1, dof) along a retimed path from MuJoCo C, with the issue's u_k at the nodes (u_{N-1} at
+    node N); with `left`, u_{k-1} at node k (u_0 at node 0)."""
     q, dq, ddq = spline_derivatives(waypoints, s, knots)
     delta = np.diff(s)
     u = np.diff(x) / (2 * delta)
-    u_node = np.concatenate([u, u[-1:]])
+    u_node = np.concatenate([u[:1], u]) if left else np.concatenate([u, u[-1:]])
     out = []
     for k in range(len(s)):
         qpos = np.array(model.qpos0 if qpos0 is None else qpos0, dtype=float)
@@ -164,3 +184,16 @@ def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, kno
         qacc[dof_index] = ddq[k] * x[k] + dq[k] * u_node[k]
         out.append(mujoco_inverse(model, qpos, qvel, qacc)[dof_index])
     return np.array(out)
+
+
+def torque_rows(model, waypoints, s, x, qpos_index, dof_index):
+    """Torques (N+1, dof) and the torque-rate rows from MuJoCo C, signed: steps (tau_{k+1} - tau_k) / h_k and from
+    the left, and the ramps (tau_0 - g_0) / (dt_0 / 2) from rest, (g_k - tau_k) / (dt_{N-1} / 2), k = N-1, N, to
+    rest, where g is the holding (gravity) torque."""
+    kw = dict(qpos_index=qpos_index, dof_index=dof_index)
+    tau = joint_torques(model, waypoints, s, x, **kw)
+    left = joint_torques(model, waypoints, s, x, left=True, **kw)
+    g = joint_torques(model, waypoints, s, np.zeros_like(x), **kw)
+    dt, h = steps(x, s)
+    ramps = np.stack([(tau[0] - g[0]) / (dt[0] / 2), (g[-2] - tau[-2]) / (dt[-1] / 2), (g[-1] - tau[-1]) / (dt[-1] / 2)])
+    return dict(tau=tau, rate=np.diff(tau[:-1], axis=0) / h, rate_left=np.diff(left[1:], axis=0) / h, ramps=ramps)

@@ -10,7 +10,7 @@ import pytest
 
 import jtotp
 from jtotp.examples import example_paths
-from reference import erd_urdf, joint_torques, mujoco_coefficients, mujoco_from_urdf
+from reference import erd_urdf, mujoco_coefficients, mujoco_from_urdf, signed_ratio, torque_rows
 
 PANDA_ARM = [f"panda_joint{i}" for i in range(1, 8)]
 BUNDLED = str(importlib.resources.files("jtotp").joinpath("data/panda.xml"))
@@ -79,20 +79,15 @@ def panda():
 
 
 def torque_check(panda, res, wps, torque, rate=None):
+    """Worst torque / limit and torque-rate / limit (steps and ramps, signed) over the paths, from MuJoCo C."""
     robot, ref, _ = panda
     worst, worst_rate = 0.0, 0.0
     for b in range(len(wps)):
-        tau = joint_torques(ref, wps[b], res.s, res.x[b], robot.qpos_index, robot.dof_index)
-        np.testing.assert_allclose(res.tau[b], tau, atol=1e-9 * np.abs(tau).max())
-        worst = max(worst, np.max(np.abs(tau) / torque))
+        r = torque_rows(ref, wps[b], res.s, res.x[b], robot.qpos_index, robot.dof_index)
+        np.testing.assert_allclose(res.tau[b], r["tau"], atol=1e-9 * np.abs(r["tau"]).max())
+        worst = max(worst, np.max(signed_ratio(r["tau"], torque)))
         if rate is not None:
-            x, delta = res.x[b], np.diff(res.s)
-            dt = 2 * delta / (np.sqrt(x[:-1]) + np.sqrt(x[1:]))
-            h = 0.5 * (dt[:-1] + dt[1:])
-            ratio = np.abs(np.diff(tau[:-1], axis=0)) / (rate * h[:, None])
-            g0 = joint_torques(ref, wps[b], res.s, np.zeros_like(x), robot.qpos_index, robot.dof_index)
-            ends = np.stack([np.abs(tau[0] - g0[0]) / (rate * dt[0] / 2), np.abs(tau[-1] - g0[-1]) / (rate * dt[-1] / 2)])
-            worst_rate = max(worst_rate, ratio.max(), ends.max())
+            worst_rate = max(worst_rate, np.max(signed_ratio(r["rate"], rate)), np.max(signed_ratio(r["ramps"], rate)))
     return worst, worst_rate
 
 

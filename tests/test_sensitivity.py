@@ -19,24 +19,27 @@ def fd_directional(f, x, d, eps):
     return (f(x + eps * d) - f(x - eps * d)) / (2 * eps)
 
 
-def check(analytic, fd):
+def check(analytic, fd, median=1e-4, worst=1e-2):
     rel = np.abs(np.asarray(analytic) - np.asarray(fd)) / np.maximum(np.abs(np.asarray(fd)), 1e-8)
-    assert np.median(rel) <= 1e-4, rel
-    assert np.max(rel) <= 1e-2, rel
+    assert np.median(rel) <= median, rel
+    assert np.max(rel) <= worst, rel
     return rel
 
 
 KINEMATIC = [jtotp.Limits(velocity=2.0, acceleration=10.0), jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=100.0)]
+# what the method gives on these cases (measured: median 9.4e-10 and worst 4.9e-7 jerk-free, 9.2e-9 and 6.0e-4 at
+# jerk 100; the worst at jerk 100 is a path whose active set nearly changes within the step), with a margin
+WAYPOINT_TOL = {"jerk-free": (1e-8, 1e-5), "jerk-100": (1e-7, 2e-3)}
 
 
-@pytest.mark.parametrize("limits", KINEMATIC, ids=["jerk-free", "jerk-100"])
-def test_waypoint_gradients_match_finite_differences(limits):
+@pytest.mark.parametrize("limits,tol", zip(KINEMATIC, WAYPOINT_TOL.values()), ids=list(WAYPOINT_TOL))
+def test_waypoint_gradients_match_finite_differences(limits, tol):
     rng = np.random.default_rng(0)
     wps = jnp.asarray(rng.uniform(-1, 1, (12, 5, 7)))
     grad = jax.grad(lambda w: jtotp.motion_time(w, limits).sum())(wps)
     d = jnp.asarray(rng.normal(size=wps.shape))
     fd = fd_directional(lambda w: jtotp.motion_time(w, limits, tol=FD_TOL), wps, d, EPS)
-    check(jnp.sum(grad * d, axis=(1, 2)), fd)
+    check(jnp.sum(grad * d, axis=(1, 2)), fd, *tol)
 
 
 @pytest.mark.parametrize("kind", ["velocity", "acceleration", "jerk"])
@@ -48,7 +51,8 @@ def test_limit_gradients_match_finite_differences(kind):
     f = lambda v, **kw: jtotp.motion_time(wps, base.replace(**{kind: v}), **kw)
     jac = jax.jacfwd(f)(value)  # (10, 7): forward mode works too
     dv = jnp.asarray(rng.normal(size=7)) * value
-    check(jac @ dv, fd_directional(lambda v: f(v, tol=FD_TOL), value, dv, EPS))
+    # measured: median 1e-10 to 4e-9, worst 3.3e-6 (acceleration)
+    check(jac @ dv, fd_directional(lambda v: f(v, tol=FD_TOL), value, dv, EPS), 1e-7, 1e-4)
 
 
 @pytest.fixture(scope="module")

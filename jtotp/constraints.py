@@ -1,0 +1,296 @@
+"""Every constraint family of the discretised problem, defined once, for numpy or jax arrays (any leading batch axes).
+
+On the grid s_0..s_N the variables are x_k = sdot_k^2 (x_0 = x_N = 0), with Delta_k = s_{k+1} - s_k,
+u_k = (x_{k+1} - x_k) / (2 Delta_k) and dt_k = 2 Delta_k / (sqrt x_k + sqrt x_{k+1}). A quantity along the path is
+affine in (x, u) at each node (`Affine`): Q_k = second_k x_k + first_k u + rest_k, two-valued at a node: Q_k^+ with
+the next segment's u_k (the end node: u_{N-1}), Q_k^- with the previous one's u_{k-1}. Two quantities are bounded:
+the joint acceleration qdd = q'' x + q' u (rest 0) and, with a robot, the torque tau = c x + m u + g (m = M q',
+c = M q'' + C(q, q') q', g gravity). The families, each a value within its limit's signed (lower, upper):
+
+    velocity             q'_k sdot_k, every node                                 exact cap on x_k
+    acceleration, torque Q_k^+, every node                                       rows on (x_k, x_{k+1})
+    jerk, torque_rate    (Q_{k+1}^+ - Q_k^+) / h_k, k = 0..N-2                   rows on (x_k, x_{k+1}, x_{k+2})
+    *_left               (Q_{k+2}^- - Q_{k+1}^-) / h_k, k = 0..N-2               within h_k (lower, upper)
+    *_ramps              (Q_0^+ - rest_0) / (dt_0 / 2) from rest,                exact caps on x_1, x_{N-1}
+                         (rest_k - Q_k^+) / (dt_{N-1} / 2), k = N-1, N, to rest
+
+with h_k = (dt_k + dt_{k+1}) / 2. Every ramp is (value after - value before) / its duration. `problem` builds the
+rows of a set of families (`families` says which); HiGHS (`slp`) and the interior-point backend (`ipm.pack`)
+consume them, `values` gives the same quantities at a profile for the results, and `lagrangian` is the sum of
+multipliers times the same rows, whose derivative is the gradient (`sensitivity`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import timing
+from ._array import safe, xp_of
+
+# name -> (limit kind, quantity, form); the order is the order of the families in a Problem
+FAMILIES = {
+    "velocity": ("velocity", "path", "speed"),
+    "acceleration": ("acceleration", "path", "node"),
+    "jerk": ("jerk", "path", "step"),
+    "jerk_left": ("jerk", "path", "step_left"),
+    "jerk_ramps": ("jerk", "path", "ramps"),
+    "torque": ("torque", "torque", "node"),
+    "torque_rate": ("torque_rate", "torque", "step"),
+    "torque_rate_left": ("torque_rate", "torque", "step_left"),
+    "torque_rate_ramps": ("torque_rate", "torque", "ramps"),
+}
+JERK_SIDES = ("forward", "both")
+
+
+def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> tuple:
+    """The family names (in FAMILIES order) for the limited `kinds`: `_left` with jerk_sides="both", the jerk
+    ramps with `boundary_jerk` (the torque-rate ramps always: the torque leaves and returns to the holding torque)."""
+    def wanted(name, kind, form):
+        return kind in kinds and (form != "step_left" or jerk_sides == "both") and (
+            name != "jerk_ramps" or boundary_jerk)
+    return tuple(name for name, (kind, _, form) in FAMILIES.items() if wanted(name, kind, form))
+
+
+def multiplier_shapes(names, n1: int, dof: int) -> dict:
+    """Shapes of the KKT multipliers per row family (an (upper, lower) pair first) and of the caps' ("cap")."""
+    rows = {"node": n1, "step": n1 - 2, "step_left": n1 - 2}
+    out = {"cap": (n1,)}
+    out.update({name: (2, rows[FAMILIES[name][2]], dof) for name in names if FAMILIES[name][2] in rows})
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Affine:
+    """A quantity at the nodes, affine in (x, u): Q_k = second_k x_k + first_k u + rest_k; each (..., N+1, dof)."""
+
+    first: object
+    second: object
+    rest: object
+
+    def forward(self, delta):
+        """Q_k^+ - rest_k = own_k x_k + next_k x_{k+1} (k < N) and, at node N, own_N x_N + next_N x_{N-1}:
+        (own, next), each (..., N+1, dof)."""
+        xp = xp_of(self.first, self.second)
+        half = self.first / (2 * xp.concatenate([delta, delta[-1:]]))[:, None]
+        own = xp.concatenate([self.second[..., :-1, :] - half[..., :-1, :],
+                              self.second[..., -1:, :] + half[..., -1:, :]], axis=-2)
+        nxt = xp.concatenate([half[..., :-1, :], -half[..., -1:, :]], axis=-2)
+        return own, nxt
+
+    def backward(self, delta):
+        """Q_k^- - rest_k = own_k x_k + prev_k x_{k-1}, k = 1..N: (own, prev), each (..., N, dof)."""
+        half = self.first[..., 1:, :] / (2 * delta)[:, None]
+        return self.second[..., 1:, :] + half, -half
+
+
+@dataclasses.dataclass(frozen=True)
+class Second:
+    """Rows lower_k <= self_k x_k + other_k x_{k+1} <= upper_k (node N: other_N multiplies x_{N-1}): (..., N+1, J);
+    the quantity's rest value is moved into the bounds."""
+
+    self_: object
+    other: object
+    lower: object
+    upper: object
+    joints: object = None  # the path's joint index of each column (J,)
+    name: str = ""
+
+    def values(self, x):
+        """The row values (..., N+1, J) at x (..., N+1)."""
+        xp = xp_of(x, self.self_)
+        nxt = xp.concatenate([x[..., 1:], x[..., -2:-1]], axis=-1)
+        return self.self_ * x[..., None] + self.other * nxt[..., None]
+
+    def take(self, k: int) -> "Second":
+        return Second(self.self_[k], self.other[k], self.lower[k], self.upper[k], self.joints, self.name)
+
+
+@dataclasses.dataclass(frozen=True)
+class Third:
+    """Rows lower_k h_k <= coef_k . (x_k, x_{k+1}, x_{k+2}) + offset_k <= upper_k h_k, k = 0..N-2: coef (..., N-1, 3,
+    J), offset, lower, upper (..., N-1, J)."""
+
+    coef: object
+    offset: object
+    lower: object
+    upper: object
+    joints: object = None
+    name: str = ""
+
+    def values(self, x):
+        """coef . x + offset (..., N-1, J) at x (..., N+1)."""
+        xp = xp_of(x, self.coef)
+        x3 = xp.stack([x[..., :-2], x[..., 1:-1], x[..., 2:]], axis=-1)  # (..., N-1, 3)
+        return xp.sum(self.coef * x3[..., None], axis=-2) + self.offset
+
+    def take(self, k: int) -> "Third":
+        return Third(self.coef[k], self.offset[k], self.lower[k], self.upper[k], self.joints, self.name)
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """One path's rows (or a batch's: arrays lead with the path axis, except the shared delta; `take(k)` is path k's):
+    grid steps delta (N,), exact caps on x (..., N+1) (velocity and ramps), node rows `second` and step rows `third`
+    (only the joints that have limits, unless built with select=False)."""
+
+    delta: object
+    x_cap: object
+    second: tuple
+    third: tuple
+
+    @property
+    def n(self) -> int:
+        return len(self.delta)
+
+    def take(self, k: int) -> "Problem":
+        return Problem(delta=self.delta, x_cap=self.x_cap[k], second=tuple(f.take(k) for f in self.second),
+                       third=tuple(f.take(k) for f in self.third))
+
+
+def power_cap(coef, lower, upper, power):
+    """Largest x >= 0 with lower <= coef * x**power <= upper (lower < 0 < upper); min over joints (last axis)."""
+    xp = xp_of(coef, lower, upper)
+    pos, neg = coef > 0, coef < 0
+    bound = xp.where(pos, upper / xp.where(pos, coef, 1.0), xp.where(neg, lower / xp.where(neg, coef, -1.0), xp.inf))
+    finite = xp.isfinite(bound)  # keep inf out of the power, so that derivatives stay finite
+    return xp.min(xp.where(finite, xp.where(finite, bound, 1.0) ** (1.0 / power), xp.inf), axis=-1)
+
+
+def ramp_terms(q: Affine, delta):
+    """The ramps as c x^(3/2) (x_0 = x_N = 0, so dt_0 / 2 = Delta_0 / sqrt x_1 and dt_{N-1} / 2 = Delta_{N-1} /
+    sqrt x_{N-1}): c (..., dof) at the start on x_1, (..., 2, dof) at the end on x_{N-1} (nodes N-1 and N)."""
+    xp = xp_of(q.first, q.second)
+    own, nxt = q.forward(delta)
+    start = nxt[..., 0, :] / delta[0]  # Q_0^+ - rest_0 = next_0 x_1
+    end = -xp.stack([own[..., -2, :], nxt[..., -1, :]], axis=-2) / delta[-1]  # rest - Q^+ at nodes N-1, N
+    return start, end
+
+
+def step_terms(q: Affine, delta, left: bool):
+    """A step family's rows Q_b - Q_a on (x_k, x_{k+1}, x_{k+2}), k = 0..N-2: coefficients (..., N-1, 3, dof) and
+    offsets (..., N-1, dof). Forward: Q_{k+1}^+ - Q_k^+; left: Q_{k+2}^- - Q_{k+1}^-."""
+    xp = xp_of(q.first, q.second)
+    if left:  # Q_c^- - rest_c = own x_c + prev x_{c-1}, c = 1..N
+        own, prev = q.backward(delta)
+        coef = xp.stack([-prev[..., :-1, :], prev[..., 1:, :] - own[..., :-1, :], own[..., 1:, :]], axis=-2)
+        return coef, q.rest[..., 2:, :] - q.rest[..., 1:-1, :]
+    own, nxt = q.forward(delta)  # Q_c^+ - rest_c = own x_c + next x_{c+1}
+    coef = xp.stack([-own[..., :-2, :], own[..., 1:-1, :] - nxt[..., :-2, :], nxt[..., 1:-1, :]], axis=-2)
+    return coef, q.rest[..., 1:-1, :] - q.rest[..., :-2, :]
+
+
+def _limited(lo, hi):
+    """The joints limited on some side at some node (and path), as an index array (numpy bounds)."""
+    return np.flatnonzero(np.any(np.isfinite(lo) | np.isfinite(hi), axis=tuple(range(np.ndim(lo) - 1))))
+
+
+def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True) -> Problem:
+    """The rows of the families `names` (see `families`) for quantities {"path": Affine, "torque": Affine} and
+    bounds {kind: (..., N+1, dof)} (per node, broadcastable), in one unit of time throughout.
+
+    select=True (numpy bounds) keeps only the joints limited somewhere (the others would be rows with infinite
+    bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known)."""
+    path = quantities["path"]
+    xp = xp_of(path.first, path.second)
+    shape = path.first.shape
+    cap = xp.full(shape[:-1], xp.inf)
+    second, third = [], []
+    for name in names:
+        kind, which, form = FAMILIES[name]
+        q = quantities[which]
+        lo, hi = (xp.broadcast_to(b[kind], shape) for b in (lower, upper))
+        jj = _limited(lo, hi) if select else np.arange(shape[-1])
+        if not len(jj):
+            continue
+        pick = (lambda v: v) if len(jj) == shape[-1] else (lambda v: v[..., jj])
+        if form == "speed":
+            cap = xp.minimum(cap, power_cap(pick(q.first), pick(lo), pick(hi), 0.5))
+        elif form == "ramps":
+            start, end = (pick(v) for v in ramp_terms(q, delta))
+            lo, hi = pick(lo), pick(hi)
+            first = power_cap(start, lo[..., 0, :], hi[..., 0, :], 1.5)
+            last = xp.minimum(power_cap(end[..., 0, :], lo[..., -2, :], hi[..., -2, :], 1.5),
+                              power_cap(end[..., 1, :], lo[..., -1, :], hi[..., -1, :], 1.5))
+            node = np.arange(shape[-2])  # x_1 and x_{N-1} (one node when N = 2)
+            cap = xp.minimum(cap, xp.where(node == 1, first[..., None], xp.inf))
+            cap = xp.minimum(cap, xp.where(node == shape[-2] - 2, last[..., None], xp.inf))
+        elif form == "node":
+            own, nxt = q.forward(delta)
+            second.append(Second(pick(own), pick(nxt), pick(lo - q.rest), pick(hi - q.rest), jj, name))
+        else:  # bounds of the node where the step is centred (k + 1)
+            coef, offset = step_terms(q, delta, form == "step_left")
+            third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
+    return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
+
+
+def values(quantities: dict, delta, x, names) -> dict:
+    """The families' values at profiles x (..., N+1) as the physical quantities they bound (not the rows' forms):
+    {"velocity": q' sdot (..., N+1, dof), "acceleration"/"torque": Q^+ (..., N+1, dof), "jerk"/"torque_rate" and
+    "_left": the step divided by h (..., N-1, dof), "_ramps": (start (..., dof), end (..., 2, dof))}. Where dt is
+    undefined (a path at rest) the steps and ramps are 0."""
+    xp = xp_of(x)
+    dt = timing.segment_times(x, delta)
+    dt = xp.where(xp.isfinite(dt), dt, 0.0)
+    h = timing.mean_steps(dt)[..., None]
+    out = {}
+    for name in names:
+        _, which, form = FAMILIES[name]
+        q = quantities[which]
+        if form == "speed":
+            out[name] = q.first * xp.sqrt(x)[..., None]
+        elif form == "ramps":
+            plus = forward_values(q, x, delta)
+            over = lambda v, d: xp.where(d > 0, v / safe(xp, d / 2), 0.0)
+            first, last = dt[..., :1], dt[..., -1:]
+            out[name] = (over(plus[..., 0, :] - q.rest[..., 0, :], first),
+                         xp.stack([over(q.rest[..., -2, :] - plus[..., -2, :], last),
+                                   over(q.rest[..., -1, :] - plus[..., -1, :], last)], axis=-2))
+        elif form == "node":
+            out[name] = forward_values(q, x, delta)
+        else:
+            coef, offset = step_terms(q, delta, form == "step_left")
+            step = Third(coef, offset, None, None).values(x)
+            out[name] = xp.where(h > 0, step / safe(xp, h), 0.0)
+    return out
+
+
+def forward_values(q: Affine, x, delta):
+    """Q^+ at profiles x (..., N+1): (..., N+1, dof)."""
+    own, nxt = q.forward(delta)
+    return Second(own, nxt, None, None).values(x) + q.rest
+
+
+def lagrangian(p: Problem, x, mu: dict):
+    """sum_i mu_i G_i(x) over the rows of p written G <= 0: caps x - cap; node rows value - upper and lower - value;
+    step rows value - upper h and lower h - value. mu: {"cap": (N+1,), name: (2, rows, J)} (upper side first). An
+    infinite bound (with its zero multiplier) contributes nothing."""
+    xp = xp_of(x, p.x_cap)
+    finite = lambda v: xp.where(xp.isfinite(v), v, 0.0)
+    pair = lambda m, value, lo, hi: xp.sum(m[0] * (value - finite(hi))) + xp.sum(m[1] * (finite(lo) - value))
+    total = xp.sum(mu["cap"] * (x - finite(p.x_cap)))
+    for f in p.second:
+        total = total + pair(mu[f.name], f.values(x), f.lower, f.upper)
+    if p.third:
+        h = timing.mean_steps(timing.segment_times(x, p.delta))[..., None]
+        for f in p.third:
+            total = total + pair(mu[f.name], f.values(x), f.lower * h, f.upper * h)
+    return total
+
+
+def active(p: Problem, x, rtol: float = 1e-7):
+    """Which sides of p's rows are active at x (within rtol of the bound, relative to it): cap (..., N+1) and,
+    per family of p.second and p.third, an (upper, lower) pair shaped like its rows. A multiplier of an inactive
+    side is zero at a KKT point (complementary slackness); the solvers' duals there are noise (an interior
+    point's are never exactly zero), which this removes."""
+    xp = xp_of(x, p.x_cap)
+    near = lambda slack, bound: slack <= rtol * xp.abs(bound)
+    cap = xp.isfinite(p.x_cap) & near(p.x_cap - x, p.x_cap)
+    sides = lambda value, lo, hi: (xp.isfinite(hi) & near(hi - value, hi), xp.isfinite(lo) & near(value - lo, lo))
+    second = tuple(sides(f.values(x), f.lower, f.upper) for f in p.second)
+    third = ()
+    if p.third:
+        h = timing.mean_steps(timing.segment_times(x, p.delta))[..., None]
+        third = tuple(sides(f.values(x), f.lower * h, f.upper * h) for f in p.third)
+    return cap, second, third
