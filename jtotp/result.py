@@ -29,6 +29,10 @@ class RetimeResult:
     jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and
     qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`).
     tau (N+1, dof), with a robot: m_k u_k + c_k x_k + g_k at the nodes (u as for qdd); None without one.
+    position_ok, with a robot that has joint ranges: whether the spline q(s), s in [0, 1], stays inside them,
+    from each cubic segment's exact extrema (`jtotp.trajectory.position_fields`; a path given as samples: at its
+    samples); position_violation says where it leaves them by the most (the message says it too). The status
+    is not changed by it: the retiming is valid, the path is not.
     """
 
     duration: np.ndarray
@@ -52,6 +56,8 @@ class RetimeResult:
     grid_duration: np.ndarray | None = None  # with dense_check: the motion time before the dense repair (same jerk_sides)
     dense_ratio: np.ndarray | None = None  # with dense_check: the final worst dense value / limit
     dense_rounds: np.ndarray | None = None  # with dense_check: re-solves used
+    position_ok: object = None  # with a robot's joint ranges: whether the spline stays inside them (bool or (B,) bool)
+    position_violation: object = None  # with them: None, or per path None or {joint, value, s, lower, upper, joints}
     limits: object = None  # the Limits applied (torque filled in from the robot where it was None)
     robot: object = None
 
@@ -91,6 +97,8 @@ class RetimeResult:
         out = {k: (v if v is None or k in shared or (k == "s" and np.ndim(v) == 1) else v[i])
                for k, v in fields.items()}
         out["status"] = Status(int(out["status"]))
+        if out["position_ok"] is not None:
+            out["position_ok"] = bool(out["position_ok"])
         if self.limits is not None:
             out["limits"] = self.limits.path(i)
         return RetimeResult(**out)

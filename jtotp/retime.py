@@ -276,10 +276,11 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
            dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
            jerk_sides: str | None = None) -> RetimeResult:
-    return solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
-                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
-                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
-                       progress=progress, third_order=third_order, jerk_sides=jerk_sides)[0]
+    res = solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
+                      max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
+                      dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
+                      progress=progress, third_order=third_order, jerk_sides=jerk_sides)[0]
+    return dataclasses.replace(res, **trajectory.position_fields(res))  # the robot's joint ranges (trajectory.py)
 
 
 def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,

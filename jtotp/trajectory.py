@@ -26,6 +26,7 @@ import numpy as np
 
 from . import path as path_mod
 from .limits import normalise
+from .result import Status
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,6 +177,89 @@ def node_ratios(res, rate_hz: float = 1000.0) -> dict:
         np.maximum.at(worst, seg + 1, ratio)
         out[kind] = worst
     return out
+
+
+POSITION_TOL = 1e-12  # joint units; as `Trajectory.position_ok`
+
+
+def spline_extrema(knots, coeffs):
+    """Exact per-joint extrema of the cubic spline over s in [0, 1]: (lowest (dof,), its s (dof,), highest (dof,),
+    its s (dof,)). Each segment's extrema lie at its ends or at the real roots of q' inside it, where they are
+    evaluated (the roots are clipped to the segment, which only adds candidates inside it)."""
+    knots, coeffs = np.asarray(knots, np.float64), np.asarray(coeffs, np.float64)
+    h = np.diff(knots)[:, None]  # (W-1, 1)
+    c0, c1, c2, c3 = (coeffs[:, p] for p in range(4))  # (W-1, dof): sum_p c_p (s - knot)**p
+    a, b, c = 3 * c3, 2 * c2, c1  # q' = a d^2 + b d + c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - 4 * a * c
+        half = -0.5 * (b + np.copysign(np.sqrt(np.maximum(disc, 0.0)), b))  # the stable quadratic formula
+        quad = np.where(disc >= 0, 1.0, np.nan)
+        r1 = np.where(a != 0, half / a * quad, -c / b)
+        r2 = np.where(a != 0, c / half * quad, -c / b)
+    d = np.stack([np.zeros_like(c0), np.broadcast_to(h, c0.shape), r1, r2])  # (4, W-1, dof)
+    d = np.clip(np.nan_to_num(d, nan=0.0), 0.0, h)
+    value = c0 + d * (c1 + d * (c2 + d * c3))
+    flat_v, flat_s = value.reshape(-1, value.shape[-1]), (knots[:-1, None] + d).reshape(-1, value.shape[-1])
+    lo, hi = np.argmin(flat_v, axis=0), np.argmax(flat_v, axis=0)
+    cols = np.arange(value.shape[-1])
+    return flat_v[lo, cols], np.minimum(flat_s[lo, cols], 1.0), flat_v[hi, cols], np.minimum(flat_s[hi, cols], 1.0)
+
+
+def _position_check(lower, upper, names, knots, coeffs, q, s):
+    """(ok, violation): violation is None or {joint, value, s, lower, upper, joints} for the joint that leaves
+    its range by the most (`joints`: every joint that leaves it). From the spline's exact extrema, or, for a path
+    given as samples (no spline), from its samples q at the grid s."""
+    if knots is not None:
+        lo, s_lo, hi, s_hi = spline_extrema(knots, coeffs)
+    else:
+        i_lo, i_hi = np.argmin(q, axis=0), np.argmax(q, axis=0)
+        cols = np.arange(q.shape[1])
+        lo, s_lo, hi, s_hi = q[i_lo, cols], s[i_lo], q[i_hi, cols], s[i_hi]
+    below, above = lower - lo, hi - upper
+    excess = np.maximum(below, above)
+    if not np.any(excess > POSITION_TOL):
+        return True, None
+    j = int(np.argmax(excess))
+    value, where = (lo[j], s_lo[j]) if below[j] >= above[j] else (hi[j], s_hi[j])
+    return False, {"joint": names[j], "value": float(value), "s": float(where), "lower": float(lower[j]),
+                   "upper": float(upper[j]), "joints": [names[k] for k in np.flatnonzero(excess > POSITION_TOL)]}
+
+
+def describe_position(v: dict) -> str:
+    """One line for a `position_violation` record."""
+    others = [n for n in v["joints"] if n != v["joint"]]
+    more = f" (also out of range: {', '.join(repr(n) for n in others)})" if others else ""
+    return (f"outside the joint range: joint {v['joint']!r} reaches {v['value']:.4f} at s = {v['s']:.3f}, its range is "
+            f"[{v['lower']:.4f}, {v['upper']:.4f}]{more}")
+
+
+def position_fields(res) -> dict:
+    """`RetimeResult` fields for the robot's joint position ranges: `position_ok` (bool, or (B,) bool) whether the
+    spline stays inside every joint's range (from its exact extrema, `spline_extrema`; within POSITION_TOL), and
+    `position_violation` (None, or one per path: None or a dict joint, value, s, lower, upper, joints), with a
+    note appended to the message of each path outside. {} without a robot or without finite ranges. A path with
+    invalid input has no spline and counts as inside. The status is unchanged: the retiming itself is valid."""
+    robot = res.robot
+    if robot is None or not np.any(np.isfinite(robot.position_lower) | np.isfinite(robot.position_upper)):
+        return {}
+    single = not res.batched
+    status = np.atleast_1d(np.asarray(res.status))
+    messages = [res.message] if single else list(res.message)
+    knots = [res.knots] if single else (res.knots or [None] * len(status))
+    coeffs = [res.coeffs] if single else (res.coeffs or [None] * len(status))
+    q = np.asarray(res.q)[None] if single else np.asarray(res.q)
+    s = np.asarray(res.s)
+    ok, where = np.ones(len(status), bool), [None] * len(status)
+    for i in range(len(status)):
+        if status[i] == Status.INVALID_INPUT:  # no spline
+            continue
+        ok[i], where[i] = _position_check(robot.position_lower, robot.position_upper, robot.joint_names, knots[i],
+                                          coeffs[i], q[i], s[i] if s.ndim == 2 else s)
+        if where[i] is not None:
+            messages[i] = f"{messages[i]}; {describe_position(where[i])}"
+    if single:
+        return dict(position_ok=bool(ok[0]), position_violation=where[0], message=messages[0])
+    return dict(position_ok=ok, position_violation=tuple(where), message=tuple(messages))
 
 
 def to_json_dict(traj: Trajectory) -> dict:
