@@ -1,12 +1,13 @@
 """Command line: `jtotp demo`, `jtotp retime`, `jtotp plot` (also `python -m jtotp ...`).
 
-Exit status: 0 when every path is OK, 1 when some failed (they are listed), 2 for bad input (one line, no
-traceback).
+Exit status: 0 when every path is OK (and, with a robot, inside its joint ranges), 1 when some failed or leave
+the joint ranges (they are listed), 2 for bad input (one line, no traceback).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import pathlib
 import sys
@@ -15,9 +16,13 @@ import time
 import numpy as np
 
 EPILOG_RETIME = """example:
-  jtotp retime paths.npz --robot default --jerk 500 --rate 1000 --out result.json --format json
-  (paths.npz holds `waypoints` (B, W, dof) or (W, dof); a JSON input holds {"waypoints": [...]}.
+  jtotp retime paths.npz --robot default --jerk 500 --rate 1000 --out result.json
+  (the format comes from the suffix of --out, or --format; paths.npz holds `waypoints` (B, W, dof) or (W, dof); a JSON input holds {"waypoints": [...]}.
    Limits not given are the robot's data sheet for --robot default; --torque defaults to the model's.)"""
+
+
+FORMATS = ("npz", "json", "csv")
+PLOT_NEEDS = 'jtotp plot needs matplotlib: pip install "jtotp[plot]"'
 
 
 class InputError(Exception):
@@ -34,27 +39,97 @@ def _vector(text):
     return values[0] if len(values) == 1 else np.array(values)
 
 
+def _describe_shape(shape) -> str:
+    return "a number" if shape == () else f"a list of shape {shape}"
+
+
+def _nested_shape(x, where: str, file: str) -> tuple:
+    """The shape of nested JSON lists of numbers; InputError naming the file and the first entry that is ragged or
+    not a number."""
+    if isinstance(x, list):
+        shapes = [_nested_shape(v, f"{where}[{i}]", file) for i, v in enumerate(x)]
+        for i, sh in enumerate(shapes[1:], 1):
+            if sh != shapes[0]:
+                raise InputError(f"{file}: 'waypoints' is ragged: {where}[{i}] is {_describe_shape(sh)} but "
+                                 f"{where}[0] is {_describe_shape(shapes[0])} (expected (B, W, dof) or (W, dof))")
+        return (len(x),) + (shapes[0] if shapes else ())
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise InputError(f"{file}: {where} is {json.dumps(x)[:40]}, not a number")
+    return ()
+
+
 def _load_waypoints(path: str) -> np.ndarray:
     p = pathlib.Path(path)
     if not p.is_file():
         raise InputError(f"input file not found: {path}")
+    if p.suffix.lower() == ".json":
+        try:
+            doc = json.loads(p.read_text())
+        except (ValueError, UnicodeDecodeError) as e:
+            raise InputError(f"{path}: not valid JSON ({e})") from None
+        if not isinstance(doc, dict) or "waypoints" not in doc:
+            raise InputError(f'{path}: expected an object {{"waypoints": [...]}} with (B, W, dof) or (W, dof) numbers')
+        _nested_shape(doc["waypoints"], "waypoints", path)
+        return np.asarray(doc["waypoints"], dtype=np.float64)
     try:
-        if p.suffix == ".json":
-            data = json.loads(p.read_text())["waypoints"]
-        else:
-            with np.load(p) as f:
-                data = f["waypoints"]
-    except (KeyError, TypeError):
-        raise InputError(f"{path}: expected a 'waypoints' array (B, W, dof) or (W, dof)") from None
+        with np.load(p) as f:
+            if "waypoints" not in f.files:
+                raise InputError(f"{path}: expected a 'waypoints' array (B, W, dof) or (W, dof); it holds {f.files}")
+            data = f["waypoints"]
+    except InputError:
+        raise
+    except ValueError as e:
+        if "allow_pickle" in str(e):
+            raise InputError(f"{path}: 'waypoints' is an object array (ragged or not numbers); save a numeric "
+                             "(B, W, dof) or (W, dof) array") from None
+        raise InputError(f"{path}: cannot read as npz ({e})") from None
     except Exception as e:
-        raise InputError(f"{path}: cannot read ({type(e).__name__}: {e})") from None
+        raise InputError(f"{path}: cannot read as npz ({type(e).__name__}: {e})") from None
+    if data.dtype.kind not in "biuf":
+        raise InputError(f"{path}: 'waypoints' holds {data.dtype} values, expected numbers")
     return np.asarray(data, dtype=np.float64)
+
+
+def _load_robot(arg: str):
+    import xml.etree.ElementTree as ET
+
+    import jtotp
+
+    if arg == "default":
+        return jtotp.Robot.default()
+    if not pathlib.Path(arg).is_file():
+        raise InputError(f"--robot: robot model file not found: {arg}")
+    try:
+        root = ET.parse(arg).getroot().tag
+    except (ET.ParseError, UnicodeDecodeError) as e:
+        raise InputError(f"--robot {arg}: not an MJCF or URDF model (not XML: {e})") from None
+    if root not in ("mujoco", "robot"):
+        raise InputError(f"--robot {arg}: not an MJCF or URDF model (its root element is <{root}>, expected "
+                         "<mujoco> or <robot>)")
+    return jtotp.Robot.from_file(arg)
+
+
+def _output_format(out: str, fmt: str | None) -> str:
+    """The format: --format, else the suffix of --out; refuses a suffix of another format, or no format at all."""
+    suffix = pathlib.Path(out).suffix.lower().lstrip(".")
+    if fmt is None:
+        if suffix not in FORMATS:
+            raise InputError(f"--out {out}: cannot tell the format from its suffix; name it .npz, .json or .csv, "
+                             "or pass --format")
+        return suffix
+    if suffix in FORMATS and suffix != fmt:
+        raise InputError(f"--out {out} ends in .{suffix} but --format is {fmt}; make them agree")
+    return fmt
 
 
 def _demo(args) -> int:
     import jtotp
+    from jtotp import trajectory
     from jtotp.examples import example_paths
 
+    out = pathlib.Path(args.out) if args.out else None
+    if out is not None and out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: not a folder")
     robot = jtotp.Robot.default()
     paths = example_paths()
     full = robot.limits  # data sheet: velocity, acceleration, jerk, torque, torque rate
@@ -82,109 +157,193 @@ def _demo(args) -> int:
     for label, res, elapsed in runs:
         print(f"{label}: {len(paths) / elapsed:.1f} paths/s ({1e3 * elapsed / len(paths):.2f} ms per path), "
               f"{int(np.sum(res.ok))}/{len(paths)} OK")
-    if args.out:
-        out = pathlib.Path(args.out)
+    outside = [b for b in range(len(paths)) if not dense.position_ok[b]]
+    print(f"joint ranges: {len(paths) - len(outside)}/{len(paths)} paths inside"
+          + "".join(f"\npath {b}: {trajectory.describe_position(dense.position_violation[b])}" for b in outside))
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        _save_result(dense, out / "demo_result.npz", free)
-        print(f"results: {out / 'demo_result.npz'} (plot one with: jtotp plot {out / 'demo_result.npz'} --index 0)")
-    return 0 if all(np.all(r.ok) for _, r, _ in runs) else 1
-
-
-def _save_result(res, path, free=None):
-    """The grid-point profile, the limits (lower_/upper_KIND, (dof,)) and, for the plot, a jerk-free run's sdot."""
-    from jtotp.limits import normalise
-
-    fields = {k: getattr(res, k) for k in ("duration", "status", "s", "x", "sdot", "t", "q", "qd", "qdd", "jerk")}
-    if res.tau is not None:
-        fields["tau"] = res.tau
-    if free is not None:
-        fields["free_sdot"] = free.sdot
-    bounds = normalise(res.limits, np.shape(res.q)[-1])
-    for kind in bounds.lower:
-        fields[f"lower_{kind}"], fields[f"upper_{kind}"] = bounds.lower[kind], bounds.upper[kind]
-    np.savez(path, message=np.array(res.message), **fields)
+        result = out / "demo_result.npz"
+        trajectory.write_result(dense, str(result), "npz", rate_hz=1000.0,
+                                extra={"free_s": free.s, "free_sdot": free.sdot})
+        print(f"results: {result} (1 kHz samples of the dense-checked run; layout: README, Command line)")
+        try:
+            plt = _pyplot()
+        except InputError as e:
+            print(f"plots skipped: {e}")
+        else:
+            for b in range(len(paths)):
+                _plot_path(plt, _read_path(str(result), b), b, str(out / f"demo_path{b}.png"))
+            print(f"plots: {out / 'demo_path0.png'} ... {out / f'demo_path{len(paths) - 1}.png'}")
+    return 0 if all(np.all(r.ok) for _, r, _ in runs) and not outside else 1
 
 
 def _retime(args) -> int:
     import jtotp
     from jtotp import trajectory
 
+    fmt = _output_format(args.out, args.format)
+    if pathlib.Path(args.out).resolve() == pathlib.Path(args.input).resolve():
+        raise InputError(f"--out is the input file ({args.input}); name another file")
     wps = _load_waypoints(args.input)
-    robot = None
-    if args.robot:
-        robot = jtotp.Robot.default() if args.robot == "default" else jtotp.Robot.from_file(args.robot)
+    if wps.ndim == 3 and wps.shape[0] == 0:
+        raise InputError(f"{args.input}: the batch is empty ('waypoints' has shape {wps.shape}); give at least one path")
+    robot = _load_robot(args.robot) if args.robot else None
     base = robot.limits if robot is not None else jtotp.Limits()
     given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
     limits = base.replace(**{k: v for k, v in given.items() if v is not None})
     dense = (args.rate or 1000.0) if args.dense_check else None
     res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense,
                        progress=np.ndim(wps) == 3 and len(wps) >= 32)
-    single = not res.batched
-    items = [res] if single else [res[i] for i in range(len(res))]
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    if args.rate:
-        trajs = [r.sample(args.rate) for r in items if r.ok]
-    else:  # the grid points themselves
-        trajs = [trajectory.Trajectory(t=r.t, s=r.s, sdot=r.sdot, sddot=None, q=r.q, qd=r.qd,
-                                       qdd=r.qdd, jerk=None, tau=r.tau, torque_rate=None,
-                                       joint_names=robot.joint_names if robot else tuple(f"q{j}" for j in range(r.q.shape[1])),
-                                       position_ok=None) for r in items if r.ok]
-    if trajs:
-        trajectory.write(trajs, str(out), args.format)
+    trajectory.write_result(res, str(out), fmt, rate_hz=args.rate)
+    items = [res[i] for i in range(len(res))] if res.batched else [res]
     failed = [i for i, r in enumerate(items) if not r.ok]
-    print(f"{len(items) - len(failed)}/{len(items)} paths OK; motion time "
-          f"{' '.join(f'{float(r.duration):.4f}' for r in items)} s; written to {out} ({args.format})")
+    outside = [i for i, r in enumerate(items) if r.ok and r.position_ok is False]
+    times = " ".join(f"{float(r.duration):.4f}" if r.ok else "failed" for r in items)
+    note = f" ({len(outside)} outside the joint range)" if outside else ""
+    print(f"{len(items) - len(failed)}/{len(items)} paths OK{note}; motion time [s]: {times}; written to {out} ({fmt})")
     if dense:
-        ok = [r for r in items if r.ok]
+        ok = [r for r in items if r.ok and float(r.duration) > 0]  # a path of zero length has no samples to check
         cost = [float(r.duration / r.grid_duration - 1) for r in ok if r.grid_duration > 0]
-        print(f"dense check at {dense:g} Hz: worst value/limit {max((float(r.dense_ratio) for r in ok), default=0):.4f}; "
-              f"motion time +{100 * max(cost, default=0):.2f}% at most (mean +{100 * np.mean(cost or [0]):.2f}%)")
-    for i in failed:
-        print(f"path {i}: {jtotp.Status(int(items[i].status)).name}: {items[i].message}")
-    return 1 if failed else 0
+        if ok:
+            print(f"dense check at {dense:g} Hz: worst value/limit {max(float(r.dense_ratio) for r in ok):.4f}; "
+                  f"motion time +{100 * max(cost, default=0):.2f}% at most (mean +{100 * np.mean(cost or [0]):.2f}%)")
+        else:
+            print(f"dense check at {dense:g} Hz: no path to check (none is OK with a nonzero length)")
+    for i in sorted(failed + outside):
+        r = items[i]
+        if i in failed:
+            print(f"path {i}: {jtotp.Status(int(r.status)).name}: {r.message}")
+        else:
+            print(f"path {i}: OK but {trajectory.describe_position(r.position_violation)}")
+    return 1 if failed or outside else 0
 
 
-def _plot(args) -> int:
-    import matplotlib
-
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError:
+        raise InputError(PLOT_NEEDS) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = pathlib.Path(args.result)
+    return plt
+
+
+def _read_path(file: str, index: int) -> dict:
+    """Path `index` of a file written by `jtotp retime` (npz, json or csv) or `jtotp demo`: t, s, sdot, qd, qdd,
+    jerk and tau (None where absent), limits {kind: (lower, upper)}, free_s/free_sdot (demo) and joint names."""
+    p = pathlib.Path(file)
     if not p.is_file():
-        raise InputError(f"result file not found: {args.result}")
-    with np.load(p) as f:
-        data = {k: f[k] for k in f.files}
-    batched = data["x"].ndim == 2
-    n = data["x"].shape[0] if batched else 1
-    if not 0 <= args.index < n:
-        raise InputError(f"--index {args.index} is out of range: the result holds {n} path(s)")
-    pick = (lambda k: data[k][args.index]) if batched else (lambda k: data[k])
-    t, s, sdot = pick("t"), data["s"] if data["s"].ndim == 1 else pick("s"), pick("sdot")
-    panels = [("qd", "velocity", "velocity [rad/s]"), ("qdd", "acceleration", "acceleration [rad/s^2]"),
-              ("jerk", "jerk", "jerk [rad/s^3]")]
-    if "tau" in data:
-        panels.append(("tau", "torque", "torque [Nm]"))
+        raise InputError(f"result file not found: {file}")
+    kind = p.suffix.lower().lstrip(".")
+    not_ours = InputError(f"{file}: not a result written by jtotp retime or jtotp demo")
+    limits, free = {}, (None, None)
+    try:
+        if kind == "json":
+            doc = json.loads(p.read_text())
+            paths = doc["trajectories"]
+            n = len(paths)
+            _check_index(index, n)
+            e = paths[index]
+            status, message, points = e["status"], e["message"], e["points"]
+            if not points:
+                raise InputError(f"path {index} of {file} has no samples: {status}: {message}")
+            arr = lambda key: np.array([pt[key] for pt in points], float)
+            data = dict(t=arr("time_from_start"), qd=arr("velocities"), qdd=arr("accelerations"),
+                        tau=arr("effort") if "effort" in points[0] else None, s=np.array(e["s"], float),
+                        sdot=np.array(e["sdot"], float), jerk=None if e.get("jerk") is None else np.array(e["jerk"]))
+            names = e["joint_names"]
+            nan = lambda v: np.array([np.nan if x is None else x for x in v], float)
+            for k, v in doc.get("limits", {}).items():
+                lo, hi = nan(v["lower"]) * 1, nan(v["upper"])
+                limits[k] = (np.where(np.isnan(lo), -np.inf, lo), np.where(np.isnan(hi), np.inf, hi))
+        elif kind == "csv":
+            with open(p, newline="") as f:
+                rows = list(csv.reader(f))
+            header, rows = rows[0], rows[1:]
+            if header[:3] != ["path", "status", "message"] or "t" not in header:
+                raise not_ours
+            col = {h: i for i, h in enumerate(header)}
+            indices = sorted({int(r[0]) for r in rows})
+            _check_index(index, len(indices))
+            mine = [r for r in rows if int(r[0]) == index]
+            if mine[0][col["t"]] == "":
+                raise InputError(f"path {index} of {file} has no samples: {mine[0][1]}: {mine[0][2]}")
+            names = [h[2:] for h in header if h.startswith("q_")]
+            get = lambda h: np.array([float(r[col[h]]) for r in mine])
+            joints = lambda k: np.stack([get(f"{k}_{n}") for n in names], 1) if f"{k}_{names[0]}" in col else None
+            data = dict(t=get("t"), s=get("s"), sdot=get("sdot"), qd=joints("qd"), qdd=joints("qdd"),
+                        jerk=joints("jerk"), tau=joints("tau"))
+        else:
+            with np.load(p) as f:
+                if "lengths" not in f.files or "t" not in f.files:
+                    raise not_ours
+                z = {k: f[k] for k in f.files}
+            n = len(z["lengths"])
+            _check_index(index, n)
+            m = int(z["lengths"][index])
+            if m == 0:
+                raise InputError(f"path {index} of {file} has no samples: {z['status_name'][index]}: "
+                                 f"{z['message'][index]}")
+            data = {k: z[k][index, :m] if k in z else None for k in ("t", "s", "sdot", "qd", "qdd", "jerk", "tau")}
+            names = list(z["joint_names"])
+            for k in [k[6:] for k in z if k.startswith("lower_")]:
+                lo, hi = z[f"lower_{k}"], z[f"upper_{k}"]
+                limits[k] = (lo[index] if lo.ndim == 2 else lo, hi[index] if hi.ndim == 2 else hi)
+            if "free_sdot" in z:
+                free = (z["free_s"], z["free_sdot"][index])
+    except InputError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, OSError) as e:
+        raise InputError(f"{file}: not a result written by jtotp retime or jtotp demo ({type(e).__name__}: {e})") \
+            from None
+    return dict(data, limits=limits, free_s=free[0], free_sdot=free[1], names=names)
+
+
+def _check_index(index: int, n: int) -> None:
+    if not 0 <= index < n:
+        raise InputError(f"--index {index} is out of range: the result holds {n} path(s)")
+
+
+def _plot_path(plt, d: dict, index: int, out: str) -> None:
+    panels = [(k, kind, label) for k, kind, label in
+              (("qd", "velocity", "velocity [rad/s]"), ("qdd", "acceleration", "acceleration [rad/s^2]"),
+               ("jerk", "jerk", "jerk [rad/s^3]"), ("tau", "torque", "torque [Nm]")) if d[k] is not None]
     fig, ax = plt.subplots(1 + len(panels), 1, figsize=(8, 2.6 * (1 + len(panels))))
-    if "free_sdot" in data:
-        ax[0].plot(s, pick("free_sdot"), "--", color="gray", label="without jerk / torque-rate limits")
-    ax[0].plot(s, sdot, color="C0", label="with them")
+    if d["free_sdot"] is not None:
+        ax[0].plot(d["free_s"], d["free_sdot"], "--", color="gray", label="without jerk / torque-rate limits")
+    ax[0].plot(d["s"], d["sdot"], color="C0", label="with them" if d["free_sdot"] is not None else "retimed")
     ax[0].legend(fontsize=8)
-    ax[0].set(xlabel="s", ylabel="sdot [1/s]", title=f"phase plane, path {args.index}, T = {t[-1]:.4f} s")
+    t = d["t"]
+    ax[0].set(xlabel="s", ylabel="sdot [1/s]", title=f"phase plane, path {index}, T = {t[-1]:.4f} s")
     for a, (key, kind, label) in zip(ax[1:], panels):
-        values = pick(key)
-        tt = t if len(values) == len(t) else t[1:len(values) + 1]
+        values = d[key]
+        peak = float(np.max(np.abs(values), initial=0.0)) or 1.0
+        lims = d["limits"].get(kind, ())
+        far = False
         for j in range(values.shape[1]):
-            a.plot(tt, values[:, j], color=f"C{j}", lw=1.2)
-            for side in ("lower", "upper"):  # each joint's limit in its colour
-                lim = data.get(f"{side}_{kind}")
-                if lim is not None and np.isfinite(lim[j]):
+            a.plot(t, values[:, j], color=f"C{j}", lw=1.2, label=d["names"][j])
+            for lim in lims:  # each joint's limit in its colour, where it is not far off the data's scale
+                if np.isfinite(lim[j]) and abs(lim[j]) <= 2.5 * peak:
                     a.axhline(lim[j], color=f"C{j}", ls=":", lw=0.8)
+                far |= bool(np.isfinite(lim[j]) and abs(lim[j]) > 2.5 * peak)
+        if far:
+            a.text(0.01, 0.97, "limits beyond 2.5x the largest value not drawn", transform=a.transAxes, fontsize=7,
+                   va="top", color="gray")
         a.set(xlabel="t [s]", ylabel=label)
+    ax[1].legend(fontsize=7, ncol=min(7, len(d["names"])), loc="lower left", bbox_to_anchor=(0, 1), frameon=False)
     fig.tight_layout()
-    out = args.out or str(p.with_suffix("")) + f"_{args.index}.png"
     fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def _plot(args) -> int:
+    plt = _pyplot()
+    data = _read_path(args.result, args.index)
+    out = args.out or str(pathlib.Path(args.result).with_suffix("")) + f"_{args.index}.png"
+    _plot_path(plt, data, args.index, out)
     print(f"plot: {out}")
     return 0
 
@@ -194,9 +353,11 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="retime the bundled example paths on the bundled robot",
                           description="Retime the bundled example paths on the bundled Panda, without and with "
-                                      "jerk and torque-rate limits. Example: jtotp demo --out out")
+                                      "jerk and torque-rate limits, then with the dense check. With --out DIR: "
+                                      "DIR/demo_result.npz (1 kHz samples, as `jtotp retime --rate 1000` writes "
+                                      "them) and a plot per path, DIR/demo_path<i>.png. Example: jtotp demo --out out")
     demo.add_argument("--n-grid", type=int, default=100, help="grid segments in s (default 100)")
-    demo.add_argument("--out", help="folder for the results (npz), optional")
+    demo.add_argument("--out", help="folder for the results (demo_result.npz) and plots (demo_path<i>.png), optional")
     demo.set_defaults(func=_demo)
     rt = sub.add_parser("retime", help="retime waypoints from a file", epilog=EPILOG_RETIME,
                         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -210,21 +371,26 @@ def main(argv=None) -> int:
     rt.add_argument("--dense-check", action=argparse.BooleanOptionalAction, default=True,
                     help="re-solve until samples at --rate (default 1000 Hz) are within 0.1%% of every limit "
                          "(default: on; --no-dense-check checks the limits at the grid points only)")
-    rt.add_argument("--out", required=True, help="output file")
-    rt.add_argument("--format", choices=("npz", "json", "csv"), default="npz")
+    rt.add_argument("--out", required=True, help="output file; its suffix (.npz, .json, .csv) gives the format "
+                                                  "unless --format is given")
+    rt.add_argument("--format", choices=FORMATS, default=None,
+                    help="npz, json (ROS JointTrajectory-like) or csv; default: from the suffix of --out (a "
+                         "suffix of another format is refused). Every format holds every input path in order, "
+                         "with its index, status and message (layouts: README, Command line)")
     rt.set_defaults(func=_retime)
     pl = sub.add_parser("plot", help="plot one retimed path of a result file",
                         description="Phase plane and joint velocity, acceleration, jerk (and torque) against time. "
                                     "Example: jtotp plot out/demo_result.npz --index 3 --out path3.png")
-    pl.add_argument("result", help="a result file written by `jtotp demo --out`")
-    pl.add_argument("--index", type=int, default=0)
+    pl.add_argument("result", help="a file written by `jtotp retime` (npz, json or csv) or `jtotp demo --out`")
+    pl.add_argument("--index", type=int, default=0,
+                    help="which path: its index in the input batch, from 0 (default 0)")
     pl.add_argument("--out", help="PNG file (default: next to the result)")
     pl.set_defaults(func=_plot)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except (InputError, ValueError, FileNotFoundError) as e:
-        print(f"jtotp {args.command}: error: {e}", file=sys.stderr)
+        print(f"jtotp {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
 
 

@@ -274,33 +274,127 @@ def to_json_dict(traj: Trajectory) -> dict:
     return {"joint_names": list(traj.joint_names), "points": points}
 
 
+def grid_trajectory(res) -> Trajectory:
+    """A single-path result's grid points as a `Trajectory` (sddot and jerk None: sddot is two-valued there)."""
+    names = res.robot.joint_names if res.robot is not None else tuple(f"q{j}" for j in range(np.shape(res.q)[-1]))
+    return Trajectory(t=res.t, s=res.s, sdot=res.sdot, sddot=None, q=res.q, qd=res.qd, qdd=res.qdd, jerk=None,
+                      tau=res.tau, torque_rate=None, joint_names=names, position_ok=res.position_ok)
+
+
+# the arrays written per sample, in this order (those that are None for every path are left out)
+SAMPLED = ("t", "s", "sdot", "sddot", "q", "qd", "qdd", "jerk", "tau")
+
+
+def entries(res, rate_hz: float | None = None) -> list[dict]:
+    """One dict per path of `res` (single or batched), in input order: index, status (`Status`), message,
+    duration (None unless OK), position_ok (None without joint ranges), position_violation and trajectory: its
+    samples at `rate_hz` (None: the grid points), None unless the path is OK."""
+    items = [res[i] for i in range(len(res))] if res.batched else [res]
+    out = []
+    for i, r in enumerate(items):
+        ok = Status(int(r.status)) == Status.OK
+        traj = (sample(r, rate_hz) if rate_hz else grid_trajectory(r)) if ok else None
+        out.append({"index": i, "status": Status(int(r.status)), "message": str(r.message),
+                    "duration": float(r.duration) if ok else None, "position_ok": r.position_ok,
+                    "position_violation": r.position_violation, "trajectory": traj})
+    return out
+
+
+def _limit_arrays(limits, dof) -> dict:
+    """{kind: (lower, upper)} of the limited kinds, each (dof,) or (B, dof), +-inf where unlimited."""
+    if limits is None:
+        return {}
+    bounds = normalise(limits, dof)
+    return {k: (np.asarray(bounds.lower[k], float), np.asarray(bounds.upper[k], float)) for k in bounds.lower
+            if bounds.has(k)}
+
+
+def write_result(res, path: str, fmt: str, rate_hz: float | None = None, extra: dict | None = None) -> None:
+    """Writes every path of `res` in input order, each with its index, status and message; a path that is not OK
+    keeps its slot with no samples. `rate_hz`: samples at that rate, else the grid points. `extra`: more npz
+    arrays (npz only). Layouts: README, Command line."""
+    dof = np.shape(res.q)[-1]
+    names = res.robot.joint_names if res.robot is not None else tuple(f"q{j}" for j in range(dof))
+    _write(entries(res, rate_hz), path, fmt, names, _limit_arrays(res.limits, dof), rate_hz, extra or {})
+
+
 def write(traj_or_trajs, path: str, fmt: str) -> None:
-    """Writes one trajectory or a list of them as npz, json (JointTrajectory-like) or csv."""
+    """Writes one trajectory or a list of them (as paths 0, 1, ..., status OK) in `write_result`'s layouts."""
     trajs = traj_or_trajs if isinstance(traj_or_trajs, list) else [traj_or_trajs]
+    items = [{"index": i, "status": Status.OK, "message": "", "duration": float(tr.t[-1]),
+              "position_ok": tr.position_ok, "position_violation": None, "trajectory": tr}
+             for i, tr in enumerate(trajs)]
+    rate = 1 / float(np.diff(trajs[0].t[:2])[0]) if trajs[0].sddot is not None and len(trajs[0].t) > 2 else None
+    _write(items, path, fmt, tuple(trajs[0].joint_names), {}, rate, {})
+
+
+def _finite_or_none(a):
+    return [None if not np.isfinite(v) else float(v) for v in np.ravel(a)] if np.ndim(a) == 1 else \
+        [_finite_or_none(row) for row in a]
+
+
+def _write(items, path, fmt, names, limits, rate_hz, extra):
+    trajs = [e["trajectory"] for e in items]
+    present = [f for f in SAMPLED if any(tr is not None and getattr(tr, f) is not None for tr in trajs)]
     if fmt == "npz":
+        b, dof = len(items), len(names)
+        lengths = np.array([0 if tr is None else len(tr.t) for tr in trajs], np.int64)
+        m = int(lengths.max(initial=0))
         arrays = {}
-        for i, tr in enumerate(trajs):
-            for f in ("t", "s", "sdot", "q", "qd", "qdd", "jerk", "tau"):
-                if getattr(tr, f) is not None:
-                    arrays[f"{f}_{i}"] = getattr(tr, f)
-        np.savez(path, joint_names=np.array(trajs[0].joint_names), n_paths=len(trajs), **arrays)
+        for f in present:
+            shape = (b, m) if f in ("t", "s", "sdot", "sddot") else (b, m, dof)
+            a = np.full(shape, np.nan)
+            for i, tr in enumerate(trajs):
+                if tr is not None:
+                    a[i, :lengths[i]] = getattr(tr, f)
+            arrays[f] = a
+        if any(e["position_ok"] is not None for e in items):
+            arrays["position_ok"] = np.array([True if e["position_ok"] is None else bool(e["position_ok"])
+                                             for e in items])
+        for kind, (lo, hi) in limits.items():
+            arrays[f"lower_{kind}"], arrays[f"upper_{kind}"] = lo, hi
+        with open(path, "wb") as f:  # a file object: np.savez would append ".npz" to any other name
+            np.savez_compressed(
+                f, index=np.array([e["index"] for e in items], np.int64),
+                status=np.array([int(e["status"]) for e in items], np.int64),
+                status_name=np.array([e["status"].name for e in items], dtype=str),
+                message=np.array([e["message"] for e in items], dtype=str),
+                duration=np.array([np.nan if e["duration"] is None else e["duration"] for e in items], float),
+                position_violation=np.array([describe_position(e["position_violation"]) if e["position_violation"]
+                                             else "" for e in items], dtype=str),
+                lengths=lengths, joint_names=np.array(names, dtype=str),
+                rate_hz=np.float64(np.nan if rate_hz is None else rate_hz), **arrays, **extra)
     elif fmt == "json":
+        out = []
+        for e, tr in zip(items, trajs):
+            entry = {k: e[k] for k in ("index", "message", "duration", "position_ok", "position_violation")}
+            entry["status"] = e["status"].name
+            entry.update(to_json_dict(tr) if tr is not None else {"joint_names": list(names), "points": []})
+            entry["s"] = [] if tr is None else tr.s.tolist()
+            entry["sdot"] = [] if tr is None else tr.sdot.tolist()
+            entry["jerk"] = None if tr is None or tr.jerk is None else tr.jerk.tolist()
+            out.append(entry)
+        doc = {"joint_names": list(names), "rate_hz": rate_hz,
+               "limits": {k: {"lower": _finite_or_none(lo), "upper": _finite_or_none(hi)}
+                          for k, (lo, hi) in limits.items()},
+               "trajectories": out}
         with open(path, "w") as f:
-            json.dump({"trajectories": [to_json_dict(tr) for tr in trajs]}, f)
+            json.dump(doc, f, allow_nan=False)
     elif fmt == "csv":
+        columns = [f for f in present if f in ("t", "s", "sdot")]
+        joint_cols = [f for f in present if f in ("q", "qd", "qdd", "jerk", "tau")]
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
-            names = trajs[0].joint_names
-            header = ["path", "t"] + [f"{k}_{n}" for k in ("q", "qd", "qdd") for n in names]
-            if trajs[0].tau is not None:
-                header += [f"tau_{n}" for n in names]
-            w.writerow(header)
-            for i, tr in enumerate(trajs):
+            w.writerow(["path", "status", "message"] + columns + [f"{k}_{n}" for k in joint_cols for n in names])
+            width = len(columns) + len(joint_cols) * len(names)
+            for e, tr in zip(items, trajs):
+                head = [e["index"], e["status"].name]
+                if tr is None:
+                    w.writerow(head + [e["message"]] + [""] * width)
+                    continue
                 for r in range(len(tr.t)):
-                    row = [i, repr(float(tr.t[r]))] + [repr(float(v)) for a in (tr.q, tr.qd, tr.qdd) for v in a[r]]
-                    if tr.tau is not None:
-                        row += [repr(float(v)) for v in tr.tau[r]]
-                    w.writerow(row)
+                    row = [repr(float(getattr(tr, c)[r])) for c in columns]
+                    row += [repr(float(v)) for k in joint_cols for v in getattr(tr, k)[r]]
+                    w.writerow(head + [e["message"] if r == 0 else ""] + row)
     else:
         raise ValueError(f"format: expected npz, json or csv, got {fmt!r}")
-
