@@ -185,7 +185,7 @@ def _retime(args) -> int:
     if pathlib.Path(args.out).resolve() == pathlib.Path(args.input).resolve():
         raise InputError(f"--out is the input file ({args.input}); name another file")
     wps = _load_waypoints(args.input)
-    if wps.ndim == 3 and wps.shape[0] == 0:
+    if (wps.ndim == 3 and wps.shape[0] == 0) or wps.shape == (0,):
         raise InputError(f"{args.input}: the batch is empty ('waypoints' has shape {wps.shape}); give at least one path")
     robot = _load_robot(args.robot) if args.robot else None
     base = robot.limits if robot is not None else jtotp.Limits()

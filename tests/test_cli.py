@@ -313,6 +313,7 @@ def _write_inputs(d):
     (d / "nokey.json").write_text(json.dumps({"paths": [[0, 0], [1, 1]]}))
     (d / "broken.json").write_text("{waypoints: ")
     np.savez(d / "empty.npz", waypoints=np.zeros((0, 5, 7)))
+    (d / "empty.json").write_text(json.dumps({"waypoints": []}))
     np.savez(d / "strings.npz", waypoints=np.array([["a", "b"], ["c", "d"]]))
     (d / "robot.xml").write_text("<html><body>not a robot</body></html>")
     (d / "robot.urdf").write_bytes(b"\x00\x01binary")
@@ -328,6 +329,7 @@ def _write_inputs(d):
     (["retime", "{paths}", "--velocity", "1", "--robot", "missing.xml", "--out", "x.npz"], "not found"),
     (["retime", "{paths}", "--velocity", "1", "--n-grid", "1", "--out", "x.npz"], "n_grid"),
     (["retime", "empty.npz", "--velocity", "1", "--out", "x.npz"], "empty.npz: the batch is empty"),
+    (["retime", "empty.json", "--velocity", "1", "--out", "x.npz"], "empty.json: the batch is empty"),
     (["retime", "ragged.json", "--velocity", "1", "--out", "x.npz"],
      "ragged.json: 'waypoints' is ragged: waypoints[1] is a list of shape (3, 2) but waypoints[0] is a list of "
      "shape (2, 2)"),
