@@ -17,7 +17,8 @@ import numpy as np
 
 EPILOG_RETIME = """example:
   jtotp retime paths.npz --robot default --jerk 500 --rate 1000 --out result.json
-  (the format comes from the suffix of --out, or --format; paths.npz holds `waypoints` (B, W, dof) or (W, dof); a JSON input holds {"waypoints": [...]}.
+  (the format comes from the suffix of --out, or --format; paths.npz holds `waypoints` (B, W, dof) or (W, dof);
+   a JSON input holds {"waypoints": [...]}.
    Limits not given are the robot's data sheet for --robot default; --torque defaults to the model's.)"""
 
 
@@ -186,7 +187,8 @@ def _retime(args) -> int:
         raise InputError(f"--out is the input file ({args.input}); name another file")
     wps = _load_waypoints(args.input)
     if (wps.ndim == 3 and wps.shape[0] == 0) or wps.shape == (0,):
-        raise InputError(f"{args.input}: the batch is empty ('waypoints' has shape {wps.shape}); give at least one path")
+        raise InputError(f"{args.input}: the batch is empty ('waypoints' has shape {wps.shape}); "
+                         "give at least one path")
     robot = _load_robot(args.robot) if args.robot else None
     base = robot.limits if robot is not None else jtotp.Limits()
     given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
@@ -255,10 +257,11 @@ def _read_path(file: str, index: int) -> dict:
                         tau=arr("effort") if "effort" in points[0] else None, s=np.array(e["s"], float),
                         sdot=np.array(e["sdot"], float), jerk=None if e.get("jerk") is None else np.array(e["jerk"]))
             names = e["joint_names"]
-            nan = lambda v: np.array([np.nan if x is None else x for x in v], float)
-            for k, v in doc.get("limits", {}).items():
-                lo, hi = nan(v["lower"]) * 1, nan(v["upper"])
-                limits[k] = (np.where(np.isnan(lo), -np.inf, lo), np.where(np.isnan(hi), np.inf, hi))
+            for k, v in doc.get("limits", {}).items():  # null: no limit; (B, dof) lists: per-path limits
+                lo, hi = (np.array(v[side], dtype=object) for side in ("lower", "upper"))
+                lo = np.where(lo == None, -np.inf, lo).astype(float)  # noqa: E711
+                hi = np.where(hi == None, np.inf, hi).astype(float)  # noqa: E711
+                limits[k] = (lo[index] if lo.ndim == 2 else lo, hi[index] if hi.ndim == 2 else hi)
         elif kind == "csv":
             with open(p, newline="") as f:
                 rows = list(csv.reader(f))

@@ -300,11 +300,11 @@ def entries(res, rate_hz: float | None = None) -> list[dict]:
     return out
 
 
-def _limit_arrays(limits, dof) -> dict:
+def _limit_arrays(limits, dof, n_paths=None) -> dict:
     """{kind: (lower, upper)} of the limited kinds, each (dof,) or (B, dof), +-inf where unlimited."""
     if limits is None:
         return {}
-    bounds = normalise(limits, dof)
+    bounds = normalise(limits, dof, n_paths=n_paths)
     return {k: (np.asarray(bounds.lower[k], float), np.asarray(bounds.upper[k], float)) for k in bounds.lower
             if bounds.has(k)}
 
@@ -315,7 +315,8 @@ def write_result(res, path: str, fmt: str, rate_hz: float | None = None, extra: 
     arrays (npz only). Layouts: README, Command line."""
     dof = np.shape(res.q)[-1]
     names = res.robot.joint_names if res.robot is not None else tuple(f"q{j}" for j in range(dof))
-    _write(entries(res, rate_hz), path, fmt, names, _limit_arrays(res.limits, dof), rate_hz, extra or {})
+    limits = _limit_arrays(res.limits, dof, len(res) if res.batched else None)
+    _write(entries(res, rate_hz), path, fmt, names, limits, rate_hz, extra or {})
 
 
 def write(traj_or_trajs, path: str, fmt: str) -> None:

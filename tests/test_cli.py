@@ -68,6 +68,10 @@ def _run(argv):
     return rc, out.getvalue(), err.getvalue()
 
 
+def runs_err(batch, fmt):
+    return batch["runs"][fmt][2]
+
+
 def test_the_batch_is_as_intended(batch):
     res = batch["res"]
     assert [jtotp.Status(s).name for s in res.status] == ["OK", "OK", "INVALID_INPUT", "OK", "OK"]
@@ -375,5 +379,20 @@ def test_help_has_examples_and_explains_format_and_index(capsys):
             assert "its index in the input batch" in " ".join(text.split())
 
 
-def runs_err(batch, fmt):
-    return batch["runs"][fmt][2]
+def test_write_result_with_per_path_limits_and_plot(tmp_path):
+    from jtotp import trajectory
+
+    w = np.random.default_rng(0).uniform(-1, 1, (3, 4, 2))
+    lim = jtotp.Limits(velocity=np.array([[1, 2], [2, 3], [3, 4.0]]), acceleration=(-5.0, np.array([6, np.inf])))
+    res = jtotp.retime(w, lim, n_grid=20)
+    for fmt in FORMATS:
+        trajectory.write_result(res, str(tmp_path / f"pp.{fmt}"), fmt, rate_hz=100)
+        assert main(["plot", str(tmp_path / f"pp.{fmt}"), "--index", "1", "--out", str(tmp_path / f"{fmt}.png")]) == 0
+    doc = json.load(open(tmp_path / "pp.json"))
+    assert doc["limits"]["velocity"]["upper"][1] == [2.0, 3.0]
+    assert doc["limits"]["acceleration"]["upper"][0] == [6.0, None]
+    with np.load(tmp_path / "pp.npz") as f:
+        np.testing.assert_array_equal(f["upper_velocity"], lim.velocity)
+        assert "position_ok" not in f.files  # no robot: no joint ranges
+    trajectory.write(res[0].sample(100), str(tmp_path / "one.json"), "json")  # a Trajectory alone, as before
+    assert json.load(open(tmp_path / "one.json"))["trajectories"][0]["index"] == 0
