@@ -1,0 +1,29 @@
+"""The spline's exact joint extrema (trajectory.spline_extrema) against scipy's CubicSpline evaluated densely."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.interpolate
+
+from jtotp import path, trajectory
+
+
+@pytest.mark.parametrize("bc_type", path.BC_TYPES)
+def test_extrema_bound_and_match_dense_samples(bc_type):
+    rng = np.random.default_rng(7)
+    ss = np.linspace(0.0, 1.0, 50_001)
+    for _ in range(30):
+        scale = 10.0 ** rng.uniform(-3, 2)
+        w = rng.uniform(-1, 1, (int(rng.integers(2, 9)), 3)) * scale
+        knots = np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.05, 0.95, len(w) - 2)]))
+        coeffs = np.asarray(path.spline_coefficients(jnp.asarray(knots), jnp.asarray(w), bc_type))
+        lo, s_lo, hi, s_hi = trajectory.spline_extrema(knots, coeffs)
+        cs = scipy.interpolate.CubicSpline(knots, w, bc_type=bc_type, axis=0)
+        v = cs(ss)
+        tol = 1e-12 * scale
+        assert np.all(lo <= v.min(axis=0) + tol) and np.all(hi >= v.max(axis=0) - tol)  # never inside the samples
+        step = (ss[1] - ss[0]) * np.max(np.abs(cs(ss, 1)))  # samples are at most half a step from the extremum
+        assert np.all(v.min(axis=0) - lo <= step) and np.all(hi - v.max(axis=0) <= step)
+        cols = np.arange(w.shape[1])
+        np.testing.assert_allclose(cs(s_lo)[cols, cols], lo, rtol=0, atol=tol)  # attained where it says
+        np.testing.assert_allclose(cs(s_hi)[cols, cols], hi, rtol=0, atol=tol)
