@@ -26,6 +26,7 @@ import numpy as np
 
 from . import path as path_mod
 from .limits import normalise
+from .result import Status
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,6 +179,89 @@ def node_ratios(res, rate_hz: float = 1000.0) -> dict:
     return out
 
 
+POSITION_TOL = 1e-12  # joint units; as `Trajectory.position_ok`
+
+
+def spline_extrema(knots, coeffs):
+    """Exact per-joint extrema of the cubic spline over s in [0, 1]: (lowest (dof,), its s (dof,), highest (dof,),
+    its s (dof,)). Each segment's extrema lie at its ends or at the real roots of q' inside it, where they are
+    evaluated (the roots are clipped to the segment, which only adds candidates inside it)."""
+    knots, coeffs = np.asarray(knots, np.float64), np.asarray(coeffs, np.float64)
+    h = np.diff(knots)[:, None]  # (W-1, 1)
+    c0, c1, c2, c3 = (coeffs[:, p] for p in range(4))  # (W-1, dof): sum_p c_p (s - knot)**p
+    a, b, c = 3 * c3, 2 * c2, c1  # q' = a d^2 + b d + c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - 4 * a * c
+        half = -0.5 * (b + np.copysign(np.sqrt(np.maximum(disc, 0.0)), b))  # the stable quadratic formula
+        quad = np.where(disc >= 0, 1.0, np.nan)
+        r1 = np.where(a != 0, half / a * quad, -c / b)
+        r2 = np.where(a != 0, c / half * quad, -c / b)
+    d = np.stack([np.zeros_like(c0), np.broadcast_to(h, c0.shape), r1, r2])  # (4, W-1, dof)
+    d = np.clip(np.nan_to_num(d, nan=0.0), 0.0, h)
+    value = c0 + d * (c1 + d * (c2 + d * c3))
+    flat_v, flat_s = value.reshape(-1, value.shape[-1]), (knots[:-1, None] + d).reshape(-1, value.shape[-1])
+    lo, hi = np.argmin(flat_v, axis=0), np.argmax(flat_v, axis=0)
+    cols = np.arange(value.shape[-1])
+    return flat_v[lo, cols], np.minimum(flat_s[lo, cols], 1.0), flat_v[hi, cols], np.minimum(flat_s[hi, cols], 1.0)
+
+
+def _position_check(lower, upper, names, knots, coeffs, q, s):
+    """(ok, violation): violation is None or {joint, value, s, lower, upper, joints} for the joint that leaves
+    its range by the most (`joints`: every joint that leaves it). From the spline's exact extrema, or, for a path
+    given as samples (no spline), from its samples q at the grid s."""
+    if knots is not None:
+        lo, s_lo, hi, s_hi = spline_extrema(knots, coeffs)
+    else:
+        i_lo, i_hi = np.argmin(q, axis=0), np.argmax(q, axis=0)
+        cols = np.arange(q.shape[1])
+        lo, s_lo, hi, s_hi = q[i_lo, cols], s[i_lo], q[i_hi, cols], s[i_hi]
+    below, above = lower - lo, hi - upper
+    excess = np.maximum(below, above)
+    if not np.any(excess > POSITION_TOL):
+        return True, None
+    j = int(np.argmax(excess))
+    value, where = (lo[j], s_lo[j]) if below[j] >= above[j] else (hi[j], s_hi[j])
+    return False, {"joint": names[j], "value": float(value), "s": float(where), "lower": float(lower[j]),
+                   "upper": float(upper[j]), "joints": [names[k] for k in np.flatnonzero(excess > POSITION_TOL)]}
+
+
+def describe_position(v: dict) -> str:
+    """One line for a `position_violation` record."""
+    others = [n for n in v["joints"] if n != v["joint"]]
+    more = f" (also out of range: {', '.join(repr(n) for n in others)})" if others else ""
+    return (f"outside the joint range: joint {v['joint']!r} reaches {v['value']:.4f} at s = {v['s']:.3f}, its range is "
+            f"[{v['lower']:.4f}, {v['upper']:.4f}]{more}")
+
+
+def position_fields(res) -> dict:
+    """`RetimeResult` fields for the robot's joint position ranges: `position_ok` (bool, or (B,) bool) whether the
+    spline stays inside every joint's range (from its exact extrema, `spline_extrema`; within POSITION_TOL), and
+    `position_violation` (None, or one per path: None or a dict joint, value, s, lower, upper, joints), with a
+    note appended to the message of each path outside. {} without a robot or without finite ranges. A path with
+    invalid input has no spline and counts as inside. The status is unchanged: the retiming itself is valid."""
+    robot = res.robot
+    if robot is None or not np.any(np.isfinite(robot.position_lower) | np.isfinite(robot.position_upper)):
+        return {}
+    single = not res.batched
+    status = np.atleast_1d(np.asarray(res.status))
+    messages = [res.message] if single else list(res.message)
+    knots = [res.knots] if single else (res.knots or [None] * len(status))
+    coeffs = [res.coeffs] if single else (res.coeffs or [None] * len(status))
+    q = np.asarray(res.q)[None] if single else np.asarray(res.q)
+    s = np.asarray(res.s)
+    ok, where = np.ones(len(status), bool), [None] * len(status)
+    for i in range(len(status)):
+        if status[i] == Status.INVALID_INPUT:  # no spline
+            continue
+        ok[i], where[i] = _position_check(robot.position_lower, robot.position_upper, robot.joint_names, knots[i],
+                                          coeffs[i], q[i], s[i] if s.ndim == 2 else s)
+        if where[i] is not None:
+            messages[i] = f"{messages[i]}; {describe_position(where[i])}"
+    if single:
+        return dict(position_ok=bool(ok[0]), position_violation=where[0], message=messages[0])
+    return dict(position_ok=ok, position_violation=tuple(where), message=tuple(messages))
+
+
 def to_json_dict(traj: Trajectory) -> dict:
     """A ROS trajectory_msgs/JointTrajectory-like layout (time_from_start in seconds)."""
     points = []
@@ -190,33 +274,128 @@ def to_json_dict(traj: Trajectory) -> dict:
     return {"joint_names": list(traj.joint_names), "points": points}
 
 
+def grid_trajectory(res) -> Trajectory:
+    """A single-path result's grid points as a `Trajectory` (sddot and jerk None: sddot is two-valued there)."""
+    names = res.robot.joint_names if res.robot is not None else tuple(f"q{j}" for j in range(np.shape(res.q)[-1]))
+    return Trajectory(t=res.t, s=res.s, sdot=res.sdot, sddot=None, q=res.q, qd=res.qd, qdd=res.qdd, jerk=None,
+                      tau=res.tau, torque_rate=None, joint_names=names, position_ok=res.position_ok)
+
+
+# the arrays written per sample, in this order (those that are None for every path are left out)
+SAMPLED = ("t", "s", "sdot", "sddot", "q", "qd", "qdd", "jerk", "tau")
+
+
+def entries(res, rate_hz: float | None = None) -> list[dict]:
+    """One dict per path of `res` (single or batched), in input order: index, status (`Status`), message,
+    duration (None unless OK), position_ok (None without joint ranges), position_violation and trajectory: its
+    samples at `rate_hz` (None: the grid points), None unless the path is OK."""
+    items = [res[i] for i in range(len(res))] if res.batched else [res]
+    out = []
+    for i, r in enumerate(items):
+        ok = Status(int(r.status)) == Status.OK
+        traj = (sample(r, rate_hz) if rate_hz else grid_trajectory(r)) if ok else None
+        out.append({"index": i, "status": Status(int(r.status)), "message": str(r.message),
+                    "duration": float(r.duration) if ok else None, "position_ok": r.position_ok,
+                    "position_violation": r.position_violation, "trajectory": traj})
+    return out
+
+
+def _limit_arrays(limits, dof, n_paths=None) -> dict:
+    """{kind: (lower, upper)} of the limited kinds, each (dof,) or (B, dof), +-inf where unlimited."""
+    if limits is None:
+        return {}
+    bounds = normalise(limits, dof, n_paths=n_paths)
+    return {k: (np.asarray(bounds.lower[k], float), np.asarray(bounds.upper[k], float)) for k in bounds.lower
+            if bounds.has(k)}
+
+
+def write_result(res, path: str, fmt: str, rate_hz: float | None = None, extra: dict | None = None) -> None:
+    """Writes every path of `res` in input order, each with its index, status and message; a path that is not OK
+    keeps its slot with no samples. `rate_hz`: samples at that rate, else the grid points. `extra`: more npz
+    arrays (npz only). Layouts: README, Command line."""
+    dof = np.shape(res.q)[-1]
+    names = res.robot.joint_names if res.robot is not None else tuple(f"q{j}" for j in range(dof))
+    limits = _limit_arrays(res.limits, dof, len(res) if res.batched else None)
+    _write(entries(res, rate_hz), path, fmt, names, limits, rate_hz, extra or {})
+
+
 def write(traj_or_trajs, path: str, fmt: str) -> None:
-    """Writes one trajectory or a list of them as npz, json (JointTrajectory-like) or csv."""
+    """Writes one trajectory or a list of them (as paths 0, 1, ..., status OK) in `write_result`'s layouts."""
     trajs = traj_or_trajs if isinstance(traj_or_trajs, list) else [traj_or_trajs]
+    items = [{"index": i, "status": Status.OK, "message": "", "duration": float(tr.t[-1]),
+              "position_ok": tr.position_ok, "position_violation": None, "trajectory": tr}
+             for i, tr in enumerate(trajs)]
+    rate = 1 / float(np.diff(trajs[0].t[:2])[0]) if trajs[0].sddot is not None and len(trajs[0].t) > 2 else None
+    _write(items, path, fmt, tuple(trajs[0].joint_names), {}, rate, {})
+
+
+def _finite_or_none(a):
+    return [None if not np.isfinite(v) else float(v) for v in np.ravel(a)] if np.ndim(a) == 1 else \
+        [_finite_or_none(row) for row in a]
+
+
+def _write(items, path, fmt, names, limits, rate_hz, extra):
+    trajs = [e["trajectory"] for e in items]
+    present = [f for f in SAMPLED if any(tr is not None and getattr(tr, f) is not None for tr in trajs)]
     if fmt == "npz":
+        b, dof = len(items), len(names)
+        lengths = np.array([0 if tr is None else len(tr.t) for tr in trajs], np.int64)
+        m = int(lengths.max(initial=0))
         arrays = {}
-        for i, tr in enumerate(trajs):
-            for f in ("t", "s", "sdot", "q", "qd", "qdd", "jerk", "tau"):
-                if getattr(tr, f) is not None:
-                    arrays[f"{f}_{i}"] = getattr(tr, f)
-        np.savez(path, joint_names=np.array(trajs[0].joint_names), n_paths=len(trajs), **arrays)
+        for f in present:
+            shape = (b, m) if f in ("t", "s", "sdot", "sddot") else (b, m, dof)
+            a = np.full(shape, np.nan)
+            for i, tr in enumerate(trajs):
+                if tr is not None:
+                    a[i, :lengths[i]] = getattr(tr, f)
+            arrays[f] = a
+        if any(e["position_ok"] is not None for e in items):
+            arrays["position_ok"] = np.array([True if e["position_ok"] is None else bool(e["position_ok"])
+                                             for e in items])
+        for kind, (lo, hi) in limits.items():
+            arrays[f"lower_{kind}"], arrays[f"upper_{kind}"] = lo, hi
+        with open(path, "wb") as f:  # a file object: np.savez would append ".npz" to any other name
+            np.savez_compressed(
+                f, index=np.array([e["index"] for e in items], np.int64),
+                status=np.array([int(e["status"]) for e in items], np.int64),
+                status_name=np.array([e["status"].name for e in items], dtype=str),
+                message=np.array([e["message"] for e in items], dtype=str),
+                duration=np.array([np.nan if e["duration"] is None else e["duration"] for e in items], float),
+                position_violation=np.array([describe_position(e["position_violation"]) if e["position_violation"]
+                                             else "" for e in items], dtype=str),
+                lengths=lengths, joint_names=np.array(names, dtype=str),
+                rate_hz=np.float64(np.nan if rate_hz is None else rate_hz), **arrays, **extra)
     elif fmt == "json":
+        out = []
+        for e, tr in zip(items, trajs):
+            entry = {k: e[k] for k in ("index", "message", "duration", "position_ok", "position_violation")}
+            entry["status"] = e["status"].name
+            entry.update(to_json_dict(tr) if tr is not None else {"joint_names": list(names), "points": []})
+            entry["s"] = [] if tr is None else tr.s.tolist()
+            entry["sdot"] = [] if tr is None else tr.sdot.tolist()
+            entry["jerk"] = None if tr is None or tr.jerk is None else tr.jerk.tolist()
+            out.append(entry)
+        doc = {"joint_names": list(names), "rate_hz": rate_hz,
+               "limits": {k: {"lower": _finite_or_none(lo), "upper": _finite_or_none(hi)}
+                          for k, (lo, hi) in limits.items()},
+               "trajectories": out}
         with open(path, "w") as f:
-            json.dump({"trajectories": [to_json_dict(tr) for tr in trajs]}, f)
+            json.dump(doc, f, allow_nan=False)
     elif fmt == "csv":
+        columns = [f for f in present if f in ("t", "s", "sdot")]
+        joint_cols = [f for f in present if f in ("q", "qd", "qdd", "jerk", "tau")]
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
-            names = trajs[0].joint_names
-            header = ["path", "t"] + [f"{k}_{n}" for k in ("q", "qd", "qdd") for n in names]
-            if trajs[0].tau is not None:
-                header += [f"tau_{n}" for n in names]
-            w.writerow(header)
-            for i, tr in enumerate(trajs):
+            w.writerow(["path", "status", "message"] + columns + [f"{k}_{n}" for k in joint_cols for n in names])
+            width = len(columns) + len(joint_cols) * len(names)
+            for e, tr in zip(items, trajs):
+                head = [e["index"], e["status"].name]
+                if tr is None:
+                    w.writerow(head + [e["message"]] + [""] * width)
+                    continue
                 for r in range(len(tr.t)):
-                    row = [i, repr(float(tr.t[r]))] + [repr(float(v)) for a in (tr.q, tr.qd, tr.qdd) for v in a[r]]
-                    if tr.tau is not None:
-                        row += [repr(float(v)) for v in tr.tau[r]]
-                    w.writerow(row)
+                    row = [repr(float(getattr(tr, c)[r])) for c in columns]
+                    row += [repr(float(v)) for k in joint_cols for v in getattr(tr, k)[r]]
+                    w.writerow(head + [e["message"] if r == 0 else ""] + row)
     else:
         raise ValueError(f"format: expected npz, json or csv, got {fmt!r}")
-
