@@ -1,25 +1,11 @@
-"""The process-wide settings jtotp makes, at import, before JAX starts its CPU backend (XLA reads XLA_FLAGS once).
+"""Compiler options for jtotp's own programs. Nothing here is process-wide: XLA_FLAGS and jax.config are the user's.
 
-- On jax < 0.11, XLA's CPU fusion emitters compile the MJX dynamics about 150x slower (and run them slowly), so
-  `--xla_cpu_use_fusion_emitters=false` is appended unless the user set that flag already. On jax >= 0.11 the
-  flag does not exist (it aborts the process) and is not added.
-- XLA's CPU runtime runs a program as a sequence of small kernels ("thunks"), at about a microsecond of overhead
-  each; a while loop whose body reads and writes less than `xla_cpu_small_while_loop_byte_threshold` bytes per
-  iteration (XLA's default: 1024) is instead compiled into one function. The IPM's loops work on arrays of a few
-  kilobytes, so the overhead was most of a Newton step's time. LOOPS raises the threshold so that every while
-  loop is compiled whole: the IPM runs faster and compiles several times as long (measured: README, Dynamics).
-  It is added as `--xla_backend_extra_options` unless the user set that flag (theirs is kept as it is;
-  DEFAULT_LOOPS there restores XLA's default). The key is read by the CPU compiler only.
-They only take effect if jtotp is imported before the first JAX computation of the process.
+On jax < 0.11, XLA's CPU fusion emitters compile the MJX dynamics about 150x slower (and run them slowly), so the
+programs that hold MJX are compiled with `xla_cpu_use_fusion_emitters=False`, per jit. On jax >= 0.11 the option
+does not exist and nothing is passed.
 """
 
 import importlib.metadata
-import os
-
-FLAG = "--xla_cpu_use_fusion_emitters"
-EXTRA = "--xla_backend_extra_options"
-LOOPS = f"{EXTRA}=xla_cpu_small_while_loop_byte_threshold={2**40}"
-DEFAULT_LOOPS = f"{EXTRA}=xla_cpu_small_while_loop_byte_threshold=1024"
 
 
 def _jax_version() -> tuple:
@@ -29,11 +15,22 @@ def _jax_version() -> tuple:
         return (0, 0)
 
 
-def configure() -> None:
+MJX = {"xla_cpu_use_fusion_emitters": False} if _jax_version() < (0, 11) else None
+
+
+def whole_loops() -> str:
+    """XLA flags for a process of jtotp's own that compiles the interior-point solver (never the user's): XLA's CPU
+    runtime runs a program as small kernels at about a microsecond of overhead each, except a while loop whose body
+    moves fewer than `xla_cpu_small_while_loop_byte_threshold` bytes per iteration (XLA's default 1024), which it
+    compiles into one function. The solver's loops move a few kilobytes per iteration; this threshold compiles
+    them whole (measured in session 10: 1.51-1.62 against 1.95-2.87 ms per path; about 70 s to compile against
+    15). Empty where the user's XLA_FLAGS already set the extra options (theirs are kept)."""
+    import os
+
     flags = os.environ.get("XLA_FLAGS", "")
     extra = []
-    if _jax_version() < (0, 11) and FLAG not in flags:
-        extra.append(f"{FLAG}=false")
-    if EXTRA not in flags:
-        extra.append(LOOPS)
-    os.environ["XLA_FLAGS"] = " ".join([flags.strip(), *extra]).strip()
+    if _jax_version() < (0, 11) and "--xla_cpu_use_fusion_emitters" not in flags:
+        extra.append("--xla_cpu_use_fusion_emitters=false")
+    if "--xla_backend_extra_options" not in flags:
+        extra.append(f"--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold={2**40}")
+    return " ".join(extra)

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _cache, _xla
 from .limits import Limits
 
 
@@ -239,7 +240,7 @@ class Robot:
             m_dq, m_ddq = mjx.mul_m(mx, d, full(dq)), mjx.mul_m(mx, d, full(ddq))
             return m_dq[vadr], (m_ddq + bias - grav)[vadr], grav[vadr]
 
-        return jax.jit(jax.vmap(node))
+        return _cache.Program(jax.vmap(node), f"mjx-coefficients-{self.key[:16]}", compiler_options=_xla.MJX)
 
     def _inverse_function(self):
         mjx, mx = _mjx(), self._mjx_model
@@ -249,7 +250,7 @@ class Robot:
             d = mjx.com_vel(mx, self._data(q, v, a))
             return mjx.rne(mx, d, flg_acc=True).qfrc_bias[vadr]
 
-        return jax.jit(jax.vmap(node))
+        return jax.jit(jax.vmap(node))  # traced into the sensitivity's program, which carries the options
 
     def inverse_coefficients(self, q, dq, ddq):
         """(m, c, g) like `coefficients`, traceable and differentiable (the sensitivity's): one inverse-dynamics

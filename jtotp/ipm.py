@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import constraints, reach, slp, timing
+from . import _cache, _xla, constraints, reach, slp, timing
 
 ARMIJO = 1e-4
 RD_TOL = 1e-7  # dual residual, relative to the time gradient, at which a subproblem counts as solved
@@ -97,20 +97,43 @@ class IpmBackend:
                 out[k][retry] = again[k]
         return out
 
-    def _run(self, arrays: dict, rows_per_node: int) -> dict:
+    def _layout(self, b: int, rows_per_node: int):
+        """How a batch of b paths is called: the static options, the paths per call (padded to `rows`) and per
+        task, and the threads. On a CPU a call holds a group of up to CPU_GROUP paths (one compiled shape for
+        every batch size), a few calls per thread so that the threads end about together; on a GPU all paths."""
         cpu = jax.default_backend() == "cpu"
-        b = len(arrays["delta"])
         chunk = (self.chunk or 1) if cpu else min(self.chunk or GPU_CHUNK, b)
         workers = (self.workers or os.cpu_count() or 1) if cpu else 1
-        opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node)
-        # a call's paths come padded to `rows`: on a CPU a group of up to CPU_GROUP paths per call (one compiled
-        # shape for every batch size), a few calls per thread so that the threads end about together; on a GPU
-        # all paths in one call
+        opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node, chunk=chunk)
         whole = lambda n: -(-n // chunk) * chunk
         rows = per_task = whole(b)
         if cpu:
             rows = whole(CPU_GROUP)
             per_task = min(rows, whole(-(-b // (TASKS_PER_WORKER * workers))))
+        return opts, rows, per_task, workers
+
+    def _first_call(self, arrays: dict):
+        """The arguments of the solver's first call on packed arrays (what its compiled program depends on)."""
+        opts, rows, _, _ = self._layout(len(arrays["delta"]), self.rows_per_node)
+        return ({k: np.zeros((rows,) + v.shape[1:], v.dtype) for k, v in arrays.items()}, 1), opts
+
+    def ready(self, problems: constraints.Problem) -> bool:
+        """Whether the solver's program for these problems is compiled (in memory or in jtotp's disk cache)."""
+        with jax.enable_x64(True):  # as the solver runs: the program's inputs are float64
+            args, opts = self._first_call(pack(problems).arrays)
+            return _solve.cached(*args, **opts)
+
+    def compile_in_background(self, problems: constraints.Problem) -> bool:
+        """Compiles the solver's program for these problems into the disk cache in a detached low-priority process
+        (`_cache.Program.compile_in_background`), with XLA's CPU while loops compiled whole there
+        (`_xla.whole_loops`: faster, and slower to compile, than XLA's default)."""
+        with jax.enable_x64(True):
+            args, opts = self._first_call(pack(problems).arrays)
+            return _solve.compile_in_background("jtotp.ipm:_solve", *args, xla_flags=_xla.whole_loops(), **opts)
+
+    def _run(self, arrays: dict, rows_per_node: int) -> dict:
+        b = len(arrays["delta"])
+        opts, rows, per_task, workers = self._layout(b, rows_per_node)
         tasks = [np.arange(i, min(i + per_task, b)) for i in range(0, b, per_task)]
 
         def run(idx):
@@ -118,7 +141,7 @@ class IpmBackend:
                 # numpy: one transfer per call; a full group is a slice (the tasks are ranges), not a copy
                 take = (slice(idx[0], idx[-1] + 1) if len(idx) == rows else
                         np.concatenate([idx, np.full(rows - len(idx), idx[-1])]))
-                out = jax.device_get(_solve({k: v[take] for k, v in arrays.items()}, len(idx), chunk=chunk, **opts))
+                out = jax.device_get(_solve({k: v[take] for k, v in arrays.items()}, len(idx), **opts))
                 return {k: v[:len(idx)] for k, v in out.items()}
 
         with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
@@ -764,8 +787,7 @@ CPU_GROUP = 32  # on a CPU: paths per call (solved one after another in it: fewe
 TASKS_PER_WORKER = 4  # on a CPU: calls per thread at least, so that the threads end about together
 
 
-@functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node"))
-def _solve(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
+def _solve_chunks(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
     """The first `count` paths of arrays (B, ...), B a multiple of chunk, in chunks of `chunk` paths that run
     one after another; the outputs of the other paths are zeros."""
     b = arrays["delta"].shape[0]
@@ -776,3 +798,6 @@ def _solve(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROW
     put = lambda i, out: jax.tree_util.tree_map(
         lambda whole, part: jax.lax.dynamic_update_slice_in_dim(whole, part, i * chunk, 0), out, solve(i))
     return jax.lax.fori_loop(0, (count + chunk - 1) // chunk, put, zeros)
+
+
+_solve = _cache.Program(_solve_chunks, "ipm", static_argnames=("newton", "outer", "chunk", "rows_per_node"))

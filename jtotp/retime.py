@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import functools
 import os
 
 import jax
@@ -18,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import path as path_mod
-from . import constraints, slp, timing, trajectory
+from . import _cache, constraints, slp, timing, trajectory
 from .backend import HighsBackend, LPStatus
 from .ipm import IpmBackend
 from .limits import KINDS, Limits, normalise
@@ -49,8 +48,7 @@ def _check_knots(knots, w: int):
     return k
 
 
-@functools.partial(jax.jit, static_argnames="bc_type")
-def _sample_batch(waypoints, s, knots, bc_type):
+def _spline_samples(waypoints, s, knots, bc_type):
     """Knots (B, W), coefficients (B, W-1, 4, dof) and samples on s of each path's spline."""
     def one(w):
         k = path_mod.chord_knots(w) if knots is None else knots
@@ -58,6 +56,9 @@ def _sample_batch(waypoints, s, knots, bc_type):
         return k, c, path_mod.evaluate_spline(k, c, s)
 
     return jax.vmap(one)(waypoints)
+
+
+_sample_batch = _cache.Program(_spline_samples, "spline", static_argnames=("bc_type",))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,13 +121,30 @@ JERK_SIDES = constraints.JERK_SIDES
 IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM from this many paths on (see the README)
 
 
+@dataclasses.dataclass(frozen=True)
+class _WhenCompiled:
+    """`backend=None` on a CPU for IPM_MIN_BATCH paths or more: the IPM where its program for the batch's rows is
+    compiled (in this process or in jtotp's disk cache), else HiGHS, while a detached low-priority process
+    compiles the IPM's program into the disk cache for the next call. A first call is never slower than HiGHS;
+    each call uses one solver for all its paths."""
+
+    ipm: IpmBackend = IpmBackend()
+
+    def choose(self, problems: constraints.Problem):
+        if self.ipm.ready(problems):
+            return self.ipm
+        self.ipm.compile_in_background(problems)
+        return HighsBackend()
+
+
 def _backend(backend, n_paths: int, third_order: str = "slp"):
-    """A backend strategy object from None / "highs" / "ipm" / an instance. None: the IPM on an accelerator or
-    for batches of IPM_MIN_BATCH paths or more, where it is faster and its one-off compilation is amortised;
-    otherwise (and for the one-shot baselines, which need it) HiGHS."""
+    """A backend strategy object from None / "highs" / "ipm" / an instance. None: the IPM on an accelerator; on a
+    CPU for batches of IPM_MIN_BATCH paths or more the IPM once it is compiled (`_WhenCompiled`); otherwise (and
+    for the one-shot baselines, which need it) HiGHS."""
     if backend is None:
-        cpu = jax.default_backend() == "cpu"
-        backend = "ipm" if third_order == "slp" and (not cpu or n_paths >= IPM_MIN_BATCH) else "highs"
+        if third_order != "slp" or (jax.default_backend() == "cpu" and n_paths < IPM_MIN_BATCH):
+            return HighsBackend()
+        return IpmBackend() if jax.default_backend() != "cpu" else _WhenCompiled()
     if backend == "highs":
         return HighsBackend()
     if backend == "ipm":
@@ -209,7 +227,7 @@ def _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[_Bat
             # padded to a power of two with copies of its first path: few compiled shapes across batch sizes
             padded = np.concatenate([group, np.repeat(group[:1], (1 << (len(group) - 1).bit_length()) - len(group), 0)])
             kn, co, p = _sample_batch(jnp.asarray(padded), jnp.asarray(s), None if k is None else jnp.asarray(k),
-                                      bc_type)
+                                      bc_type=bc_type)
             q[idx], dq[idx], ddq[idx] = (np.asarray(a)[:len(group)] for a in (p.q, p.dq, p.ddq))
             kn, co = np.asarray(kn)[:len(group)], np.asarray(co)[:len(group)]  # one transfer, not one per path
             for j, i in enumerate(idx):
@@ -347,13 +365,17 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                                           third_order=third_order))
 
     workers = workers or os.cpu_count() or 1
-    batched = getattr(backend, "batched", False)
-    pool = (concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 and len(batch.valid) > 1 and not batched
-            else None)
+    pool = None
     try:
         def solve_all(items, desc="retime"):
-            if batched:  # every path's problem in one call of the backend
+            nonlocal backend, pool
+            if isinstance(backend, _WhenCompiled):  # chosen once per call, on the first items (all paths)
+                todo = [item for item in items if screen(item[0]) is None]
+                backend = backend.choose(build(todo)) if todo else HighsBackend()
+            if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 return _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals)
+            if pool is None and workers > 1 and len(items) > 1:
+                pool = concurrent.futures.ThreadPoolExecutor(workers)
             run = guarded(solve_one)
             outs = pool.map(lambda a: run(*a), items) if pool else (run(*a) for a in items)
             if progress:

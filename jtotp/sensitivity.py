@@ -10,14 +10,13 @@ dtheta, so jvp, grad, jacfwd, jit and vmap all work.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import numpy as np
 
 import jax
 import jax.numpy as jnp
 
-from . import constraints
+from . import _cache, _xla, constraints
 from . import path as path_mod
 from .limits import KINDS, Limits
 from .result import Status
@@ -50,7 +49,7 @@ class _Static:
     names: tuple  # the constraint families (`constraints.families`)
     treedef: object
     robot_key: str | None  # `Robot.key`: robots of one model share the compilation
-    robot: object = dataclasses.field(compare=False)
+    robot: object = dataclasses.field(compare=False, repr=False)  # its key stands for it
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
@@ -61,20 +60,22 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
     single = waypoints.ndim == 2
     if single:
         waypoints, dw, x, mu, ok = (jax.tree_util.tree_map(lambda a: a[None], v) for v in (waypoints, dw, x, mu, ok))
-    g_w, g_leaves = _gradients(waypoints, leaves, x, mu, ok, static)
+    g_w, g_leaves = _gradients(waypoints, leaves, x, mu, ok, static=static)
     out = jnp.sum(g_w * dw, axis=(-1, -2))
     for g, d in zip(g_leaves, dleaves):
         out = out + jnp.sum((g * d).reshape(g.shape[0], -1), axis=1)
     return out[0] if single else out
 
 
-@functools.partial(jax.jit, static_argnames="static")
-def _gradients(waypoints, leaves, x, mu, ok, static):
+def _lagrangian_gradients(waypoints, leaves, x, mu, ok, static):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof) and, with the limits
     broadcast to one copy per path, wrt each path's limits (B, *leaf)."""
     per_path = [jnp.broadcast_to(leaf, (waypoints.shape[0],) + leaf.shape) for leaf in leaves]
     total = lambda w, lv: jnp.sum(_batch_lagrangian(w, lv, x, mu, ok, static))
     return jax.grad(total, argnums=(0, 1))(waypoints, per_path)
+
+
+_gradients = _cache.Program(_lagrangian_gradients, "gradient", static_argnames=("static",), compiler_options=_xla.MJX)
 
 
 def _batch_lagrangian(waypoints, leaves, x, mu, ok, static: _Static):
@@ -170,10 +171,18 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
 
 
 class _Host:
-    """The host side of `motion_time`: retimes the (possibly vmapped) inputs and returns arrays only."""
+    """The host side of `motion_time`: retimes the (possibly vmapped) inputs and returns arrays only. Hosts of equal
+    settings are equal, so that JAX's dispatch of the callback (cached by it) compiles nothing on a later call."""
 
     def __init__(self, wp_ndim, leaf_ndims, treedef, kwargs):
         self.wp_ndim, self.leaf_ndims, self.treedef, self.kwargs = wp_ndim, leaf_ndims, treedef, kwargs
+        self._key = (wp_ndim, tuple(leaf_ndims), treedef, tuple(sorted((k, _hashable(v)) for k, v in kwargs.items())))
+
+    def __eq__(self, other):
+        return isinstance(other, _Host) and self._key == other._key
+
+    def __hash__(self):
+        return hash(self._key)
 
     def __call__(self, wp, *leaves):
         wp = np.asarray(wp)
@@ -199,3 +208,16 @@ class _Host:
             for dst, src in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(parts)):
                 dst[members] = src.reshape((len(members), n_paths) + src.shape[1:])
         return tuple(jax.tree_util.tree_map(lambda a: a.reshape(lead + per_path + a.shape[2:]), out))
+
+
+def _hashable(v):
+    """A hashable stand-in for a setting: a robot's model key, an array's values, an unhashable object itself."""
+    if hasattr(v, "mj_model"):
+        return "robot", v.key
+    if isinstance(v, (list, np.ndarray)):
+        return np.shape(v), tuple(np.ravel(v).tolist())
+    try:
+        hash(v)
+        return v
+    except TypeError:
+        return "object", id(v)

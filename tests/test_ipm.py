@@ -2,9 +2,6 @@
 independent node checks, the same statuses on infeasible inputs, and the same gradients."""
 
 import importlib.resources
-import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -301,39 +298,3 @@ def test_the_jerk_free_estimate_is_the_lp_optimum_on_a_straight_line(limits):
     a = {k: jnp.asarray(v[0]) for k, v in ipm.pack(p).arrays.items()}
     got = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], ipm._xmin(a))
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
-
-
-WHOLE_LOOPS = """
-import os, sys, numpy as np, jtotp
-assert jtotp._xla.LOOPS in os.environ["XLA_FLAGS"], os.environ["XLA_FLAGS"]
-robot = jtotp.Robot.default()
-res = jtotp.retime(np.load(sys.argv[1]), robot.limits.replace(jerk=1000.0, torque_rate=None), robot=robot,
-                   backend="ipm")
-np.savez(sys.argv[2], x=res.x, duration=res.duration, ok=res.ok)
-"""
-
-
-def test_the_whole_loop_setting_gives_the_same_results(tmp_path):
-    """jtotp's own XLA setting (every while loop compiled whole, `jtotp._xla`), in a process of its own: its
-    profiles hold every limit at every node (torques from MuJoCo C, kinematics from scipy's spline), and equal
-    those of XLA's default, which the rest of the suite runs (bundled robot, the batch benchmark's limits)."""
-    assert jtotp._xla.LOOPS not in os.environ["XLA_FLAGS"]  # this process: XLA's default (conftest)
-    paths = example_paths()[:8]
-    np.save(tmp_path / "paths.npy", paths)
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # a process that sets no XLA flags itself
-    subprocess.run([sys.executable, "-c", WHOLE_LOOPS, str(tmp_path / "paths.npy"), str(tmp_path / "out.npz")],
-                   env=env, check=True)
-    whole = np.load(tmp_path / "out.npz")
-    robot = jtotp.Robot.default()
-    limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
-    res = jtotp.retime(paths, limits, robot=robot, backend="ipm")
-    assert np.all(res.ok) and np.all(whole["ok"]), res.message
-    model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
-    for b in range(len(paths)):
-        tau = joint_torques(model, paths[b], res.s, whole["x"][b], robot.qpos_index, robot.dof_index)
-        assert np.max(np.abs(tau) / np.asarray(limits.torque)) <= 1 + 1e-6
-        worst, _ = worst_ratios(paths[b], res.s, whole["x"][b], v=np.asarray(limits.velocity),
-                                a=np.asarray(limits.acceleration), j=limits.jerk)
-        assert all(r <= 1 + 1e-6 for r in worst.values()), worst
-    np.testing.assert_allclose(whole["x"], res.x, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(whole["duration"], res.duration, rtol=1e-12)

@@ -1,0 +1,107 @@
+"""Time to first result (issue 22): what a user meets cold, each case in a fresh process, wall time from the
+process's start (interpreter, imports and compilation included) to the result.
+
+1. `retime` of 256 bundled-robot candidate paths (data-sheet velocity, acceleration and torque limits, jerk
+   1000, N = 100), with an empty jtotp cache: backend="highs", then the default backend (which solves with HiGHS
+   and compiles the IPM in a background process, see README); then, once that background compilation ended
+   (its wait is reported), the default backend again in a second process on the same cache.
+2. `jax.value_and_grad(motion_time)` on one bundled path with torque and jerk limits: the first step in a fresh
+   process (empty cache), then a 16-step descent on varying waypoints in the same process (each later step's
+   time, median and worst).
+
+Run: python benchmarks/bench_first_call.py [--quick] (quick: B = 64 and 8 descent steps). Writes
+results/first_call.json. Timings vary with the machine's load: the cases run one after another, each alone.
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = pathlib.Path(__file__).parent
+
+RETIME = """
+import sys, time
+t0 = time.perf_counter()
+import numpy as np, jtotp
+sys.path.insert(0, {here!r})
+from bench_ipm import candidate_paths
+robot = jtotp.Robot.default()
+paths = candidate_paths({b})
+limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
+t1 = time.perf_counter()
+res = jtotp.retime(paths, limits, robot=robot, backend={backend!r})
+t2 = time.perf_counter()
+print({{"import_s": t1 - t0, "retime_s": t2 - t1, "ok": int(res.ok.sum()), "n": len(paths),
+        "solver": "ipm" if "Newton" in res.message[0] else "highs", "sum_T": float(res.duration.sum())}})
+"""
+
+GRADIENT = """
+import sys, time
+t0 = time.perf_counter()
+import numpy as np, jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+import jtotp
+from jtotp.examples import example_paths
+robot = jtotp.Robot.default()
+limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
+w0 = jnp.asarray(example_paths()[0])
+step = jax.value_and_grad(lambda w: jtotp.motion_time(w, limits, robot=robot))
+rng = np.random.default_rng(0)
+times = []
+for k in range({steps} + 1):
+    w = w0.at[1:-1].add(jnp.asarray(rng.normal(0, 0.02, (w0.shape[0] - 2, w0.shape[1]))) * (k > 0))
+    t1 = time.perf_counter()
+    T, g = step(w)
+    g.block_until_ready()
+    times.append(time.perf_counter() - t1)
+print({{"import_s": t1 - t0 - sum(times[:-1]), "first_s": times[0], "later_s": times[1:], "T": float(T)}})
+"""
+
+
+def child(code, cache, env=None):
+    """Runs code in a fresh interpreter with JTOTP_CACHE_DIR=cache; its printed dict and the wall time."""
+    env = dict(os.environ, JTOTP_CACHE_DIR=str(cache), **(env or {}))
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t0
+    return {**eval(out.stdout.strip().splitlines()[-1]), "wall_s": wall}
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    b, steps = (64, 8) if args.quick else (256, 16)
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = pathlib.Path(tmp)
+        for name, backend, cache in (("highs, empty cache", "highs", tmp / "a"),
+                                     ("default, empty cache", None, tmp / "b"),
+                                     ("default, second process", None, tmp / "b")):
+            if name == "default, second process":  # after the background compilation that the first one began
+                t0 = time.perf_counter()
+                while list(cache.glob("*.compiling")) and time.perf_counter() - t0 < 900:
+                    time.sleep(1.0)
+                rows["background compile, waited"] = {"wall_s": time.perf_counter() - t0,
+                                                      "programs": sorted(p.name.split("-")[0] for p in cache.glob("*.bin"))}
+            rows[name] = child(RETIME.format(here=str(HERE), b=b, backend=backend), cache)
+            print(name, rows[name], flush=True)
+        grad = child(GRADIENT.format(steps=steps), tmp / "c")
+    later = sorted(grad["later_s"])
+    grad.update(later_median_s=later[len(later) // 2], later_max_s=later[-1])
+    print("gradient", grad)
+    summary = dict(B=b, steps=steps, retime=rows, gradient=grad,
+                   ratio_default_to_highs=rows["default, empty cache"]["wall_s"] / rows["highs, empty cache"]["wall_s"],
+                   command="python benchmarks/bench_first_call.py" + (" --quick" if args.quick else ""))
+    out = HERE / "results" / ("first_call_quick.json" if args.quick else "first_call.json")
+    out.write_text(json.dumps(summary, indent=1))
+    print(f"written to {out}")
+
+
+if __name__ == "__main__":
+    main()

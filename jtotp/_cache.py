@@ -1,0 +1,210 @@
+"""jtotp's compiled programs, kept on disk so that a machine compiles each of them once, not every process.
+
+A `Program` is a jitted function whose executables are compiled on first use per input shapes and static
+arguments (`jax.jit(...).lower(...).compile()`), kept in memory and written, serialized
+(`jax.experimental.serialize_executable`), under the cache directory, from which a later process loads them in
+milliseconds. The key holds everything an executable depends on: jtotp's source, the jax and jaxlib versions, the
+backend, device kind and CPU instruction set, the program's name, its static arguments and the shapes and dtypes
+of its inputs. Nothing process-wide is changed (no `jax.config`, no `XLA_FLAGS`).
+
+Directory: $JTOTP_CACHE_DIR, else $XDG_CACHE_HOME/jtotp, else ~/.cache/jtotp. JTOTP_CACHE_DIR=off turns the
+disk cache off (each process then compiles once). Called with tracers (inside a user's jit or vmap), a program
+is traced like any jitted function and nothing is cached.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.metadata
+import os
+import pathlib
+import pickle
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import jax
+import jax.numpy as jnp
+
+COMPILED = []  # the names of the programs this process compiled (not loaded), in order: for tests and benchmarks
+
+
+def directory() -> pathlib.Path | None:
+    """The cache directory, or None when the disk cache is off."""
+    value = os.environ.get("JTOTP_CACHE_DIR")
+    if value is not None:
+        return None if value.strip().lower() in ("", "off", "0", "none") else pathlib.Path(value)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "jtotp"
+
+
+@functools.lru_cache(maxsize=1)
+def _fingerprint() -> str:
+    """What every executable of this process depends on besides its own key."""
+    h = hashlib.sha256()
+    root = pathlib.Path(__file__).parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    versions = []
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx"):
+        try:
+            versions.append(importlib.metadata.version(dist))
+        except importlib.metadata.PackageNotFoundError:
+            versions.append("-")
+    h.update(repr((versions, jax.default_backend(), jax.devices()[0].device_kind, platform.machine(),
+                   _cpu_flags())).encode())
+    return h.hexdigest()
+
+
+def _cpu_flags() -> str:
+    """The CPU's instruction-set flags (Linux), else the processor's name: executables use what the CPU has."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+class Program:
+    """`jax.jit(fn, static_argnames=..., compiler_options=...)` whose executables are cached in memory and on disk
+    (see the module doc). Call it like the jitted function: static arguments by keyword."""
+
+    def __init__(self, fn, name: str, static_argnames=(), compiler_options=None):
+        self.name = name
+        self.static = tuple(static_argnames)
+        self.jitted = jax.jit(fn, static_argnames=self.static, compiler_options=compiler_options)
+        self._executables = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, *args, **kwargs):
+        static = {k: kwargs.pop(k) for k in self.static if k in kwargs}
+        leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
+            return self.jitted(*args, **kwargs, **static)
+        leaves = [jnp.asarray(leaf) for leaf in leaves]
+        args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
+        key = self.key(static, tree, leaves)
+        exe = self._executables.get(key)
+        if exe is None:
+            with self._lock:
+                exe = self._executables.get(key)
+                if exe is None:
+                    exe = self._executables[key] = self._load_or_compile(key, args, kwargs, static)
+        return exe(*args, **kwargs)
+
+    def key(self, static, tree, leaves) -> str:
+        """The executable's key: the process's fingerprint, the program, its static arguments and input types."""
+        avals = [(leaf.shape, str(leaf.dtype), bool(getattr(leaf, "weak_type", False))) for leaf in leaves]
+        text = repr((_fingerprint(), self.name, sorted(static.items()), str(tree), avals,
+                     str(jnp.result_type(float))))
+        return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+    def _split(self, args, kwargs):
+        kwargs = dict(kwargs)
+        static = {k: kwargs.pop(k) for k in self.static if k in kwargs}
+        leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
+        return static, tree, [jnp.asarray(leaf) for leaf in leaves]
+
+    def cached(self, *args, **kwargs) -> bool:
+        """Whether an executable for these arguments is in memory or on disk (nothing is compiled)."""
+        static, tree, leaves = self._split(args, kwargs)
+        key = self.key(static, tree, leaves)
+        folder = directory()
+        return key in self._executables or (folder is not None and (folder / f"{self.name}-{key}.bin").is_file())
+
+    def compile_in_background(self, where: str, *args, xla_flags: str = "", **kwargs) -> bool:
+        """Starts a detached, low-priority process that compiles this program for these arguments' shapes into the
+        disk cache (with `xla_flags` added to its own XLA_FLAGS: only that process sees them), unless the disk
+        cache is off or such a process already runs for this key. `where` is the program's module attribute
+        ("jtotp.ipm:_solve"). Returns whether one was started."""
+        folder = directory()
+        if folder is None:
+            return False
+        static, tree, leaves = self._split(args, kwargs)
+        key = self.key(static, tree, leaves)
+        folder.mkdir(parents=True, exist_ok=True)
+        marker = folder / f"{self.name}-{key}.compiling"
+        try:  # one compiling process per key; a marker older than an hour is a process that died
+            if marker.exists() and time.time() - marker.stat().st_mtime > 3600:
+                marker.unlink(missing_ok=True)
+            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except OSError:
+            return False
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(dict(where=where, static=static, tree=tree, key=key, marker=str(marker),
+                             avals=[(leaf.shape, str(leaf.dtype), bool(getattr(leaf, "weak_type", False)))
+                                    for leaf in leaves]), f)
+        env = dict(os.environ, XLA_FLAGS=" ".join([os.environ.get("XLA_FLAGS", ""), xla_flags]).strip(),
+                   JTOTP_CACHE_DIR=str(folder))
+        code = "import sys; from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])"
+        subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env, start_new_session=True,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         preexec_fn=lambda: os.nice(19))
+        return True
+
+    def clear_cache(self) -> None:
+        """Forgets the executables in memory (the disk's stay), e.g. after patching what the program traces."""
+        self._executables.clear()
+        self.jitted.clear_cache()
+
+    def _load_or_compile(self, key, args, kwargs, static):
+        from jax.experimental import serialize_executable
+
+        folder = directory()
+        path = None if folder is None else folder / f"{self.name}-{key}.bin"
+        if path is not None and path.is_file():
+            _prepare_custom_calls()
+            try:
+                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+                return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+            except Exception:  # a damaged or foreign file: compile again and replace it
+                path.unlink(missing_ok=True)
+        exe = self.jitted.lower(*args, **kwargs, **static).compile()
+        COMPILED.append(self.name)
+        if path is not None:
+            try:
+                blob = pickle.dumps(serialize_executable.serialize(exe))
+                folder.mkdir(parents=True, exist_ok=True)
+                with tempfile.NamedTemporaryFile(dir=folder, delete=False) as f:  # atomic: no half-written file
+                    f.write(blob)
+                os.replace(f.name, path)
+            except Exception:  # an unwritable cache costs the next process a compilation, nothing more
+                pass
+        return exe
+
+
+@functools.lru_cache(maxsize=1)
+def _prepare_custom_calls() -> None:
+    """jaxlib initialises its LAPACK kernels (the spline's linear solve) when it first lowers a linear-algebra op;
+    a loaded executable calls them without lowering anything, which crashed a fresh process. Lowering one small
+    solve (no compilation) initialises them."""
+    jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))
+
+
+def _compile_from_spec(marker: str) -> None:
+    """The background process of `Program.compile_in_background`: rebuilds inputs of the recorded shapes and
+    dtypes (weak-typed scalars from Python numbers, as the caller's were), compiles into the disk cache."""
+    import importlib
+
+    spec = pickle.loads(pathlib.Path(marker).read_bytes())
+    try:
+        module, attr = spec["where"].split(":")
+        program = getattr(importlib.import_module(module), attr)
+        with jax.enable_x64(True):
+            leaves = [(0 if "int" in dtype else 0.0) if weak and shape == () else jnp.zeros(shape, dtype)
+                      for shape, dtype, weak in spec["avals"]]
+            args, kwargs = jax.tree_util.tree_unflatten(spec["tree"], leaves)
+            static, tree, flat = program._split(args, {**kwargs, **spec["static"]})
+            key = program.key(static, tree, flat)
+            if key == spec["key"]:  # else jtotp or jax changed under it: nothing to do
+                program._load_or_compile(key, args, kwargs, static)
+    finally:
+        pathlib.Path(marker).unlink(missing_ok=True)

@@ -1,0 +1,71 @@
+"""What jtotp does to the user's process, each in a fresh interpreter: importing and calling it changes no
+`jax.config` value and no XLA_FLAGS; a second call of equal shapes compiles nothing; a second process loads
+jtotp's programs from the disk cache instead of compiling them, with the same results."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+PRELUDE = """
+import json, os, sys
+import numpy as np, jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)  # the user's choice, before jtotp
+compiles = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, secs, **kw: compiles.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+"""
+
+CALLS = """
+import jtotp
+from jtotp import _cache
+from jtotp.examples import example_paths
+robot = jtotp.Robot.default()
+limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
+paths = example_paths()[:3]
+out = {}
+for k, w in enumerate((paths, paths[::-1].copy())):  # equal shapes, other values
+    before = len(compiles)
+    res = jtotp.retime(w, limits, robot=robot, n_grid=30)
+    out[f"retime_{k}"] = len(compiles) - before
+    before = len(compiles)
+    T, g = jax.value_and_grad(lambda v: jtotp.motion_time(v, limits, robot=robot, n_grid=30).sum())(jnp.asarray(w))
+    out[f"gradient_{k}"] = len(compiles) - before
+    out[f"T_{k}"], out[f"g_{k}"] = res.duration.tolist(), np.asarray(g).ravel().tolist()
+out["programs"] = _cache.COMPILED
+"""
+
+
+def run(code, cache):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JTOTP_CACHE_DIR"] = str(cache)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_import_and_calls_leave_the_process_as_it_was():
+    code = PRELUDE + """
+flags, config = os.environ.get("XLA_FLAGS"), {k: repr(v) for k, v in jax.config.values.items()}
+""" + CALLS + """
+changed = sorted(k for k, v in jax.config.values.items() if config.get(k) != repr(v))
+print(json.dumps({"flags": os.environ.get("XLA_FLAGS") == flags, "changed": changed}))
+"""
+    assert run(code, "off") == {"flags": True, "changed": []}
+
+
+def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(tmp_path):
+    code = PRELUDE + CALLS + "print(json.dumps(out))"
+    first = run(code, tmp_path)
+    # in one process: the second call of equal shapes (other path values) compiles nothing, retime or gradient
+    assert first["retime_0"] > 0 and first["gradient_0"] > 0
+    assert first["retime_1"] == 0 and first["gradient_1"] == 0, first
+    assert {"spline", "gradient"} <= set(first["programs"]) and any(p.startswith("mjx") for p in first["programs"])
+    assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == sorted(n.split("-")[0] for n in first["programs"])
+    # a second process compiles none of jtotp's programs: it loads them, and computes the same numbers
+    second = run(code, tmp_path)
+    assert second["programs"] == [], second["programs"]
+    for k in ("T_0", "T_1", "g_0", "g_1"):
+        np.testing.assert_array_equal(second[k], first[k])
