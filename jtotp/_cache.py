@@ -9,7 +9,7 @@ of its inputs. Nothing process-wide is changed (no `jax.config`, no `XLA_FLAGS`)
 
 Directory: $JTOTP_CACHE_DIR, else $XDG_CACHE_HOME/jtotp, else ~/.cache/jtotp. JTOTP_CACHE_DIR=off turns the
 disk cache off (each process then compiles once). Called with tracers (inside a user's jit or vmap), a program
-is traced like any jitted function and nothing is cached.
+is traced like any nested jitted function (with the caller's compiler options) and nothing is cached.
 """
 
 from __future__ import annotations
@@ -81,6 +81,7 @@ class Program:
         self.name = name
         self.static = tuple(static_argnames)
         self.jitted = jax.jit(fn, static_argnames=self.static, compiler_options=compiler_options)
+        self.nested = jax.jit(fn, static_argnames=self.static)  # inside a user's trace: options are the caller's
         self._executables = {}
         self._lock = threading.Lock()
 
@@ -88,7 +89,7 @@ class Program:
         static = {k: kwargs.pop(k) for k in self.static if k in kwargs}
         leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
-            return self.jitted(*args, **kwargs, **static)
+            return self.nested(*args, **kwargs, **static)
         leaves = [jnp.asarray(leaf) for leaf in leaves]
         args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         key = self.key(static, tree, leaves)
@@ -154,6 +155,7 @@ class Program:
         """Forgets the executables in memory (the disk's stay), e.g. after patching what the program traces."""
         self._executables.clear()
         self.jitted.clear_cache()
+        self.nested.clear_cache()
 
     def _load_or_compile(self, key, args, kwargs, static):
         from jax.experimental import serialize_executable

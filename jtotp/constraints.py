@@ -279,11 +279,13 @@ def lagrangian(p: Problem, x, mu: dict):
     return total
 
 
-def active(p: Problem, x, rtol: float = 1e-7):
+def active(p: Problem, x, rtol: float = 1e-4):
     """Which sides of p's rows are active at x (within rtol of the bound, relative to it): cap (..., N+1) and,
     per family of p.second and p.third, an (upper, lower) pair shaped like its rows. A multiplier of an inactive
     side is zero at a KKT point (complementary slackness); the solvers' duals there are noise (an interior
-    point's are never exactly zero), which this removes."""
+    point's are never exactly zero), which this removes. rtol is loose because x is the SLP's iterate, within
+    about sqrt(tol) of the vertex where the dual LP's multipliers live (1e-7 dropped real multipliers: a gradient
+    0.24% off on a test path; 1e-4 agrees with keeping every multiplier to 2e-8)."""
     xp = xp_of(x, p.x_cap)
     near = lambda slack, bound: slack <= rtol * xp.abs(bound)
     cap = xp.isfinite(p.x_cap) & near(p.x_cap - x, p.x_cap)

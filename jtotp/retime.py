@@ -298,18 +298,23 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         raise ValueError(f"bc_type: expected one of {path_mod.BC_TYPES}, got {bc_type!r}")
     if robot is not None and limits is not None and isinstance(limits, Limits) and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
+    # the limits are checked against the waypoints' shape before anything is sampled or compiled
+    shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
+    if len(shape) == 3 and shape[0] == 0:
+        raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
+    if len(shape) in (2, 3):
+        bounds = normalise(limits, shape[-1], n_paths=shape[0] if len(shape) == 3 else 1)
+        if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):
+            raise ValueError("limits: at least one of velocity, acceleration or jerk must be given, "
+                             "else the motion time is zero (the problem is unbounded)")
+        if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
+            raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
     with jax.enable_x64(True):
         batch, single = _sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
     backend = _backend(backend, len(batch.valid), third_order)
     if getattr(backend, "batched", False) and third_order != "slp":
         raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")
     dof = batch.dq.shape[-1]
-    bounds = normalise(limits, dof, n_paths=len(batch.valid))
-    if not any(bounds.has(kind) for kind in ("velocity", "acceleration", "jerk")):
-        raise ValueError("limits: at least one of velocity, acceleration or jerk must be given, "
-                         "else the motion time is zero (the problem is unbounded)")
-    if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
-        raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
     invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
                        "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
     tau = _time_unit(batch, bounds)

@@ -152,7 +152,7 @@ def tuple_limits(robot):
 
 def side_ratios(panda, wps, res):
     """Per path, kind and side (0 lower, 1 upper): the worst ratio (dof,) of that side's rows, from the
-    references (scipy's spline, MuJoCo C): below 1, no row of that side is active."""
+    references (scipy's spline, MuJoCo C): below 1, no row of that side is at its limit."""
     robot, model = panda
     limits = res.limits
     out = []
@@ -170,7 +170,7 @@ def side_ratios(panda, wps, res):
 def test_gradients_of_each_side_match_central_differences(panda):
     """dT/d(lower) and dT/d(upper) of every kind, per joint and path, against central differences (step 1e-4 of
     the limit, solver tolerance 1e-10) where the active set is stable under the step (both one-sided quotients
-    agree); a side with no active row (checked independently) has a gradient of exactly 0."""
+    agree); a side with no row within 0.1% of its limit (checked independently) has a gradient of exactly 0."""
     robot, _ = panda
     wps = example_paths()[:3]
     limits = tuple_limits(robot)
@@ -197,7 +197,7 @@ def test_gradients_of_each_side_match_central_differences(panda):
             central, fwd, bwd = (up - down) / (2 * step), (up - T[0]) / step, (T[0] - down) / step
             g = np.asarray(jac[i][:, j])
             for b in range(len(wps)):
-                if ratios[b][kind][side][j] < 1 - 1e-6:  # no row of this side is active
+                if ratios[b][kind][side][j] < 1 - 1e-3:  # no row of this side is near its limit: inactive
                     assert g[b] == 0.0, (kind, side, j, b, g[b])
                     zero += 1
                 elif abs(central[b]) > 1e-6 * T[0, b] and abs(fwd[b] - bwd[b]) <= 1e-3 * abs(central[b]):

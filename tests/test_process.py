@@ -47,13 +47,21 @@ def run(code, cache):
 
 
 def test_import_and_calls_leave_the_process_as_it_was():
+    """Also: bad limits are reported before anything is compiled (a fresh process, nothing compiled yet)."""
     code = PRELUDE + """
 flags, config = os.environ.get("XLA_FLAGS"), {k: repr(v) for k, v in jax.config.values.items()}
+import jtotp
+try:
+    jtotp.retime(np.zeros((2, 3, 7)), jtotp.Limits(velocity=-1.0), robot=jtotp.Robot.default())
+except ValueError as e:
+    bad = (str(e), len(compiles))
 """ + CALLS + """
 changed = sorted(k for k, v in jax.config.values.items() if config.get(k) != repr(v))
-print(json.dumps({"flags": os.environ.get("XLA_FLAGS") == flags, "changed": changed}))
+print(json.dumps({"flags": os.environ.get("XLA_FLAGS") == flags, "changed": changed, "bad": bad}))
 """
-    assert run(code, "off") == {"flags": True, "changed": []}
+    out = run(code, "off")
+    assert out["bad"][1] == 0 and "positive" in out["bad"][0], out["bad"]
+    assert (out["flags"], out["changed"]) == (True, []), out
 
 
 def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(tmp_path):
