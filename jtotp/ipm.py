@@ -67,8 +67,12 @@ class IpmBackend:
     tol: relative accuracy of each barrier solve (m / t <= tol T) and of the outer loop's progress;
     rows_per_node: rows per node in the first third-order subproblem's Newton systems (0: all rows in every
     subproblem; the jerk-free one keeps at most JERK_FREE_ROWS, the later ones LATER_ROWS; see `_close`);
-    chunk: paths vmapped together (None: 1 on a CPU, so that no path waits for the slowest of its chunk; 10000
-    on a GPU); workers: CPU threads (None: all cores).
+    chunk: paths vmapped together (None: 1 on a CPU, so that no path waits for the slowest of its chunk; GPU_CHUNK
+    on a GPU); workers: CPU threads (None: all cores); unroll: node rows per loop iteration of the banded
+    factorisation's scans (None: 1 on a CPU, GPU_UNROLL on a GPU); share: the share of a chunk's active paths
+    whose subproblems end before they all move on (None: BATCHED on a CPU, GPU_SHARE on a GPU; see `_stage`);
+    solver: "scan" (banded Cholesky in scans over the nodes) or "cr" (block cyclic reduction, parallel in the
+    nodes) for the Newton systems (None: "scan" on a CPU, GPU_SOLVER on a GPU; see `_centre_step`).
     """
 
     newton: int = 200
@@ -77,6 +81,9 @@ class IpmBackend:
     rows_per_node: int = ROWS_PER_NODE
     chunk: int | None = None
     workers: int | None = None
+    unroll: int | None = None
+    share: float | None = None
+    solver: str | None = None
 
     batched = True
 
@@ -92,17 +99,22 @@ class IpmBackend:
         out = self._run(arrays, self.rows_per_node)
         retry = np.flatnonzero(~out["ok"] & ~out["infeasible"])
         if self.rows_per_node and retry.size:
-            again = self._run({k: v[retry] for k, v in arrays.items()}, 0)
+            again = self._run({k: v[retry] for k, v in arrays.items()}, 0, retry=True)
             for k in out:
                 out[k][retry] = again[k]
         return out
 
-    def _run(self, arrays: dict, rows_per_node: int) -> dict:
+    def _run(self, arrays: dict, rows_per_node: int, retry: bool = False) -> dict:
         cpu = jax.default_backend() == "cpu"
         b = len(arrays["delta"])
-        chunk = (self.chunk or 1) if cpu else min(self.chunk or GPU_CHUNK, b)
+        # on a GPU the retries (few paths, a count that varies) come padded to a power of two: few compiled shapes
+        chunk = (self.chunk or 1) if cpu else min(self.chunk or GPU_CHUNK, 1 << (b - 1).bit_length() if retry else b)
         workers = (self.workers or os.cpu_count() or 1) if cpu else 1
-        opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node)
+        unroll = self.unroll or (1 if cpu else GPU_UNROLL)
+        share = self.share if self.share is not None else (None if cpu else GPU_SHARE)
+        opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node,
+                    unroll=min(unroll, arrays["cap"].shape[-1]), share=share,
+                    solver=self.solver or ("scan" if cpu else GPU_SOLVER))
         # a call's paths come padded to `rows`: on a CPU a group of up to CPU_GROUP paths per call (one compiled
         # shape for every batch size), a few calls per thread so that the threads end about together; on a GPU
         # all paths in one call
@@ -132,12 +144,15 @@ class Packed:
     layout: tuple  # per family: (kind "second"/"third", slice of its row sets (one per joint), joints J)
 
 
-def pack(problems: slp.Problem) -> Packed:
+def pack(problems: slp.Problem, device: bool | None = None) -> Packed:
     """The rows of a batched problem (arrays (B, ...)) as row sets centred on the nodes: a row set holds one row
     per node c = 0..N, with coefficients on (x_{c-1}, x_c, x_{c+1}) (x_{-1} = x_{N+1} = 0), one set per family
     and joint, stored coefficient-major, (B, 3, sets, N+1), so that the node axis is the contiguous one.
     Second-order rows at node k are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are
-    padding, with no bounds)."""
+    padding, with no bounds). On an accelerator (device None: not a CPU; or device=True) the arrays are moved
+    there as they are and rearranged there (`_pack_on_device`: the same values, jax arrays); on a CPU in numpy."""
+    if device if device is not None else jax.default_backend() != "cpu":
+        return _pack_on_device(problems)
     b, n1 = problems.x_cap.shape
     nodes_last = lambda v: np.moveaxis(v, 1, -1)  # (B, N+1, ...) -> (B, ..., N+1)
     pad = lambda v, fill: np.pad(v, [(0, 0), (1, 1)] + [(0, 0)] * (v.ndim - 2), constant_values=fill)
@@ -170,6 +185,53 @@ def pack(problems: slp.Problem) -> Packed:
                   c3=cat(c3, 2, (3, 0, n1)), o3=cat(o3, 1, (0, n1)), lo3=cat(lo3, 1, (0, n1)),
                   hi3=cat(hi3, 1, (0, n1)))
     return Packed(arrays, tuple(layout))
+
+
+def _pack_on_device(problems: slp.Problem) -> Packed:
+    """`pack` with the rearranging on the device: each family's arrays go there once, as they are (no host copies
+    beyond the transfer's), and one jitted function makes the row sets."""
+    b, n1 = problems.x_cap.shape
+    layout, sets, sets3 = [], 0, 0
+    for f in problems.second:
+        J = f.self_.shape[-1]
+        layout.append(("second", slice(sets, sets + J), J))
+        sets += J
+    for f in problems.third:
+        J = f.offset.shape[-1]
+        layout.append(("third", slice(sets3, sets3 + J), J))
+        sets3 += J
+    put = lambda v, shape: jax.device_put(np.broadcast_to(v, shape) if np.shape(v) != shape else v)
+    with jax.enable_x64(True):
+        second = tuple((put(f.self_, f.self_.shape), put(f.other, f.self_.shape), put(f.lower, f.self_.shape),
+                        put(f.upper, f.self_.shape)) for f in problems.second)
+        third = tuple((put(f.coef, f.coef.shape), put(f.offset, f.offset.shape), put(f.lower, f.offset.shape),
+                       put(f.upper, f.offset.shape)) for f in problems.third)
+        arrays = _pack_jit(np.asarray(problems.delta, np.float64), jax.device_put(np.asarray(problems.x_cap)),
+                           second, third, b=b, n1=n1)
+    return Packed(arrays, tuple(layout))
+
+
+@functools.partial(jax.jit, static_argnames=("b", "n1"))
+def _pack_jit(delta, cap, second, third, b, n1):
+    nodes_last = lambda v: jnp.moveaxis(v, 1, -1)
+    pad = lambda v, fill: jnp.pad(v, [(0, 0), (1, 1)] + [(0, 0)] * (v.ndim - 2), constant_values=fill)
+    a2, lo2, hi2, c3, o3, lo3, hi3 = ([] for _ in range(7))
+    for self_, other, lower, upper in second:
+        other = nodes_last(other)
+        zero = jnp.zeros_like(other[..., :1])
+        a2.append(jnp.stack([jnp.concatenate([jnp.zeros_like(other[..., :-1]), other[..., -1:]], axis=-1),
+                             nodes_last(self_), jnp.concatenate([other[..., :-1], zero], axis=-1)], axis=1))
+        lo2.append(nodes_last(lower))
+        hi2.append(nodes_last(upper))
+    for coef, offset, lower, upper in third:
+        c3.append(jnp.moveaxis(pad(coef, 0.0), 1, -1))
+        o3.append(nodes_last(pad(offset, 0.0)))
+        lo3.append(nodes_last(pad(lower, -jnp.inf)))
+        hi3.append(nodes_last(pad(upper, jnp.inf)))
+    cat = lambda parts, axis, shape: jnp.concatenate(parts, axis=axis) if parts else jnp.zeros((b,) + shape)
+    return dict(delta=jnp.broadcast_to(delta, (b, n1 - 1)), cap=cap, a2=cat(a2, 2, (3, 0, n1)),
+                lo2=cat(lo2, 1, (0, n1)), hi2=cat(hi2, 1, (0, n1)), c3=cat(c3, 2, (3, 0, n1)),
+                o3=cat(o3, 1, (0, n1)), lo3=cat(lo3, 1, (0, n1)), hi3=cat(hi3, 1, (0, n1)))
 
 
 def unpack(packed: Packed, out: dict, problems: slp.Problem, duals: bool) -> list:
@@ -304,10 +366,11 @@ def _strictly_inside(x, G, lo, hi):
     return jnp.all(_slacks(G, lo, hi, x) > 0)
 
 
-def _band_factor(diag, off1, off2, rhs):
+def _band_factor(diag, off1, off2, rhs, unroll=1):
     """Banded Cholesky factor L (rows: L[i,i], L[i,i-1], L[i,i-2]) of a symmetric positive-definite pentadiagonal
     matrix (diag (n,), off1[i] = H[i,i+1] (n-1,), off2[i] = H[i,i+2] (n-2,)), by a scan over the rows, and in
-    the same scan the forward substitution L z = rhs (n,) of one right-hand side (a scan fewer per Newton step)."""
+    the same scan the forward substitution L z = rhs (n,) of one right-hand side (a scan fewer per Newton step).
+    `unroll`: rows per iteration of the scan's loop (`lax.scan`'s; the same arithmetic)."""
     o1 = jnp.concatenate([jnp.zeros(1), off1])  # o1[i] = H[i, i-1]
     o2 = jnp.concatenate([jnp.zeros(2), off2])  # o2[i] = H[i, i-2]
 
@@ -321,13 +384,13 @@ def _band_factor(diag, off1, off2, rhs):
         return ((c0, c1), l11, (z, z1)), (c0, c1, c2, z)
 
     zero = jnp.zeros(())
-    *factor, z = jax.lax.scan(row, ((1.0, 0.0), 1.0, (zero, zero)), (diag, o1, o2, rhs))[1]
+    *factor, z = jax.lax.scan(row, ((1.0, 0.0), 1.0, (zero, zero)), (diag, o1, o2, rhs), unroll=unroll)[1]
     return tuple(factor), z
 
 
-def _band_apply(factor, rhs):
+def _band_apply(factor, rhs, unroll=1):
     """Solves L L^T y = rhs (n,) by forward and backward substitution scans."""
-    return _band_back(factor, _band_forward(factor, rhs))
+    return _band_back(factor, _band_forward(factor, rhs, unroll), unroll)
 
 
 def _substitute(c0, c1, c2, r, z1, z2):
@@ -335,7 +398,7 @@ def _substitute(c0, c1, c2, r, z1, z2):
     return (r - c1 * z1 - c2 * z2) / c0
 
 
-def _band_forward(factor, rhs):
+def _band_forward(factor, rhs, unroll=1):
     """Solves L z = rhs by a scan."""
     def forward(carry, r):
         z1, z2 = carry
@@ -343,10 +406,10 @@ def _band_forward(factor, rhs):
         return (z, z1), z
 
     zero = jnp.zeros(())
-    return jax.lax.scan(forward, (zero, zero), (*factor, rhs))[1]
+    return jax.lax.scan(forward, (zero, zero), (*factor, rhs), unroll=unroll)[1]
 
 
-def _band_back(factor, z):
+def _band_back(factor, z, unroll=1):
     """Solves L^T y = z by a reverse scan."""
     l0, l1, l2 = factor
     zero = jnp.zeros(())
@@ -358,8 +421,106 @@ def _band_back(factor, z):
         y = _substitute(*r, y1, y2)
         return (y, y1), y
 
-    _, y = jax.lax.scan(backward, (zero, zero), (l0, l1n, l2n, z), reverse=True)
+    _, y = jax.lax.scan(backward, (zero, zero), (l0, l1n, l2n, z), reverse=True, unroll=unroll)
     return y
+
+
+# ---- the same solve by block cyclic reduction (parallel in N: log2 N levels instead of a scan over the nodes) ----
+# The pentadiagonal matrix is block tridiagonal in 2 x 2 blocks (nodes 2k, 2k+1); each level eliminates the even
+# blocks, whose neighbours are odd, and leaves a block tridiagonal system in the odd ones (their Schur complement,
+# symmetric positive definite again): Gaussian elimination in an odd-even order, without pivoting, as stable as
+# the Cholesky factorisation of that permuted matrix. 2 x 2 blocks are tuples of arrays (elementwise arithmetic):
+# symmetric (a, b, c) = [[a, b], [b, c]], general (m00, m01, m10, m11), vectors (v0, v1).
+
+def _chol2(A):
+    a, b, c = A
+    l0 = jnp.sqrt(jnp.maximum(a, 1e-300))
+    l1 = b / l0
+    return l0, l1, jnp.sqrt(jnp.maximum(c - l1**2, 1e-300))
+
+
+def _solve2(L, v):
+    l0, l1, l2 = L
+    u0 = v[0] / l0
+    x1 = (v[1] - l1 * u0) / l2 / l2
+    return (u0 - l1 * x1) / l0, x1
+
+
+def _solve2m(L, M):
+    (a, c), (b, d) = _solve2(L, (M[0], M[2])), _solve2(L, (M[1], M[3]))
+    return a, b, c, d
+
+
+def _mm(X, Y):
+    return (X[0] * Y[0] + X[1] * Y[2], X[0] * Y[1] + X[1] * Y[3], X[2] * Y[0] + X[3] * Y[2],
+            X[2] * Y[1] + X[3] * Y[3])
+
+
+def _mv(X, v):
+    return X[0] * v[0] + X[1] * v[1], X[2] * v[0] + X[3] * v[1]
+
+
+def _tr(X):
+    return X[0], X[2], X[1], X[3]
+
+
+def _shift(v, by):
+    """v moved by one place towards higher (by=1) or lower (by=-1) indices, zero-filled."""
+    z = jnp.zeros((1,) + v.shape[1:], v.dtype)
+    return jnp.concatenate([z, v[:-1]]) if by > 0 else jnp.concatenate([v[1:], z])
+
+
+def _cr_factor(diag, off1, off2):
+    """The levels of a block cyclic reduction of the matrix of `_band_factor` (n rows), padded with identity rows
+    to 2p rows, p a power of two; each level (Le, P, Q, Be, Bo) for `_cr_solve`, and the last 1 x 1 block's
+    factor."""
+    n = diag.shape[0]
+    p = 1 << (-(-n // 2) - 1).bit_length()
+    pad = lambda v, fill: jnp.concatenate([v, jnp.full(2 * p - v.shape[0], fill)])
+    d, e, f = pad(diag, 1.0), pad(off1, 0.0), pad(off2, 0.0)
+    A = (d[0::2], e[0::2], d[1::2])
+    B = (f[0::2], jnp.zeros(p), e[1::2], f[1::2])  # H[block k, block k+1]; the last one is zero
+    levels = []
+    while len(A[0]) > 1:
+        Ae, Ao = tuple(v[0::2] for v in A), tuple(v[1::2] for v in A)
+        Be, Bo = tuple(v[0::2] for v in B), tuple(v[1::2] for v in B)
+        Le = _chol2(Ae)
+        P = _solve2m(Le, Be)  # Ae^-1 B_{2m} (the coupling to odd block 2m+1)
+        Q = _solve2m(Le, _tr(tuple(_shift(v, 1) for v in Bo)))  # Ae^-1 B_{2m-1}^T (to odd block 2m-1)
+        left = _mm(_tr(Be), P)
+        right = _mm(Bo, tuple(_shift(v, -1) for v in Q))
+        S = tuple(o - l - r for o, l, r in zip((Ao[0], Ao[1], Ao[1], Ao[2]), left, right))
+        A = (S[0], 0.5 * (S[1] + S[2]), S[3])
+        B = tuple(-v for v in _mm(Bo, tuple(_shift(v, -1) for v in P)))
+        levels.append((Le, P, Q, Be, Bo))
+    return tuple(levels), _chol2(A)
+
+
+def _cr_solve(factor, rhs):
+    """Solves H y = rhs (n,) with the levels of `_cr_factor`."""
+    levels, last = factor
+    n = rhs.shape[0]
+    p = 2 * len(levels[0][0][0]) if levels else 1
+    r = jnp.concatenate([rhs, jnp.zeros(2 * p - n)])
+    r = (r[0::2], r[1::2])
+    ys = []
+    for Le, P, Q, Be, Bo in levels:
+        re, ro = tuple(v[0::2] for v in r), tuple(v[1::2] for v in r)
+        y = _solve2(Le, re)
+        left, right = _mv(_tr(Be), y), _mv(Bo, tuple(_shift(v, -1) for v in y))
+        r = tuple(o - lv - rv for o, lv, rv in zip(ro, left, right))
+        ys.append(y)
+    x = _solve2(last, r)
+    for (Le, P, Q, Be, Bo), y in zip(reversed(levels), reversed(ys)):
+        mine, prev = _mv(P, x), _mv(Q, tuple(_shift(v, 1) for v in x))
+        xe = tuple(yv - a - b for yv, a, b in zip(y, mine, prev))
+        x = tuple(jnp.stack([u, v], axis=-1).reshape(-1) for u, v in zip(xe, x))
+    return jnp.stack(x, axis=-1).reshape(-1)[:n]
+
+
+def _cr_band_solve(diag, off1, off2, rhs):
+    """`_band_apply(_band_factor(...)[0], rhs)` by block cyclic reduction (see `_cr_factor`)."""
+    return _cr_solve(_cr_factor(diag, off1, off2), rhs)
 
 
 PAIRS = ((1, 1), (0, 0), (2, 2), (1, 2), (0, 1), (0, 2))  # the products of G's parts in the Newton matrix
@@ -390,11 +551,13 @@ def _centre_start(sub, x, delta):
                 k=jnp.asarray(0), done=jnp.asarray(False), primal=jnp.asarray(False))
 
 
-def _centre_step(sub, c, delta, tol):
+def _centre_step(sub, c, delta, tol, unroll=1, solver="scan"):
     """One primal-dual interior-point step (Mehrotra predictor-corrector) on min T(x) s.t. lo <= G x <= hi. Each
     row set has an upper and a lower side, with slacks and duals (2, S, N+1); both sides share G, so the Newton
     matrix needs G's products once per set, weighted by the sum of both sides' z / s. `done` is set when the
-    complementarity s.z is below tol T and the dual residual is small; a done state is returned unchanged."""
+    complementarity s.z is below tol T and the dual residual is small; a done state is returned unchanged.
+    solver: the Newton systems' banded Cholesky in scans over the nodes ("scan", `unroll` rows per loop
+    iteration) or block cyclic reduction ("cr", `_cr_factor`: parallel in the nodes)."""
     G = sub["G"]
     live = _live(sub)
     m = _total(live.astype(int))
@@ -411,7 +574,9 @@ def _centre_step(sub, c, delta, tol):
         diag = _fix_ends(dT + g11 + jnp.concatenate([g00[1:], zero]) + jnp.concatenate([zero, g22[:-1]]), 1.0)
         off1 = (oT + g12[:-1] + g01[1:]).at[0].set(0.0).at[-1].set(0.0)
         off2 = g02[1:-1].at[0].set(0.0).at[-1].set(0.0)
-        return _band_factor(diag, off1, off2, rhs)
+        if solver == "cr":
+            return _cr_factor(diag, off1, off2), rhs
+        return _band_factor(diag, off1, off2, rhs, unroll)
 
     rhs_of = lambda rd, rc: _fix_ends(-rd - _gt(G, jnp.where(live, rc / s, 0.0)))
 
@@ -431,12 +596,14 @@ def _centre_step(sub, c, delta, tol):
     rd1 = jax.lax.cond(primal, lambda: _fix_ends(gT + _gt(G, z1)), lambda: rd)  # a branch when not vmapped
     rc1 = jnp.where(primal, 0.0, -s * z)
     factor, forward = factorise(z1, rhs_of(rd1, rc1))
-    dx1, ds1, dz1 = directions(_band_back(factor, forward), z1, rc1)
+    back = _cr_solve if solver == "cr" else lambda f, v: _band_back(f, v, unroll)
+    apply = _cr_solve if solver == "cr" else lambda f, v: _band_apply(f, v, unroll)
+    dx1, ds1, dz1 = directions(back(factor, forward), z1, rc1)
     a_aff = jnp.minimum(1.0, jnp.minimum(max_step(s, ds1), max_step(z, dz1)))
     mu_aff = _total(jnp.where(live, (s + a_aff * ds1) * (z + a_aff * dz1), 0.0)) / m
     sigma = (mu_aff / mu) ** 3
     rc2 = -s * z - ds1 * dz1 + sigma * mu
-    dx2, ds2, dz2 = directions(_band_apply(factor, rhs_of(rd, rc2)), z, rc2)
+    dx2, ds2, dz2 = directions(apply(factor, rhs_of(rd, rc2)), z, rc2)
     pick = lambda u, v: jnp.where(primal, u, v)
     dx, ds, dz, zb = pick(dx1, dx2), pick(ds1, ds2), pick(dz1, dz2), pick(z1, z)
     target = pick(0.5 * mu, sigma * mu)
@@ -708,19 +875,20 @@ def _over_paths(f, size):
     return lambda *args: lead(f(*jax.tree_util.tree_map(lambda v: v[0], args)))
 
 
-def _stage(arrays, st, plan, stage, newton, outer, tol):
+def _stage(arrays, st, plan, stage, newton, outer, tol, unroll=1, share=None, solver="scan"):
     """Runs one stage for every path of arrays (B, ...): 0 the jerk-free solve, 1 the first outer iteration of
     the third-order rows, 2 the later ones (their subproblems differ in size: few rows per node later). Within a
     stage every iteration steps every path, and a path starts its next subproblem (lazy round or outer
     iteration) as soon as its last one ends: no path waits for another's nested loops, only for the slowest at
-    the stage's end."""
+    the stage's end. `share`: BATCHED (read when tracing) unless given; `unroll`, `solver`: see `_centre_step`."""
+    share = BATCHED if share is None else share
     k = (plan.first, plan.rows, plan.later)[stage]
     active = {0: lambda st: st["phase"] == 0, 1: lambda st: (st["phase"] == 1) & (st["it"] == 0),
               2: lambda st: st["phase"] == 1}[stage]  # without lazy rows there is no stage 1 (see `_flat`)
     vmap = functools.partial(_over_paths, size=arrays["delta"].shape[0])
     open_ = vmap(lambda a, st: _open(a, st, plan, stage, k))
     close = vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
-    step = vmap(lambda sub, c, d: _centre_step(sub, c, d, tol))
+    step = vmap(lambda sub, c, d: _centre_step(sub, c, d, tol, unroll, solver))
     # the subproblems' arrays before the first opening, which the loop's body does (one traced opening per stage)
     blank = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(open_, arrays, st))
 
@@ -731,9 +899,9 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
                                      lambda: (sub, c, found))
         c = {**c, "done": c["done"] | ~active(st)}
         ended = lambda c: active(st) & (c["done"] | (c["k"] >= newton) | ~found)
-        # Newton steps in a tight loop until a share BATCHED of the active paths (at least one) has ended its
+        # Newton steps in a tight loop until a share (BATCHED) of the active paths (at least one) has ended its
         # subproblem; those wait, frozen, and then all move on at once
-        enough = jnp.maximum(1, (BATCHED * jnp.sum(active(st))).astype(int))
+        enough = jnp.maximum(1, (share * jnp.sum(active(st))).astype(int))
         c = jax.lax.while_loop(lambda c: (jnp.sum(ended(c)) < enough) & ~jnp.all(ended(c) | ~active(st)),
                                lambda c: _where(ended(c), c, step(sub, c, arrays["delta"])), c)
         end = ended(c)
@@ -744,14 +912,14 @@ def _stage(arrays, st, plan, stage, newton, outer, tol):
     return st
 
 
-def _flat(arrays, newton, outer, tol, rows_per_node, run=True):
+def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=None, solver="scan"):
     """Every path of arrays (B, ...): the jerk-free optimum, then the globalised loop of the third-order rows.
     run=False: the outputs of the initial state, whose shapes the stages keep (cheap to trace, for sizing)."""
     plan = _Plan.of(arrays, rows_per_node)
     st = _over_paths(lambda a: _initial(a, plan), arrays["delta"].shape[0])(arrays)
     stages = ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 else (0,)
     for stage in stages if run else ():
-        st = _stage(arrays, st, plan, stage, newton, outer, tol)
+        st = _stage(arrays, st, plan, stage, newton, outer, tol, unroll, share, solver)
     n1 = arrays["cap"].shape[-1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     return dict(x=jnp.where(inner, st["xbar"], 0.0), ok=st["ok"], infeasible=st["infeasible"],
@@ -760,17 +928,22 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True):
 
 
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator
+GPU_UNROLL = 1  # on an accelerator: node rows per loop iteration of the banded factorisation's scans
+GPU_SHARE = None  # on an accelerator: the share of `_stage` (None: BATCHED)
+GPU_SOLVER = "scan"  # on an accelerator: the Newton systems' solver (see `_centre_step`)
 CPU_GROUP = 32  # on a CPU: paths per call (solved one after another in it: fewer calls, measured faster)
 TASKS_PER_WORKER = 4  # on a CPU: calls per thread at least, so that the threads end about together
 
 
-@functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node"))
-def _solve(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE):
+@functools.partial(jax.jit, static_argnames=("newton", "outer", "chunk", "rows_per_node", "unroll", "share",
+                                             "solver"))
+def _solve(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_node=ROWS_PER_NODE, unroll=1, share=None,
+           solver="scan"):
     """The first `count` paths of arrays (B, ...), B a multiple of chunk, in chunks of `chunk` paths that run
     one after another; the outputs of the other paths are zeros."""
     b = arrays["delta"].shape[0]
     part = lambda i: {k: jax.lax.dynamic_slice_in_dim(v, i * chunk, chunk) for k, v in arrays.items()}
-    solve = lambda i, run=True: _flat(part(i), newton, outer, tol, rows_per_node, run)
+    solve = lambda i, run=True: _flat(part(i), newton, outer, tol, rows_per_node, run, unroll, share, solver)
     shapes = jax.eval_shape(lambda: solve(0, run=False))
     zeros = jax.tree_util.tree_map(lambda v: jnp.zeros((b,) + v.shape[1:], v.dtype), shapes)
     put = lambda i, out: jax.tree_util.tree_map(

@@ -331,3 +331,54 @@ def test_the_whole_loop_setting_gives_the_same_results(tmp_path):
         assert all(r <= 1 + 1e-6 for r in worst.values()), worst
     np.testing.assert_allclose(whole["x"], res.x, rtol=1e-12, atol=0)
     np.testing.assert_allclose(whole["duration"], res.duration, rtol=1e-12)
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 8, 41, 101, 130])
+def test_block_cyclic_reduction_solves_the_banded_systems(n):
+    """The accelerator's solver of the Newton systems (block cyclic reduction, parallel in the nodes) gives the
+    banded Cholesky's solution, also unrolled, on well and badly conditioned pentadiagonal matrices (the residual
+    within rounding of that of the Cholesky factorisation)."""
+    from jtotp import ipm
+
+    rng = np.random.default_rng(n)
+    for spread in (0.0, 4.0, 10.0):  # diagonal scales 10^+-spread: conditioning up to about 1e20
+        w = 10.0 ** rng.uniform(-spread, spread, n)
+        L = np.diag(w) @ (np.eye(n) + np.diag(rng.uniform(-1, 1, n - 1), -1) + np.diag(rng.uniform(-1, 1, n - 2), -2))
+        H = L @ L.T + np.eye(n) * (1.0 if spread == 0 else 0.0)
+        d, o1, o2, r = (jnp.asarray(v) for v in (np.diag(H).copy(), np.diag(H, 1).copy(), np.diag(H, 2).copy(),
+                                                 rng.normal(size=n)))
+        band = ipm._band_apply(ipm._band_factor(d, o1, o2, r)[0], r)
+        unrolled = ipm._band_apply(ipm._band_factor(d, o1, o2, r, 8)[0], r, 8)
+        np.testing.assert_array_equal(unrolled, band)  # the same arithmetic
+        cr = ipm._cr_band_solve(d, o1, o2, r)
+        residual = lambda x: np.linalg.norm(H @ np.asarray(x) - r) / (np.linalg.norm(H) * np.linalg.norm(x))
+        assert residual(cr) <= max(10 * residual(band), 1e-15), (residual(cr), residual(band))
+        if spread == 0:
+            np.testing.assert_allclose(cr, band, rtol=1e-12, atol=1e-12 * np.max(np.abs(band)))
+
+
+def test_the_device_packing_equals_the_numpy_packing():
+    """`pack` on an accelerator (the families moved as they are, rearranged there) gives numpy's arrays exactly."""
+    from jtotp import ipm
+
+    import importlib
+
+    rt = importlib.import_module("jtotp.retime")
+    robot, wps = jtotp.Robot.default(), example_paths()[:4]
+    bounds = jtotp.limits.normalise(robot.limits.replace(jerk=100.0), wps.shape[-1])  # torque rate too
+    batch, _ = rt._sample(wps, None, 40, None, "not-a-knot", robot, True)
+    p = rt._problems(batch, np.arange(len(wps)), bounds, rt._time_unit(batch, bounds), True)
+    host, device = ipm.pack(p, device=False), ipm.pack(p, device=True)
+    assert host.layout == device.layout and host.arrays.keys() == device.arrays.keys()
+    for k, v in host.arrays.items():
+        np.testing.assert_array_equal(np.asarray(device.arrays[k]), v, err_msg=k)
+
+
+def test_the_accelerator_options_give_the_per_path_results(chunk_case):
+    """The accelerator's defaults run on a CPU (a vmapped chunk, unrolled scans or block cyclic reduction, a
+    larger share of paths ending before all move on, the device packing) give the CPU path's statuses and times."""
+    robot, paths, limits, torque, one = chunk_case
+    for opts in (dict(unroll=8, share=0.25), dict(solver="cr")):
+        got = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(chunk=5, **opts))
+        np.testing.assert_array_equal(got.status, one.status)
+        np.testing.assert_allclose(got.duration, one.duration, rtol=1e-10)
