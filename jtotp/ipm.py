@@ -930,7 +930,7 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator
 GPU_UNROLL = 1  # on an accelerator: node rows per loop iteration of the banded factorisation's scans
 GPU_SHARE = None  # on an accelerator: the share of `_stage` (None: BATCHED)
-GPU_SOLVER = "scan"  # on an accelerator: the Newton systems' solver (see `_centre_step`)
+GPU_SOLVER = "cr"  # on an accelerator: the Newton systems' solver (see `_centre_step`)
 CPU_GROUP = 32  # on a CPU: paths per call (solved one after another in it: fewer calls, measured faster)
 TASKS_PER_WORKER = 4  # on a CPU: calls per thread at least, so that the threads end about together
 
