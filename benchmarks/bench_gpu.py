@@ -9,6 +9,8 @@ Every measured shape is run once before it is timed (its compilation is reported
   with the time of each stage inside it (timing wrappers around retime's and the IPM's functions), statuses, and
   T against HiGHS (`backend="highs"`) on the first `--highs` paths.
 - `--sizes B...`: the IPM stage alone on prebuilt rows (`IpmBackend(...).solve_packed(pack(problems).arrays)`).
+- `--host B...`: `retime(..., backend="ipm")` with the solver replaced by a stub (fixed outputs): the host stages
+  alone (per-stage times), what bounds the end-to-end rate whatever the device does.
 - `--jax-stage B...`: spline sampling and `robot.coefficients` (MJX) for B paths.
 - `--grids N...`: the IPM stage against N at B = --grid-paths.
 - `--variant NAME=JSON`: IpmBackend options to measure (e.g. 'u16={"unroll": 16}'); default: the defaults.
@@ -74,7 +76,8 @@ def timed(f):
 def summary(out):
     ok = np.asarray(out["ok"])
     return dict(ok=int(ok.sum()), infeasible=int(np.sum(out["infeasible"])), newton_mean=float(np.mean(out["newton"])),
-                newton_max=int(np.max(out["newton"])), outer_max=int(np.max(out["outer"])))
+                newton_max=int(np.max(out["newton"])), outer_max=int(np.max(out["outer"])),
+                chunk_steps_max=int(np.max(out["chunk_steps"])), chunk_rounds_max=int(np.max(out["chunk_rounds"])))
 
 
 class Stages:
@@ -152,6 +155,27 @@ def patched(owner, name, value):
         setattr(owner, name, saved)
 
 
+def host_stages(robot, jerk, b, seed):
+    """e2e with `IpmBackend.solve_packed` replaced by a stub returning fixed outputs of the right shapes."""
+    def stub(self, arrays):
+        n, n1 = arrays["cap"].shape
+        s2, s3 = arrays["a2"].shape[-2], arrays["c3"].shape[-2]
+        return dict(x=np.full((n, n1), 0.1), ok=np.ones(n, bool), infeasible=np.zeros(n, bool),
+                    newton=np.full(n, 40), outer=np.full(n, 3), gap=np.full(n, 1e-9), mu2=np.zeros((n, 2, s2, n1)),
+                    mu3=np.zeros((n, 2, s3, n1)), mu_cap=np.zeros((n, n1)))
+
+    lim, paths = limits_of(robot, jerk), random_paths(b, seed)
+    with patched(ipm.IpmBackend, "solve_packed", stub):
+        jtotp.retime(paths, lim, robot=robot, backend="ipm")
+        stages = Stages()
+        with stages.record():
+            t0 = time.perf_counter()
+            jtotp.retime(paths, lim, robot=robot, backend="ipm")
+            wall = time.perf_counter() - t0
+    return dict(kind="host", jerk=jerk, B=b, N=100, wall_s=wall, paths_per_s=b / wall, compile_s=0.0,
+                stages_s={k: round(v, 4) for k, v in stages.times.items()}, other_s=wall - sum(stages.times.values()))
+
+
 def ipm_stage(robot, jerk, b, opts, seed, n_grid=100, host_pack=False):
     lim = limits_of(robot, jerk)
     t0 = time.perf_counter()
@@ -185,6 +209,7 @@ def main():
     ap.add_argument("--e2e", type=int, nargs="*", default=[])
     ap.add_argument("--sizes", type=int, nargs="*", default=[])
     ap.add_argument("--jax-stage", type=int, nargs="*", default=[])
+    ap.add_argument("--host", type=int, nargs="*", default=[])
     ap.add_argument("--grids", type=int, nargs="*", default=[])
     ap.add_argument("--grid-paths", type=int, default=1000)
     ap.add_argument("--grid-jerk", type=float, default=1000.0)
@@ -229,6 +254,9 @@ def main():
     seed = 100
     for b in args.jax_stage:
         measure(jax_stage, robot, b, seed)
+    for b in args.host:
+        seed += 1
+        measure(host_stages, robot, 1000.0, b, seed)
     for jerk in args.jerks:
         for name, opts in variants.items():
             for b in args.sizes:

@@ -28,7 +28,9 @@ iteration steps every path of a vmapped chunk, which starts its next subproblem 
 (nested loops under vmap would make every path wait for the slowest at each level). The subproblems come in
 three sizes (jerk-free rows; `rows_per_node`, then LATER_ROWS lazy rows per node), one stage each, so a chunk
 waits for its slowest path twice. On a CPU the chunks hold one path each and run one after another, up to
-CPU_GROUP of them per call, in calls spread over threads; on a GPU the paths are vmapped in chunks of 10000.
+CPU_GROUP of them per call, in calls spread over threads; on a GPU the paths are vmapped in chunks of 10000
+(GPU_CHUNK), the rows are packed there, and the Newton systems are solved by block cyclic reduction
+(`_cr_factor`: log2 N levels of elementwise work instead of scans of N dependent steps; GPU_SOLVER).
 """
 
 from __future__ import annotations
@@ -95,18 +97,20 @@ class IpmBackend:
         return unpack(packed, self.solve_packed(packed.arrays), problems, duals)
 
     def solve_packed(self, arrays: dict) -> dict:
-        """The solver's raw outputs (numpy, per path) for packed arrays (`pack(problems).arrays`)."""
+        """The solver's raw outputs (numpy, per path) for packed arrays (`pack(problems).arrays`); chunk_steps and
+        chunk_rounds are the loop trips of each path's chunk (see `_stage`)."""
         out = self._run(arrays, self.rows_per_node)
         retry = np.flatnonzero(~out["ok"] & ~out["infeasible"])
         if self.rows_per_node and retry.size:
-            again = self._run({k: v[retry] for k, v in arrays.items()}, 0, retry=True)
+            again = self._run({k: v[retry] for k, v in arrays.items()}, 0)
             for k in out:
                 out[k][retry] = again[k]
         return out
 
-    def _run(self, arrays: dict, rows_per_node: int, retry: bool = False) -> dict:
+    def _run(self, arrays: dict, rows_per_node: int) -> dict:
         cpu = jax.default_backend() == "cpu"
         b = len(arrays["delta"])
+        retry = self.rows_per_node and not rows_per_node  # `solve_packed`'s second call, with every row
         # on a GPU the retries (few paths, a count that varies) come padded to a power of two: few compiled shapes
         chunk = (self.chunk or 1) if cpu else min(self.chunk or GPU_CHUNK, 1 << (b - 1).bit_length() if retry else b)
         workers = (self.workers or os.cpu_count() or 1) if cpu else 1
@@ -880,7 +884,9 @@ def _stage(arrays, st, plan, stage, newton, outer, tol, unroll=1, share=None, so
     the third-order rows, 2 the later ones (their subproblems differ in size: few rows per node later). Within a
     stage every iteration steps every path, and a path starts its next subproblem (lazy round or outer
     iteration) as soon as its last one ends: no path waits for another's nested loops, only for the slowest at
-    the stage's end. `share`: BATCHED (read when tracing) unless given; `unroll`, `solver`: see `_centre_step`."""
+    the stage's end. `share`: BATCHED (read when tracing) unless given; `unroll`, `solver`: see `_centre_step`.
+    Also returns the chunk's loop trips: Newton-step iterations (each steps every path) and subproblem rounds
+    (each opens and closes them; on an accelerator each trip is a latency, whatever the paths' own counts)."""
     share = BATCHED if share is None else share
     k = (plan.first, plan.rows, plan.later)[stage]
     active = {0: lambda st: st["phase"] == 0, 1: lambda st: (st["phase"] == 1) & (st["it"] == 0),
@@ -893,7 +899,7 @@ def _stage(arrays, st, plan, stage, newton, outer, tol, unroll=1, share=None, so
     blank = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(open_, arrays, st))
 
     def body(carry):
-        st, sub, c, found, reopen = carry
+        st, sub, c, found, reopen, trips, rounds = carry
         # a real branch (its predicate is the chunk's): skipped where the paths that ended all left the stage
         sub, c, found = jax.lax.cond(jnp.any(reopen), lambda: _where(reopen, open_(arrays, st), (sub, c, found)),
                                      lambda: (sub, c, found))
@@ -902,14 +908,17 @@ def _stage(arrays, st, plan, stage, newton, outer, tol, unroll=1, share=None, so
         # Newton steps in a tight loop until a share (BATCHED) of the active paths (at least one) has ended its
         # subproblem; those wait, frozen, and then all move on at once
         enough = jnp.maximum(1, (share * jnp.sum(active(st))).astype(int))
-        c = jax.lax.while_loop(lambda c: (jnp.sum(ended(c)) < enough) & ~jnp.all(ended(c) | ~active(st)),
-                               lambda c: _where(ended(c), c, step(sub, c, arrays["delta"])), c)
+        c, trips = jax.lax.while_loop(
+            lambda ct: (jnp.sum(ended(ct[0])) < enough) & ~jnp.all(ended(ct[0]) | ~active(st)),
+            lambda ct: (_where(ended(ct[0]), ct[0], step(sub, ct[0], arrays["delta"])), ct[1] + 1), (c, trips))
         end = ended(c)
         st = _where(end, close(arrays, st, sub, c, found), st)
-        return st, sub, c, found, end & active(st)
+        return st, sub, c, found, end & active(st), trips, rounds + 1
 
-    st, *_ = jax.lax.while_loop(lambda carry: jnp.any(active(carry[0])), body, (st, *blank, active(st)))
-    return st
+    zero = jnp.asarray(0, jnp.int32)
+    st, *_, trips, rounds = jax.lax.while_loop(lambda carry: jnp.any(active(carry[0])), body,
+                                               (st, *blank, active(st), zero, zero))
+    return st, trips, rounds
 
 
 def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=None, solver="scan"):
@@ -918,13 +927,15 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
     plan = _Plan.of(arrays, rows_per_node)
     st = _over_paths(lambda a: _initial(a, plan), arrays["delta"].shape[0])(arrays)
     stages = ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 else (0,)
+    trips = rounds = jnp.asarray(0, jnp.int32)
     for stage in stages if run else ():
-        st = _stage(arrays, st, plan, stage, newton, outer, tol, unroll, share, solver)
-    n1 = arrays["cap"].shape[-1]
+        st, t, r = _stage(arrays, st, plan, stage, newton, outer, tol, unroll, share, solver)
+        trips, rounds = trips + t, rounds + r
+    n1, b = arrays["cap"].shape[-1], arrays["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     return dict(x=jnp.where(inner, st["xbar"], 0.0), ok=st["ok"], infeasible=st["infeasible"],
                 newton=st["steps"], outer=st["it"], gap=jnp.where(st["ok"], tol, jnp.inf), mu2=st["mu2"],
-                mu3=st["mu3"], mu_cap=st["mu_cap"])
+                mu3=st["mu3"], mu_cap=st["mu_cap"], chunk_steps=jnp.full(b, trips), chunk_rounds=jnp.full(b, rounds))
 
 
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator

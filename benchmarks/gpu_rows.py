@@ -1,0 +1,31 @@
+"""Rows for results/summary.json from bench_gpu.py results: python benchmarks/gpu_rows.py RESULT.json... > OUT.
+
+One row per measured figure: {figure, value, unit, peer, peer_value, ratio, threads, device, commit, command}
+(peer fields null), e.g. figure "GPU end to end, jerk 1000, B = 10000" in paths/s. Rows of a variant other than
+the defaults or the chosen options ("best") name it; rows with an error or with paths not OK are left out.
+"""
+import json
+import sys
+
+KIND = {"e2e": "{} end to end", "ipm": "{} IPM stage", "jax": "{} JAX stage", "host": "{} host stages alone"}
+
+
+def rows_of(result):
+    for r in result["rows"]:
+        if "error" in r or r.get("ok", r["B"]) != r["B"]:
+            continue
+        parts = [KIND[r["kind"]].format("GPU" if result.get("platform") == "gpu" else result.get("platform", "?").upper())]
+        if r.get("variant") not in (None, "default", "best", "cr"):
+            parts[0] += f" ({r['variant']}: {json.dumps(r.get('opts', {}))}{', rows packed in numpy' if r.get('host_pack') else ''})"
+        if "jerk" in r and r["kind"] != "host":
+            parts.append(f"jerk {r['jerk']:g}")
+        parts.append(f"B = {r['B']}")
+        if r["N"] != 100:
+            parts.append(f"N = {r['N']}")
+        yield dict(figure=", ".join(parts), value=round(r["paths_per_s"], 1), unit="paths/s", peer=None,
+                   peer_value=None, ratio=None, threads=None, device=result["device"], commit=result["commit"],
+                   command=result["command"])
+
+
+if __name__ == "__main__":
+    print(json.dumps([row for f in sys.argv[1:] for row in rows_of(json.load(open(f)))], indent=1))
