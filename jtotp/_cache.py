@@ -151,6 +151,10 @@ class Program:
                          preexec_fn=lambda: os.nice(19))
         return True
 
+    def lower(self, *args, **kwargs):
+        """`jax.jit(...).lower` of the program (with its compiler options), e.g. for memory analysis."""
+        return self.jitted.lower(*args, **kwargs)
+
     def clear_cache(self) -> None:
         """Forgets the executables in memory (the disk's stay), e.g. after patching what the program traces."""
         self._executables.clear()
