@@ -36,6 +36,9 @@ import numpy as np
 import jtotp
 from jtotp import ipm
 
+from jtotp import constraints, result, samples  # noqa: E402
+from jtotp.limits import normalise  # noqa: E402
+
 rt = importlib.import_module("jtotp.retime")
 
 LO = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
@@ -61,10 +64,10 @@ def limits_of(robot, jerk):
 
 def problems(paths, lim, robot, n_grid=100):
     with jax.enable_x64(True):
-        batch, _ = rt._sample(paths, None, n_grid, None, "not-a-knot", robot, True)
-    bounds = rt.normalise(lim, paths.shape[-1])
-    tau = rt._time_unit(batch, bounds)
-    return rt._problems(batch, np.arange(len(paths)), bounds, tau, True)
+        batch, _ = samples.sample(paths, None, n_grid, None, "not-a-knot", robot, True)
+    bounds = normalise(lim, paths.shape[-1])
+    tau = constraints.time_unit(batch, bounds)
+    return constraints.batch_problems(batch, np.arange(len(paths)), bounds, tau, True)
 
 
 def timed(f):
@@ -83,8 +86,9 @@ def summary(out):
 class Stages:
     """Wall time spent in named functions of retime/ipm during a block (wrappers installed for the block)."""
 
-    NAMES = [(rt, "_sample"), (rt, "_time_unit"), (rt, "_gravity_excess"), (rt, "_problems"), (ipm, "pack"),
-             (ipm.IpmBackend, "solve_packed"), (ipm, "unpack"), (rt, "_assemble"), (rt, "_spline_fields")]
+    NAMES = [(samples, "sample"), (constraints, "time_unit"), (rt, "_gravity_excess"), (constraints, "batch_problems"),
+             (ipm, "pack"), (ipm.IpmBackend, "solve_packed"), (ipm, "unpack"), (result, "assemble"),
+             (result, "spline_fields")]
 
     def __init__(self):
         self.times = {}
@@ -195,7 +199,7 @@ def jax_stage(robot, b, seed):
     s = np.linspace(0.0, 1.0, 101)
     with jax.enable_x64(True):
         def run():
-            kn, co, p = rt._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, "not-a-knot")
+            kn, co, p = samples._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, bc_type="not-a-knot")
             q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
             return robot.coefficients(q, dq, ddq)
         _, first = timed(run)

@@ -13,7 +13,6 @@ Writes results/ipm_<device>.json (or into --out).
 """
 
 import argparse
-import importlib
 import json
 import pathlib
 import time
@@ -27,7 +26,7 @@ from jtotp import ipm
 from jtotp.examples import example_paths
 from jtotp.limits import normalise
 
-rt = importlib.import_module("jtotp.retime")
+from jtotp import constraints, samples  # noqa: E402
 
 
 def candidate_paths(b, seed=0):
@@ -38,10 +37,10 @@ def candidate_paths(b, seed=0):
 
 def problems(paths, limits, robot, n_grid=100):
     with jax.enable_x64(True):
-        batch, _ = rt._sample(paths, None, n_grid, None, "not-a-knot", robot, True)
+        batch, _ = samples.sample(paths, None, n_grid, None, "not-a-knot", robot, True)
     bounds = normalise(limits, paths.shape[-1])
-    tau = rt._time_unit(batch, bounds)
-    return rt._problems(batch, np.arange(len(paths)), bounds, tau, True)
+    tau = constraints.time_unit(batch, bounds)
+    return constraints.batch_problems(batch, np.arange(len(paths)), bounds, tau, True)
 
 
 def timed(f):
@@ -112,7 +111,7 @@ def jax_stage(robot, b):
     s = np.linspace(0.0, 1.0, 101)
     with jax.enable_x64(True):
         def run():
-            kn, co, p = rt._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, "not-a-knot")
+            kn, co, p = samples._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, bc_type="not-a-knot")
             q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
             return robot.coefficients(q, dq, ddq)
         _, first = timed(run)

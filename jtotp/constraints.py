@@ -28,6 +28,8 @@ import numpy as np
 
 from . import timing
 from ._array import safe, xp_of
+from .limits import KINDS, Limits
+from .samples import Samples
 
 # name -> (limit kind, quantity, form); the order is the order of the families in a Problem
 FAMILIES = {
@@ -296,3 +298,52 @@ def active(p: Problem, x, rtol: float = 1e-4):
         h = timing.mean_steps(timing.segment_times(x, p.delta))[..., None]
         third = tuple(sides(f.values(x), f.lower * h, f.upper * h) for f in p.third)
     return cap, second, third
+
+
+def time_unit(b: Samples, bounds) -> np.ndarray:
+    """Per-path time unit tau (B,): 1 / sqrt of the median over nodes of the tightest single-node estimate of x."""
+    mag = lambda kind: np.minimum(-bounds.lower[kind], bounds.upper[kind])[..., None, :]  # (B or 1, 1, dof)
+    v, a, j = mag("velocity"), mag("acceleration"), mag("jerk")
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        adq, addq = np.abs(b.dq), np.abs(b.ddq)
+        caps = [(v / adq) ** 2, a / (adq + addq), (j / (adq + addq)) ** (2 / 3)]
+        if b.dyn is not None:
+            m, c, g = b.dyn
+            caps.append(np.maximum(mag("torque") - np.abs(g), 0.0) / (np.abs(m) + np.abs(c)))
+        caps = np.stack(caps, axis=-1)
+        caps = np.where(np.isnan(caps), np.inf, caps).min(axis=(-1, -2))  # (B, N+1)
+    caps = np.where(np.isfinite(caps) & (caps > 0), caps, np.nan)
+    scale = np.nanmedian(np.where(np.all(np.isnan(caps), axis=1, keepdims=True), 1.0, caps), axis=1)
+    return 1.0 / np.sqrt(scale)
+
+
+def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=None,
+              jerk_sides: str = "forward") -> Problem:
+    """The rows of paths idx (n,), each in its own time unit tau[idx], built for all of them at once: one
+    Problem whose arrays lead with the path axis (delta, the grid's, is shared); `.take(k)` is path idx[k]'s.
+    A joint limited in some of the paths only has infinite bounds in the others. `derate` (optional, one per
+    path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair)."""
+    idx = np.asarray(idx)
+    sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
+    n1, dof = len(b.s), b.dq.shape[-1]
+    shrunk = {kind for d in (derate or ()) for kind in d}
+    factor = {kind: np.stack([d.get(kind, np.ones((n1, dof))) for d in derate]) for kind in shrunk}
+    lower = {kind: v[:, None] * factor.get(kind, 1.0) for kind, v in sb.lower.items()}  # (n, 1 or N+1, dof)
+    upper = {kind: v[:, None] * factor.get(kind, 1.0) for kind, v in sb.upper.items()}
+    dq = b.dq[idx]
+    quantities = {"path": Affine(dq, b.ddq[idx], np.zeros_like(dq))}
+    kinds = KINDS
+    if b.dyn is not None:  # tau - g = (c x + m u) / tau^2 in seconds: g is scaled by tau^2 with the rest
+        m, c, g = (d[idx] for d in b.dyn)
+        quantities["torque"] = Affine(m, c, g * (tau[idx] ** 2)[:, None, None])
+    else:
+        kinds = tuple(k for k in KINDS if k not in ("torque", "torque_rate"))
+    names = families(kinds, jerk_sides, boundary_jerk)
+    return problem(quantities, np.diff(b.s), lower, upper, names)
+
+
+def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:
+    """The constraint families (`families`) of the limits that are given (not None); the torque
+    terms only with a robot. They name the multipliers that the sensitivity receives."""
+    kinds = [k for k in KINDS if getattr(limits, k) is not None and (robot or k not in ("torque", "torque_rate"))]
+    return families(kinds, jerk_sides, boundary_jerk)

@@ -90,7 +90,7 @@ class IpmBackend:
     batched = True
 
     def solve_batch(self, problems: constraints.Problem, duals: bool = False) -> list:
-        """One `slp.Solution` per path of a batched problem (`retime._problems`). On a CPU the paths are spread
+        """One `slp.Solution` per path of a batched problem (`constraints.batch_problems`). On a CPU the paths are spread
         over `workers` threads (XLA releases the GIL). Paths whose reduced (lazy-row) problems did not settle are
         solved again with every row."""
         packed = pack(problems)

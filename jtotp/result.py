@@ -7,6 +7,11 @@ import enum
 
 import numpy as np
 
+from . import constraints, timing
+from .backend import LPStatus
+from .samples import Samples
+from .slp import Solution
+
 
 class Status(enum.IntEnum):
     """Per-path outcome, stored as integers in `RetimeResult.status`."""
@@ -102,3 +107,76 @@ class RetimeResult:
         if self.limits is not None:
             out["limits"] = self.limits.path(i)
         return RetimeResult(**out)
+
+
+def status_of(sol: Solution, note: str) -> tuple[Status, str]:
+    if sol.converged:
+        return Status.OK, f"converged: model gap {sol.gap:.1e} after {sol.iterations} {sol.counted}"
+    if sol.lp_status == LPStatus.INFEASIBLE:
+        return Status.INFEASIBLE, "no speed profile satisfies the limits along this path" + note
+    if sol.lp_status == LPStatus.ERROR:
+        return Status.SOLVER_ERROR, (f"the LP solver failed after {sol.iterations} {sol.counted}; best feasible "
+                                     "iterate kept")
+    return Status.MAX_ITER, f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
+
+
+def assemble(batch: Samples, outs, tau, single) -> RetimeResult:
+    """The result of every path, computed for all of them at once from their profiles x (in seconds)."""
+    b, n1 = len(outs), len(batch.s)
+    delta = np.diff(batch.s)
+    x, iterations = np.zeros((b, n1)), np.zeros(b, dtype=np.int64)
+    status = np.array([int(st) for _, st, _ in outs])
+    gap = np.where(status == Status.OK, 0.0, np.nan)
+    for i, (solved, _, _) in enumerate(outs):
+        if solved is not None:
+            sol = solved[1]
+            x[i], iterations[i], gap[i] = sol.x / tau[i] ** 2, sol.iterations, sol.gap  # seconds: x' = x tau^2
+    dt = timing.segment_times(x, delta)
+    dt = np.where(np.isfinite(dt), dt, 0.0)
+    quantities = {"path": constraints.Affine(batch.dq, batch.ddq, np.zeros_like(batch.dq))}
+    names = ("acceleration", "jerk", "jerk_ramps")
+    if batch.dyn is not None:
+        m, c, g = batch.dyn
+        quantities["torque"], names = constraints.Affine(m, c, g), names + ("torque",)
+    vals = constraints.values(quantities, delta, x, names)
+    qdd, jerk, torque = vals["acceleration"], vals["jerk"], vals.get("torque")
+    jerk_start, jerk_end = vals["jerk_ramps"]
+    t = np.concatenate([np.zeros((b, 1)), np.cumsum(dt, axis=1)], axis=1)
+    t[:, -1] = dt.sum(axis=1)  # the duration itself (pairwise summation), not the running sum's rounding of it
+    sdot = np.sqrt(x)
+    fields = dict(duration=t[:, -1], status=status, iterations=iterations, gap=gap, x=x, sdot=sdot, t=t,
+                  qd=batch.dq * sdot[..., None], qdd=qdd, jerk=jerk, jerk_start=jerk_start, jerk_end=jerk_end,
+                  tau=torque)
+    messages = tuple(msg for _, _, msg in outs)
+    if single:
+        fields = {k: None if v is None else np.asarray(v[0]) for k, v in fields.items()}
+        fields["status"] = Status(int(fields["status"]))
+        return RetimeResult(s=batch.s, q=batch.q[0], message=messages[0], **fields)
+    return RetimeResult(s=batch.s, q=batch.q, message=messages, **fields)
+
+
+def spline_fields(batch: Samples, single: bool) -> dict:
+    """Knots/coefficients per path; merged paths have fewer waypoints, so a batch keeps them as tuples."""
+    if batch.coeffs is None:
+        return {}
+    knots, coeffs = tuple(c[0] for c in batch.coeffs), tuple(c[1] for c in batch.coeffs)
+    return dict(knots=knots[0], coeffs=coeffs[0]) if single else dict(knots=knots, coeffs=coeffs)
+
+
+def multipliers(batch: Samples, outs, tau, names) -> dict:
+    """KKT multipliers in seconds, per family, (B, ...) arrays shaped as `constraints.multiplier_shapes`; zero
+    for paths that are not OK (their gradient is then zero). A row written G <= 0 in scaled units equals
+    tau^2 G in seconds and T = tau T', hence multiplier = tau^3 x scaled multiplier."""
+    n1, dof = len(batch.s), batch.dq.shape[-1]
+    out = {k: np.zeros((len(outs),) + f) for k, f in constraints.multiplier_shapes(names, n1, dof).items()}
+    for i, (solved, status, _) in enumerate(outs):
+        if solved is None or status != Status.OK:
+            continue
+        p, sol = solved
+        f3 = tau[i] ** 3
+        cap, *rows = constraints.active(p, sol.x)  # an inactive row's multiplier is 0 (not the solver's noise)
+        out["cap"][i] = f3 * sol.duals.cap * cap
+        for fam, mult, on in zip(p.second + p.third, sol.duals.second + sol.duals.third, rows[0] + rows[1]):
+            out[fam.name][i][0][:, fam.joints] = f3 * mult[0] * on[0]
+            out[fam.name][i][1][:, fam.joints] = f3 * mult[1] * on[1]
+    return out

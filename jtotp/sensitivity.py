@@ -20,7 +20,9 @@ from . import _cache, _xla, constraints
 from . import path as path_mod
 from .limits import KINDS, Limits
 from .result import Status
-from .retime import _check_knots, _grid, family_names, solve_batch
+from .retime import solve_batch
+from .samples import check_knots
+from .samples import grid_points
 
 
 def _bounds(limits: Limits, dof: int):
@@ -133,17 +135,17 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     if limits.per_path:
         raise ValueError("motion_time: limits are one set for every path ((dof,) arrays); for limits per path, "
                          "jax.vmap motion_time over the paths and their limits")
-    s = _grid(n_grid, grid)
+    s = grid_points(n_grid, grid)
     wp = jnp.asarray(waypoints, jnp.float64)
     if wp.ndim not in (2, 3):
         raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {wp.shape}")
-    knots = _check_knots(knots, wp.shape[-2])
+    knots = check_knots(knots, wp.shape[-2])
     if robot is not None and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
     leaves, treedef = jax.tree_util.tree_flatten(limits)
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
-    names = family_names(limits, robot is not None, jerk_sides, boundary_jerk)
+    names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
               jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
               {k: jax.ShapeDtypeStruct(batch + f, jnp.float64)

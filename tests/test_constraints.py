@@ -14,7 +14,7 @@ import jtotp
 from jtotp import constraints, slp
 from jtotp.examples import example_paths
 from jtotp.retime import solve_batch
-from reference import kinematics, signed_ratio, spline_derivatives, torque_rows
+from reference import kinematics, mujoco_inverse, signed_ratio, spline_derivatives, torque_rows
 
 jax.config.update("jax_enable_x64", True)
 TOL = 1e-6  # relative: each value within its signed limit to this
@@ -135,6 +135,27 @@ def test_dense_samples_hold_the_signed_limits():
     fd_jerk = np.diff(tr.q[:-1], 3, axis=0) / dt**3  # uniform samples (the last one is at t = T)
     assert np.max(signed_ratio(fd_jerk, limits.jerk)) <= 1.001
     assert np.max(signed_ratio(fd_jerk, limits.jerk)) >= 0.98  # the limit binds in the samples too
+
+
+def test_dense_samples_hold_asymmetric_torque_rate_limits_on_the_bundled_robot(panda):
+    """The dense check with (-600, 220) torque-rate limits on bundled paths: at every 1 kHz sample the torques
+    recomputed by MuJoCo C (inverse dynamics of the sampled q, qd, qdd), and their rate, within 1.001 of the
+    signed limits; the kinematic samples too."""
+    robot, model = panda
+    wps = example_paths()[:2]
+    limits = robot.limits.replace(torque_rate=(np.full(7, -600.0), np.full(7, 220.0)))
+    res = jtotp.retime(wps, limits, robot=robot, dense_check=1000.0)
+    assert np.all(res.ok), res.message
+    for b in range(len(wps)):
+        tr = res[b].sample(1000.0)
+        qpos, qvel, qacc = (np.tile(model.qpos0 if k == 0 else np.zeros(model.nv), (len(tr.t), 1)) for k in range(3))
+        qpos[:, robot.qpos_index], qvel[:, robot.dof_index], qacc[:, robot.dof_index] = tr.q, tr.qd, tr.qdd
+        tau = np.stack([mujoco_inverse(model, *state)[robot.dof_index] for state in zip(qpos, qvel, qacc)])
+        rate = np.diff(tau, axis=0) / np.diff(tr.t)[:, None]
+        for value, limit in ((tr.qd, limits.velocity), (tr.qdd, limits.acceleration), (tr.jerk, limits.jerk),
+                             (tau, limits.torque), (rate, limits.torque_rate)):
+            assert np.max(signed_ratio(value, limit)) <= 1.001
+        assert np.max(signed_ratio(rate, limits.torque_rate)) >= 0.99  # the limit binds in the samples
 
 
 # ---- gradients of each side of (lower, upper) limits ------------------------------------------------------------

@@ -234,14 +234,12 @@ def test_the_line_search_is_the_exact_minimiser_of_the_time():
 
 
 def _problem_of(wps, limits, robot, b):
-    import importlib
-
-    rt = importlib.import_module("jtotp.retime")
+    from jtotp import constraints, samples
     from jtotp.limits import normalise
 
-    batch, _ = rt._sample(wps, None, 40, None, "not-a-knot", robot, True)
+    batch, _ = samples.sample(wps, None, 40, None, "not-a-knot", robot, True)
     bounds = normalise(limits, wps.shape[-1])
-    return rt._problems(batch, [b], bounds, rt._time_unit(batch, bounds), True)  # batched: path b alone
+    return constraints.batch_problems(batch, [b], bounds, constraints.time_unit(batch, bounds), True)  # batched: path b alone
 
 
 def _ladder_start(bases, G, lo, hi, a, xmin, lifted=None):
@@ -328,13 +326,11 @@ def test_the_device_packing_equals_the_numpy_packing():
     """`pack` on an accelerator (the families moved as they are, rearranged there) gives numpy's arrays exactly."""
     from jtotp import ipm
 
-    import importlib
-
-    rt = importlib.import_module("jtotp.retime")
+    from jtotp import constraints, samples
     robot, wps = jtotp.Robot.default(), example_paths()[:4]
     bounds = jtotp.limits.normalise(robot.limits.replace(jerk=100.0), wps.shape[-1])  # torque rate too
-    batch, _ = rt._sample(wps, None, 40, None, "not-a-knot", robot, True)
-    p = rt._problems(batch, np.arange(len(wps)), bounds, rt._time_unit(batch, bounds), True)
+    batch, _ = samples.sample(wps, None, 40, None, "not-a-knot", robot, True)
+    p = constraints.batch_problems(batch, np.arange(len(wps)), bounds, constraints.time_unit(batch, bounds), True)
     host, device = ipm.pack(p, device=False), ipm.pack(p, device=True)
     assert host.layout == device.layout and host.arrays.keys() == device.arrays.keys()
     for k, v in host.arrays.items():
