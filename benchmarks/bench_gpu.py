@@ -36,8 +36,8 @@ import numpy as np
 import jtotp
 from jtotp import ipm
 
+from bench_ipm import problems, timed  # noqa: E402 (the same rows and timer as the CPU benchmark)
 from jtotp import constraints, result, samples  # noqa: E402
-from jtotp.limits import normalise  # noqa: E402
 
 rt = importlib.import_module("jtotp.retime")
 
@@ -60,20 +60,6 @@ def random_paths(b, seed):
 
 def limits_of(robot, jerk):
     return robot.limits.replace(torque_rate=None, jerk=jerk)
-
-
-def problems(paths, lim, robot, n_grid=100):
-    with jax.enable_x64(True):
-        batch, _ = samples.sample(paths, None, n_grid, None, "not-a-knot", robot, True)
-    bounds = normalise(lim, paths.shape[-1])
-    tau = constraints.time_unit(batch, bounds)
-    return constraints.batch_problems(batch, np.arange(len(paths)), bounds, tau, True)
-
-
-def timed(f):
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(f())
-    return out, time.perf_counter() - t0
 
 
 def summary(out):

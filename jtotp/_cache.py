@@ -29,6 +29,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 COMPILED = []  # the names of the programs this process compiled (not loaded), in order: for tests and benchmarks
 
@@ -90,7 +91,7 @@ class Program:
         leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
             return self.nested(*args, **kwargs, **static)
-        leaves = [jnp.asarray(leaf) for leaf in leaves]
+        leaves = [_canonical(leaf) for leaf in leaves]
         args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         key = self.key(static, tree, leaves)
         exe = self._executables.get(key)
@@ -103,7 +104,7 @@ class Program:
 
     def key(self, static, tree, leaves) -> str:
         """The executable's key: the process's fingerprint, the program, its static arguments and input types."""
-        avals = [(leaf.shape, str(leaf.dtype), bool(getattr(leaf, "weak_type", False))) for leaf in leaves]
+        avals = [(tuple(leaf.shape), str(leaf.dtype), bool(getattr(leaf, "weak_type", False))) for leaf in leaves]
         text = repr((_fingerprint(), self.name, sorted(static.items()), str(tree), avals,
                      str(jnp.result_type(float))))
         return hashlib.sha256(text.encode()).hexdigest()[:40]
@@ -112,7 +113,7 @@ class Program:
         kwargs = dict(kwargs)
         static = {k: kwargs.pop(k) for k in self.static if k in kwargs}
         leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
-        return static, tree, [jnp.asarray(leaf) for leaf in leaves]
+        return static, tree, [_canonical(leaf) for leaf in leaves]
 
     def cached(self, *args, **kwargs) -> bool:
         """Whether an executable for these arguments is in memory or on disk (nothing is compiled)."""
@@ -141,7 +142,7 @@ class Program:
             return False
         with os.fdopen(fd, "wb") as f:
             pickle.dump(dict(where=where, static=static, tree=tree, key=key, marker=str(marker),
-                             avals=[(leaf.shape, str(leaf.dtype), bool(getattr(leaf, "weak_type", False)))
+                             avals=[(tuple(leaf.shape), str(leaf.dtype), bool(getattr(leaf, "weak_type", False)))
                                     for leaf in leaves]), f)
         env = dict(os.environ, XLA_FLAGS=" ".join([os.environ.get("XLA_FLAGS", ""), xla_flags]).strip(),
                    JTOTP_CACHE_DIR=str(folder))
@@ -185,6 +186,13 @@ class Program:
             except Exception:  # an unwritable cache costs the next process a compilation, nothing more
                 pass
         return exe
+
+
+def _canonical(leaf):
+    """An input as the executable takes it: arrays as they are (numpy ones are transferred by the call itself: no
+    conversion program to compile, which jax 0.12 compiled again after a host callback), Python numbers as the
+    weakly typed scalars that jit makes of them."""
+    return leaf if isinstance(leaf, (jax.Array, np.ndarray)) else jnp.asarray(leaf)
 
 
 @functools.lru_cache(maxsize=1)

@@ -266,17 +266,16 @@ class Robot:
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""
-        with jax.enable_x64(True):
-            q, dq, ddq = (jnp.asarray(a, jnp.float64) for a in (q, dq, ddq))
-            if q.shape[-1] != self.dof:
-                raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the path has "
-                                 f"{q.shape[-1]} columns; pass waypoints with one column per retimed joint")
-            flat = [a.reshape(-1, self.dof) for a in (q, dq, ddq)]
-            n = flat[0].shape[0]
-            # fixed-size chunks: one compilation serves every batch shape
-            size = self.chunk
-            pad = -n % size
-            flat = [np.concatenate([np.asarray(a), np.zeros((pad, self.dof))]) for a in flat]
+        q, dq, ddq = (np.asarray(a, np.float64) for a in (q, dq, ddq))  # numpy: no conversion to compile
+        if q.shape[-1] != self.dof:
+            raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the path has "
+                             f"{q.shape[-1]} columns; pass waypoints with one column per retimed joint")
+        flat = [a.reshape(-1, self.dof) for a in (q, dq, ddq)]
+        n = flat[0].shape[0]
+        # fixed-size chunks: one compilation serves every batch shape
+        size = self.chunk
+        pad = -n % size
+        flat = [np.concatenate([a, np.zeros((pad, self.dof))]) for a in flat]
 
         def part(i):
             with jax.enable_x64(True):  # a thread-local setting

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import _cache
@@ -126,8 +125,7 @@ def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[Sampl
         for idx, group in groups.values():
             # padded to a power of two with copies of its first path: few compiled shapes across batch sizes
             padded = np.concatenate([group, np.repeat(group[:1], (1 << (len(group) - 1).bit_length()) - len(group), 0)])
-            kn, co, p = _sample_batch(jnp.asarray(padded), jnp.asarray(s), None if k is None else jnp.asarray(k),
-                                      bc_type=bc_type)
+            kn, co, p = _sample_batch(padded, s, k, bc_type=bc_type)  # numpy in: no conversion to compile
             q[idx], dq[idx], ddq[idx] = (np.asarray(a)[:len(group)] for a in (p.q, p.dq, p.ddq))
             kn, co = np.asarray(kn)[:len(group)], np.asarray(co)[:len(group)]  # one transfer, not one per path
             for j, i in enumerate(idx):
