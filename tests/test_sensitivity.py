@@ -32,7 +32,7 @@ KINEMATIC = [jtotp.Limits(velocity=2.0, acceleration=10.0), jtotp.Limits(velocit
 WAYPOINT_TOL = {"jerk-free": (1e-8, 1e-5), "jerk-100": (1e-7, 2e-3)}
 
 
-@pytest.mark.parametrize("limits,tol", zip(KINEMATIC, WAYPOINT_TOL.values()), ids=list(WAYPOINT_TOL))
+@pytest.mark.parametrize("limits,tol", list(zip(KINEMATIC, WAYPOINT_TOL.values())), ids=list(WAYPOINT_TOL))
 def test_waypoint_gradients_match_finite_differences(limits, tol):
     rng = np.random.default_rng(0)
     wps = jnp.asarray(rng.uniform(-1, 1, (12, 5, 7)))
