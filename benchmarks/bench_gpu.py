@@ -30,13 +30,12 @@ import time
 import traceback
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jtotp
 from jtotp import ipm
 
-from bench_ipm import problems, timed  # noqa: E402 (the same rows and timer as the CPU benchmark)
+from bench_ipm import jax_stage_times, problems, timed  # noqa: E402 (the same rows and timer as the CPU benchmark)
 from jtotp import constraints, result, samples  # noqa: E402
 
 rt = importlib.import_module("jtotp.retime")
@@ -181,15 +180,7 @@ def ipm_stage(robot, jerk, b, opts, seed, n_grid=100, host_pack=False):
 
 
 def jax_stage(robot, b, seed):
-    paths = random_paths(b, seed)
-    s = np.linspace(0.0, 1.0, 101)
-    with jax.enable_x64(True):
-        def run():
-            kn, co, p = samples._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, bc_type="not-a-knot")
-            q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
-            return robot.coefficients(q, dq, ddq)
-        _, first = timed(run)
-        _, second = timed(run)
+    first, second = jax_stage_times(robot, random_paths(b, seed))
     return dict(kind="jax", B=b, N=100, states=b * 101, compile_s=first - second, run_s=second,
                 paths_per_s=b / second, states_per_s=b * 101 / second)
 

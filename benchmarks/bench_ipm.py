@@ -106,8 +106,8 @@ def versus_highs(robot, jerk, b):
     return row
 
 
-def jax_stage(robot, b):
-    paths = candidate_paths(b)
+def jax_stage_times(robot, paths):
+    """(first, second) wall times of the JAX stage (spline samples, N = 100, and MJX coefficients) on paths."""
     s = np.linspace(0.0, 1.0, 101)
     with jax.enable_x64(True):
         def run():
@@ -116,6 +116,11 @@ def jax_stage(robot, b):
             return robot.coefficients(q, dq, ddq)
         _, first = timed(run)
         _, second = timed(run)
+    return first, second
+
+
+def jax_stage(robot, b):
+    first, second = jax_stage_times(robot, candidate_paths(b))
     row = dict(B=b, N=100, states=b * 101, compile_s=first - second, run_s=second, states_per_s=b * 101 / second)
     print(row, flush=True)
     return row
