@@ -27,6 +27,7 @@ import numpy as np
 
 import jtotp
 from bench_ipm import candidate_paths  # the same candidate paths in both benchmarks
+from suite import chord_knots
 
 
 def toppra_time(robot, paths, limits, n_grid):
@@ -49,9 +50,9 @@ def toppra_time(robot, paths, limits, n_grid):
     v, a, t = (np.asarray(getattr(limits, k)) for k in ("velocity", "acceleration", "torque"))
     s = np.linspace(0, 1, n_grid + 1)
     durations = []
+    all_knots = chord_knots(paths)  # numpy, before the clock: toppra's timed work is its own
     t0 = time.perf_counter()
-    for wp in paths:
-        knots = np.asarray(jtotp.chord_knots(wp))
+    for wp, knots in zip(paths, all_knots):
         cons = [tc.JointVelocityConstraint(np.stack([-v, v], axis=1)),
                 tc.JointAccelerationConstraint(np.stack([-a, a], axis=1),
                                                discretization_scheme=tc.DiscretizationType.Interpolation),

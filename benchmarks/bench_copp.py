@@ -9,8 +9,9 @@ linearisation around the TOPP2 profile; jtotp limits the paper's discrete jerk (
 the mean step). So the dense check is put next to them: q(t) = path(s(t)) sampled at 1 kHz from each solver's
 own time law, velocity/acceleration/jerk by central differences of q, worst |value| / limit.
 
-Run: python benchmarks/bench_copp.py [--paths 100] [--n-grid 1000]   (--paths 20 for a quick run)
-Writes benchmarks/results/copp_n{N}.json and .md.
+Each jtotp configuration is run once on the first path before the timings (compilation apart).
+Run: python benchmarks/bench_copp.py [--paths 100] [--n-grid 1000] [--out DIR]   (--paths 20 for a quick run)
+Writes benchmarks/results/copp_n{N}.json and .md (or into --out).
 """
 
 import argparse
@@ -98,9 +99,13 @@ def main():
     ap.add_argument("--paths", type=int, default=100)
     ap.add_argument("--n-grid", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
     args = ap.parse_args()
     wps, limits = protocol(args.paths)
     s = np.linspace(0.0, 1.0, args.n_grid + 1)
+    for dense, sides in ((None, "forward"), (None, "both"), (RATE, "both")):  # warm-up: compiled for this shape
+        jtotp.retime(wps[0], jtotp.Limits(**limits[0]), grid=s, dense_check=dense, workers=args.workers,
+                     jerk_sides=sides)
     rows = []
     for i in range(args.paths):
         lim = limits[i]
@@ -164,8 +169,8 @@ def write(rows, args):
             mean_duration=float(np.mean([e["duration"] for e in entries])) if entries else None,
             worst_dense={k: float(np.max([e["dense"][k] for e in entries])) for k in ("velocity", "acceleration", "jerk")}
             if entries and "dense" in entries[0] else None)
-    out = pathlib.Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     meta = dict(paths=len(rows), n_grid=args.n_grid, rate_hz=RATE, machine="2-core CPU (this repo's CI machine class)")
     stem = f"copp_n{args.n_grid}"
     (out / f"{stem}.json").write_text(json.dumps(dict(meta=meta, summary=summary, rows=rows), indent=1))

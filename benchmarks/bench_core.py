@@ -14,14 +14,14 @@ import jax
 import numpy as np
 
 import jtotp
+from suite import chord_knots
 
 
-def toppra_setup(wp, s, v, a):
+def toppra_setup(wp, knots, s, v, a):
     import toppra
     import toppra.algorithm as ta
     import toppra.constraint as tc
 
-    knots = np.asarray(jtotp.chord_knots(wp))
     dof = wp.shape[1]
     cons = [tc.JointVelocityConstraint(np.tile([[-v, v]], (dof, 1))),
             tc.JointAccelerationConstraint(np.tile([[-a, a]], (dof, 1)),
@@ -41,10 +41,11 @@ def main():
     out = []
     for scale in (2.0, 0.2):
         wps = rng.uniform(-scale, scale, (args.paths, 5, 7))
-        toppra_setup(wps[0], s, 2.0, 10.0).compute_parameterization(0, 0)  # warm-up
+        knots = chord_knots(wps)  # numpy, before the clock: toppra's timed work is its own
+        toppra_setup(wps[0], knots[0], s, 2.0, 10.0).compute_parameterization(0, 0)  # warm-up
         t0 = time.perf_counter()
-        for w in wps:
-            toppra_setup(w, s, 2.0, 10.0).compute_parameterization(0, 0)
+        for w, kn in zip(wps, knots):
+            toppra_setup(w, kn, s, 2.0, 10.0).compute_parameterization(0, 0)
         t_toppra = (time.perf_counter() - t0) / args.paths
         for jerk in (None, 100.0, 1000.0, 10000.0):
             lim = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=jerk)

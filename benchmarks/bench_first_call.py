@@ -10,7 +10,7 @@ process's start (interpreter, imports and compilation included) to the result.
    time, median and worst).
 
 Run: python benchmarks/bench_first_call.py [--quick] (quick: B = 64 and 8 descent steps). Writes
-results/first_call.json. Timings vary with the machine's load: the cases run one after another, each alone.
+results/first_call.json (or into --out). Timings vary with the machine's load: the cases run one after another, each alone.
 """
 
 import argparse
@@ -75,6 +75,7 @@ def child(code, cache, env=None):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", default=str(HERE / "results"))
     args = parser.parse_args()
     b, steps = (64, 8) if args.quick else (256, 16)
     rows = {}
@@ -98,7 +99,7 @@ def main():
     summary = dict(B=b, steps=steps, retime=rows, gradient=grad,
                    ratio_default_to_highs=rows["default, empty cache"]["wall_s"] / rows["highs, empty cache"]["wall_s"],
                    command="python benchmarks/bench_first_call.py" + (" --quick" if args.quick else ""))
-    out = HERE / "results" / ("first_call_quick.json" if args.quick else "first_call.json")
+    out = pathlib.Path(args.out) / ("first_call_quick.json" if args.quick else "first_call.json")
     out.write_text(json.dumps(summary, indent=1))
     print(f"written to {out}")
 

@@ -5,6 +5,7 @@ float64 inside `jax.enable_x64(True)`; its programs carry their own compiler opt
 compiled on disk (`jtotp._cache`).
 """
 
+from ._cache import wait_compiled
 from .backend import HighsBackend
 from .dynamics import Robot, RobotModelError
 from .ipm import IpmBackend
@@ -15,5 +16,5 @@ from .retime import retime
 from .sensitivity import motion_time
 
 __all__ = ["HighsBackend", "IpmBackend", "Limits", "RetimeResult", "Robot", "RobotModelError", "SampledPath", "Status", "chord_knots", "motion_time", "retime",
-           "sample_spline"]
+           "sample_spline", "wait_compiled"]
 __version__ = "0.1.0"

@@ -7,8 +7,13 @@ milliseconds. The key holds everything an executable depends on: jtotp's source,
 backend, device kind and CPU instruction set, the program's name, its static arguments and the shapes and dtypes
 of its inputs. Nothing process-wide is changed (no `jax.config`, no `XLA_FLAGS`).
 
+A program may also have a tuned form (the IPM's: XLA's CPU while loops compiled whole, faster to run and slower to
+compile, set by XLA flags that jtotp never puts in the user's process): a process compiles the plain form itself,
+starts a detached low-priority process of jtotp's own that compiles the tuned form into the disk cache with those
+flags, and switches to it once it is there; later processes load it.
+
 Directory: $JTOTP_CACHE_DIR, else $XDG_CACHE_HOME/jtotp, else ~/.cache/jtotp. JTOTP_CACHE_DIR=off turns the
-disk cache off (each process then compiles once). Called with tracers (inside a user's jit or vmap), a program
+disk cache off (each process then compiles once, the plain form only). Called with tracers (inside a user's jit or vmap), a program
 is traced like any nested jitted function (with the caller's compiler options) and nothing is cached.
 """
 
@@ -32,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 COMPILED = []  # the names of the programs this process compiled (not loaded), in order: for tests and benchmarks
+_BACKGROUND = []  # the background compilations this process started (subprocess.Popen)
 
 
 def directory() -> pathlib.Path | None:
@@ -76,10 +82,12 @@ def _cpu_flags() -> str:
 
 class Program:
     """`jax.jit(fn, static_argnames=..., compiler_options=...)` whose executables are cached in memory and on disk
-    (see the module doc). Call it like the jitted function: static arguments by keyword."""
+    (see the module doc). Call it like the jitted function: static arguments by keyword. `tuned`: the program's
+    tuned form, as (its module attribute "jtotp.ipm:_solve", a function giving the XLA flags it is compiled with)."""
 
-    def __init__(self, fn, name: str, static_argnames=(), compiler_options=None):
+    def __init__(self, fn, name: str, static_argnames=(), compiler_options=None, tuned=None):
         self.name = name
+        self.tuned = tuned
         self.static = tuple(static_argnames)
         self.jitted = jax.jit(fn, static_argnames=self.static, compiler_options=compiler_options)
         self.nested = jax.jit(fn, static_argnames=self.static)  # inside a user's trace: options are the caller's
@@ -94,13 +102,24 @@ class Program:
         leaves = [_canonical(leaf) for leaf in leaves]
         args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         key = self.key(static, tree, leaves)
-        exe = self._executables.get(key)
-        if exe is None:
+        exe, tuned = self._executables.get(key, (None, False))
+        if exe is None or (not tuned and self._tunable() and self._path(key, True).is_file()):
             with self._lock:
-                exe = self._executables.get(key)
-                if exe is None:
-                    exe = self._executables[key] = self._load_or_compile(key, args, kwargs, static)
+                exe, tuned = self._executables.get(key, (None, False))
+                if exe is None or (not tuned and self._tunable() and self._path(key, True).is_file()):
+                    self._executables[key] = self._load_or_compile(key, args, kwargs, static)
+                    exe = self._executables[key][0]
         return exe(*args, **kwargs)
+
+    def _tunable(self) -> bool:
+        """Whether the tuned form applies: its flags are the CPU runtime's (and a GPU is not shared with a
+        background compilation)."""
+        return self.tuned is not None and jax.default_backend() == "cpu"
+
+    def _path(self, key: str, tuned: bool = False) -> pathlib.Path:
+        """The executable's file in the disk cache (a file that never exists when the cache is off)."""
+        folder = directory() or pathlib.Path(os.devnull)
+        return folder / f"{self.name}-{key}{'.tuned' if tuned else ''}.bin"
 
     def key(self, static, tree, leaves) -> str:
         """The executable's key: the process's fingerprint, the program, its static arguments and input types."""
@@ -115,23 +134,27 @@ class Program:
         leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
         return static, tree, [_canonical(leaf) for leaf in leaves]
 
-    def cached(self, *args, **kwargs) -> bool:
-        """Whether an executable for these arguments is in memory or on disk (nothing is compiled)."""
+    def cached(self, *args, tuned: bool = False, **kwargs) -> bool:
+        """Whether an executable for these arguments is in memory or on disk (nothing is compiled); with
+        `tuned=True`, whether its tuned form is on disk."""
         static, tree, leaves = self._split(args, kwargs)
         key = self.key(static, tree, leaves)
-        folder = directory()
-        return key in self._executables or (folder is not None and (folder / f"{self.name}-{key}.bin").is_file())
+        if tuned:
+            return self._path(key, True).is_file()
+        return key in self._executables or self._path(key).is_file() or self._path(key, True).is_file()
 
-    def compile_in_background(self, where: str, *args, xla_flags: str = "", **kwargs) -> bool:
-        """Starts a detached, low-priority process that compiles this program for these arguments' shapes into the
-        disk cache (with `xla_flags` added to its own XLA_FLAGS: only that process sees them), unless the disk
-        cache is off or such a process already runs for this key. `where` is the program's module attribute
-        ("jtotp.ipm:_solve"). Returns whether one was started."""
+    def compile_in_background(self, *args, **kwargs) -> bool:
+        """Starts a detached, low-priority process that compiles this program's tuned form for these arguments'
+        shapes into the disk cache (with the tuned form's flags added to its own XLA_FLAGS: only that process sees
+        them), unless the program has no tuned form, the disk cache is off, the tuned form is there, or such a
+        process already runs for this key. Returns whether one was started."""
         folder = directory()
-        if folder is None:
+        if folder is None or not self._tunable():
             return False
         static, tree, leaves = self._split(args, kwargs)
         key = self.key(static, tree, leaves)
+        if self._path(key, True).is_file():
+            return False
         folder.mkdir(parents=True, exist_ok=True)
         marker = folder / f"{self.name}-{key}.compiling"
         try:  # one compiling process per key; a marker older than an hour is a process that died
@@ -141,15 +164,16 @@ class Program:
         except OSError:
             return False
         with os.fdopen(fd, "wb") as f:
-            pickle.dump(dict(where=where, static=static, tree=tree, key=key, marker=str(marker),
+            pickle.dump(dict(where=self.tuned[0], static=static, tree=tree, key=key, marker=str(marker),
                              avals=[(tuple(leaf.shape), str(leaf.dtype), bool(getattr(leaf, "weak_type", False)))
                                     for leaf in leaves]), f)
-        env = dict(os.environ, XLA_FLAGS=" ".join([os.environ.get("XLA_FLAGS", ""), xla_flags]).strip(),
+        env = dict(os.environ, XLA_FLAGS=" ".join([os.environ.get("XLA_FLAGS", ""), self.tuned[1]()]).strip(),
                    JTOTP_CACHE_DIR=str(folder))
-        code = "import sys; from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])"
-        subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env, start_new_session=True,
-                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         preexec_fn=lambda: os.nice(19))
+        # the child lowers its own priority: a preexec_fn would run Python in a fork of this multithreaded process
+        code = "import os, sys; os.nice(19); from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])"
+        _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
+                                            start_new_session=True, stdin=subprocess.DEVNULL,
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         return True
 
     def lower(self, *args, **kwargs):
@@ -162,21 +186,25 @@ class Program:
         self.jitted.clear_cache()
         self.nested.clear_cache()
 
-    def _load_or_compile(self, key, args, kwargs, static):
+    def _load_or_compile(self, key, args, kwargs, static, tuned_process: bool = False):
+        """(executable, whether it is the tuned form): loaded from disk (the tuned form first), else compiled here
+        and written; a program with a tuned form then starts its background compilation."""
         from jax.experimental import serialize_executable
 
         folder = directory()
-        path = None if folder is None else folder / f"{self.name}-{key}.bin"
-        if path is not None and path.is_file():
-            _prepare_custom_calls()
-            try:
-                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-                return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-            except Exception:  # a damaged or foreign file: compile again and replace it
-                path.unlink(missing_ok=True)
+        for tuned in ((True,) if tuned_process else (True, False) if self._tunable() else (False,)):
+            path = self._path(key, tuned)
+            if folder is not None and path.is_file():
+                _prepare_custom_calls()
+                try:
+                    payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+                    return serialize_executable.deserialize_and_load(payload, in_tree, out_tree), tuned
+                except Exception:  # a damaged or foreign file: compile again and replace it
+                    path.unlink(missing_ok=True)
         exe = self.jitted.lower(*args, **kwargs, **static).compile()
         COMPILED.append(self.name)
-        if path is not None:
+        path = self._path(key, tuned_process)
+        if folder is not None:
             try:
                 blob = pickle.dumps(serialize_executable.serialize(exe))
                 folder.mkdir(parents=True, exist_ok=True)
@@ -185,7 +213,22 @@ class Program:
                 os.replace(f.name, path)
             except Exception:  # an unwritable cache costs the next process a compilation, nothing more
                 pass
-        return exe
+            if not tuned_process:
+                self.compile_in_background(*args, **kwargs, **static)
+        return exe, tuned_process
+
+
+def wait_compiled(timeout: float | None = None) -> bool:
+    """Waits until the background compilations that this process started (the IPM's tuned form) have ended, at
+    most `timeout` seconds; the next call then runs what they compiled. For benchmarks, and for deployments that
+    warm a machine once. Returns whether none is still running."""
+    end = None if timeout is None else time.monotonic() + timeout
+    for child in _BACKGROUND:
+        try:
+            child.wait(None if end is None else max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            return False
+    return True
 
 
 def _canonical(leaf):
@@ -218,7 +261,7 @@ def _compile_from_spec(marker: str) -> None:
             args, kwargs = jax.tree_util.tree_unflatten(spec["tree"], leaves)
             static, tree, flat = program._split(args, {**kwargs, **spec["static"]})
             key = program.key(static, tree, flat)
-            if key == spec["key"]:  # else jtotp or jax changed under it: nothing to do
-                program._load_or_compile(key, args, kwargs, static)
+            if key == spec["key"] and not program._path(key, True).is_file():  # else jtotp or jax changed under it
+                program._load_or_compile(key, args, kwargs, static, tuned_process=True)
     finally:
         pathlib.Path(marker).unlink(missing_ok=True)

@@ -141,12 +141,12 @@ class IpmBackend:
             return _solve.cached(*args, **opts)
 
     def compile_in_background(self, problems: constraints.Problem) -> bool:
-        """Compiles the solver's program for these problems into the disk cache in a detached low-priority process
-        (`_cache.Program.compile_in_background`), with XLA's CPU while loops compiled whole there
+        """Compiles the solver's tuned program for these problems into the disk cache in a detached low-priority
+        process (`_cache.Program.compile_in_background`), with XLA's CPU while loops compiled whole there
         (`_xla.whole_loops`: faster, and slower to compile, than XLA's default)."""
         with jax.enable_x64(True):
             args, opts = self._first_call(pack(problems).arrays)
-            return _solve.compile_in_background("jtotp.ipm:_solve", *args, xla_flags=_xla.whole_loops(), **opts)
+            return _solve.compile_in_background(*args, **opts)
 
     def _run(self, arrays: dict, rows_per_node: int) -> dict:
         b = len(arrays["delta"])
@@ -985,4 +985,5 @@ def _solve_chunks(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_n
 
 
 _solve = _cache.Program(_solve_chunks, "ipm", static_argnames=("newton", "outer", "chunk", "rows_per_node", "unroll",
-                                                               "share", "solver"))
+                                                               "share", "solver"),
+                        tuned=("jtotp.ipm:_solve", _xla.whole_loops))

@@ -63,6 +63,13 @@ def _backend(backend, n_paths: int, third_order: str = "slp"):
     return backend
 
 
+def _progress(show: bool, total: int):
+    """A progress bar (tqdm, on stderr when it is a terminal) from the call's start, or one that shows nothing."""
+    import tqdm
+
+    return tqdm.tqdm(total=total, unit="path", leave=False, disable=None if show else True)
+
+
 def _gravity_excess(b: samples.Samples, bounds, nodes=None) -> list:
     """Per path (B,): (node, joint, limit) of the first node (of `nodes`, default all; in node-then-joint order)
     where gravity alone exceeds the path's torque limit, or None; computed for the whole batch at once."""
@@ -120,7 +127,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     at the nodes next to the excess, by the measured ratio, up to `dense_rounds` times (then MAX_ITER).
     `res.grid_duration` is the motion time before the repair (with the same `jerk_sides`), `res.dense_ratio` the
     final worst ratio.
-    `progress` shows a progress bar (tqdm, on stderr when it is a terminal). `third_order` = "tangent" or
+    `progress` shows a progress bar (tqdm, on stderr when it is a terminal) from the call's start, which names
+    the stage (sampling and dynamics, then the solver; each compiled once per machine). `third_order` = "tangent" or
     "pseudo" replaces the method by a one-shot baseline of the paper's evaluation (see `slp.solve`).
     """
     if third_order not in slp.THIRD_ORDER:
@@ -153,8 +161,15 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                              "else the motion time is zero (the problem is unbounded)")
         if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
             raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
-    with jax.enable_x64(True):
-        batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
+    bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
+    bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +
+                        " (compiled once per machine)")
+    try:
+        with jax.enable_x64(True):
+            batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
+    except BaseException:
+        bar.close()
+        raise
     backend = _backend(backend, len(batch.valid), third_order)
     if getattr(backend, "batched", False) and third_order != "slp":
         raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")
@@ -222,17 +237,21 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             if isinstance(backend, _WhenCompiled):  # chosen once per call, on the first items (all paths)
                 todo = [item for item in items if screen(item[0]) is None]
                 backend = backend.choose(build(todo)) if todo else HighsBackend()
+            bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
-                return _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals)
+                bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
+                outs = _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals)
+                bar.update(len(items))
+                return outs
+            bar.set_description(f"{desc}: HiGHS")
             if pool is None and workers > 1 and len(items) > 1:
                 pool = concurrent.futures.ThreadPoolExecutor(workers)
             run = guarded(solve_one)
-            outs = pool.map(lambda a: run(*a), items) if pool else (run(*a) for a in items)
-            if progress:
-                import tqdm
-
-                outs = tqdm.tqdm(outs, total=len(items), desc=desc, unit="path", leave=False, disable=None)
-            return list(outs)
+            outs = []
+            for out in (pool.map(lambda a: run(*a), items) if pool else (run(*a) for a in items)):
+                outs.append(out)
+                bar.update()
+            return outs
 
         outs = solve_all([(i,) for i in range(len(batch.valid))])
         finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single), limits=limits,
@@ -241,6 +260,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if dense_check is not None:
             outs, res = dense.repair(res, outs, solve_all, finish, single, dense_check, dense_tol, dense_rounds)
     finally:
+        bar.close()
         if pool:
             pool.shutdown()
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)

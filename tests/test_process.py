@@ -1,6 +1,7 @@
 """What jtotp does to the user's process, each in a fresh interpreter: importing and calling it changes no
 `jax.config` value and no XLA_FLAGS; a second call of equal shapes compiles nothing; a second process loads
-jtotp's programs from the disk cache instead of compiling them, with the same results."""
+jtotp's programs from the disk cache instead of compiling them, with the same results; the IPM switches to its tuned
+form once a process of jtotp's own has compiled it."""
 
 import json
 import os
@@ -77,3 +78,33 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
     assert second["programs"] == [], second["programs"]
     for k in ("T_0", "T_1", "g_0", "g_1"):
         np.testing.assert_array_equal(second[k], first[k])
+
+
+def test_the_ipm_switches_to_its_tuned_form_compiled_by_a_process_of_its_own(tmp_path):
+    """The IPM's tuned form (XLA's while loops compiled whole, `_xla.whole_loops`) is compiled by a background
+    process of jtotp's own, with its flags in that process only; the user's process switches to it once it is on
+    disk, and it gives the same motion times."""
+    code = PRELUDE + """
+import jtotp
+from jtotp import _cache, ipm
+from jtotp.examples import example_paths
+robot = jtotp.Robot.default()
+limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
+paths = example_paths()[:2]
+call = lambda: jtotp.retime(paths, limits, robot=robot, backend="ipm", n_grid=20)
+flags = os.environ.get("XLA_FLAGS")
+plain = call()
+forms = lambda: sorted(set(t for _, t in ipm._solve._executables.values()))
+out = {"first": forms(), "programs": list(_cache.COMPILED)}
+assert jtotp.wait_compiled(600), "the tuned form's compilation still runs after 600 s"
+names = os.listdir(os.environ["JTOTP_CACHE_DIR"])
+out["files"] = sorted(f.split("-")[0] + f.split(".", 1)[1] for f in names if f.startswith("ipm"))
+tuned = call()
+out.update(after=forms(), same=bool(np.array_equal(plain.duration, tuned.duration)), ok=tuned.ok.tolist(),
+           flags=os.environ.get("XLA_FLAGS") == flags)
+print(json.dumps(out))
+"""
+    out = run(code, tmp_path)
+    assert out["first"] == [False] and out["programs"].count("ipm") == 1, out
+    assert out["files"] == ["ipmbin", "ipmtuned.bin"], out  # the plain and the tuned form; no marker left
+    assert out["after"] == [True] and out["same"] and all(out["ok"]) and out["flags"], out
