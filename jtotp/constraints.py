@@ -313,7 +313,9 @@ def time_unit(b: Samples, bounds) -> np.ndarray:
         caps = np.stack(caps, axis=-1)
         caps = np.where(np.isnan(caps), np.inf, caps).min(axis=(-1, -2))  # (B, N+1)
     caps = np.where(np.isfinite(caps) & (caps > 0), caps, np.nan)
-    scale = np.nanmedian(np.where(np.all(np.isnan(caps), axis=1, keepdims=True), 1.0, caps), axis=1)
+    caps = np.sort(np.where(np.all(np.isnan(caps), axis=1, keepdims=True), 1.0, caps), axis=1)  # NaN last
+    n = np.sum(~np.isnan(caps), axis=1, keepdims=True)  # the median of the finite ones (nanmedian, 20x faster)
+    scale = 0.5 * (np.take_along_axis(caps, (n - 1) // 2, 1) + np.take_along_axis(caps, n // 2, 1))[:, 0]
     return 1.0 / np.sqrt(scale)
 
 

@@ -134,11 +134,12 @@ class IpmBackend:
         opts, rows, _, _ = self._layout(arrays, self.rows_per_node)
         return ({k: np.zeros((rows,) + v.shape[1:], v.dtype) for k, v in arrays.items()}, 1), opts
 
-    def ready(self, problems: constraints.Problem) -> bool:
-        """Whether the solver's program for these problems is compiled (in memory or in jtotp's disk cache)."""
+    def ready(self, problems: constraints.Problem, tuned: bool = False) -> bool:
+        """Whether the solver's program for these problems is compiled (in memory or in jtotp's disk cache); with
+        `tuned`, whether its tuned form is in the disk cache."""
         with jax.enable_x64(True):  # as the solver runs: the program's inputs are float64
             args, opts = self._first_call(pack(problems).arrays)
-            return _solve.cached(*args, **opts)
+            return _solve.cached(*args, tuned=tuned, **opts)
 
     def compile_in_background(self, problems: constraints.Problem) -> bool:
         """Compiles the solver's tuned program for these problems into the disk cache in a detached low-priority
@@ -161,8 +162,11 @@ class IpmBackend:
                 out = jax.device_get(_solve({k: v[take] for k, v in arrays.items()}, len(idx), **opts))
                 return {k: v[:len(idx)] for k, v in out.items()}
 
-        with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
-            outs = list(pool.map(run, tasks))
+        if len(tasks) == 1:  # one path or a small batch: no threads to start (a millisecond)
+            outs = [run(tasks[0])]
+        else:
+            with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
+                outs = list(pool.map(run, tasks))
         return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
 

@@ -27,20 +27,22 @@ from .result import RetimeResult, Status
 
 
 JERK_SIDES = constraints.JERK_SIDES
-IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM from this many paths on (see the README)
+IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM's plain program from this many paths on (see the README)
 
 
 @dataclasses.dataclass(frozen=True)
 class _WhenCompiled:
-    """`backend=None` on a CPU for IPM_MIN_BATCH paths or more: the IPM where its program for the batch's rows is
-    compiled (in this process or in jtotp's disk cache), else HiGHS, while a detached low-priority process
-    compiles the IPM's program into the disk cache for the next call. A first call is never slower than HiGHS;
-    each call uses one solver for all its paths."""
+    """`backend=None` on a CPU: the IPM where its program for the batch's rows is ready, else HiGHS, while a
+    detached low-priority process compiles the IPM's tuned program into the disk cache for the next call. Ready
+    means compiled (in this process or on disk) for IPM_MIN_BATCH paths or more, and the tuned form on disk for
+    fewer, where the plain form's gain over HiGHS is smaller. A first call is never slower than HiGHS; each call
+    uses one solver for all its paths."""
 
+    small: bool = False
     ipm: IpmBackend = IpmBackend()
 
     def choose(self, problems: constraints.Problem):
-        if self.ipm.ready(problems):
+        if self.ipm.ready(problems, tuned=self.small):
             return self.ipm
         self.ipm.compile_in_background(problems)
         return HighsBackend()
@@ -48,12 +50,12 @@ class _WhenCompiled:
 
 def _backend(backend, n_paths: int, third_order: str = "slp"):
     """A backend strategy object from None / "highs" / "ipm" / an instance. None: the IPM on an accelerator; on a
-    CPU for batches of IPM_MIN_BATCH paths or more the IPM once it is compiled (`_WhenCompiled`); otherwise (and
-    for the one-shot baselines, which need it) HiGHS."""
+    CPU the IPM once it is compiled (`_WhenCompiled`), else HiGHS; HiGHS for the one-shot baselines, which need
+    it."""
     if backend is None:
-        if third_order != "slp" or (jax.default_backend() == "cpu" and n_paths < IPM_MIN_BATCH):
+        if third_order != "slp":
             return HighsBackend()
-        return IpmBackend() if jax.default_backend() != "cpu" else _WhenCompiled()
+        return IpmBackend() if jax.default_backend() != "cpu" else _WhenCompiled(small=n_paths < IPM_MIN_BATCH)
     if backend == "highs":
         return HighsBackend()
     if backend == "ipm":
@@ -119,8 +121,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     jerk reaches 2.95x the limit ("both": 1.55x, at +0.06% motion time; see the README). Default (None): "both"
     with `dense_check`, else "forward". `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
-    `backend`: "highs", "ipm", a backend object, or None: the IPM on an accelerator and for batches of
-    `IPM_MIN_BATCH` paths or more on a CPU, else HiGHS (`tol` and `max_iter` are HiGHS's; the IPM has its own).
+    `backend`: "highs", "ipm", a backend object, or None: the IPM on an accelerator; on a CPU the IPM where its
+    program is ready (compiled, for `IPM_MIN_BATCH` paths or more; its tuned form in the disk cache, for fewer),
+    else HiGHS while the IPM compiles in the background (`tol` and `max_iter` are HiGHS's; the IPM has its own).
 
     `dense_check=rate_hz` makes the sampled trajectories (`res[i].sample(rate_hz)`) respect every limit to
     `dense_tol`: a path whose dense samples exceed a limit by more is re-solved with that limit's bounds shrunk

@@ -1,7 +1,7 @@
 """What jtotp does to the user's process, each in a fresh interpreter: importing and calling it changes no
 `jax.config` value and no XLA_FLAGS; a second call of equal shapes compiles nothing; a second process loads
 jtotp's programs from the disk cache instead of compiling them, with the same results; the IPM switches to its tuned
-form once a process of jtotp's own has compiled it."""
+form once a process of jtotp's own has compiled it, and the default backend takes it then."""
 
 import json
 import os
@@ -29,10 +29,11 @@ paths = example_paths()[:3]
 out = {}
 for k, w in enumerate((paths, paths[::-1].copy())):  # equal shapes, other values
     before = len(compiles)
-    res = jtotp.retime(w, limits, robot=robot, n_grid=30)
+    res = jtotp.retime(w, limits, robot=robot, n_grid=30, backend="highs")
     out[f"retime_{k}"] = len(compiles) - before
     before = len(compiles)
-    T, g = jax.value_and_grad(lambda v: jtotp.motion_time(v, limits, robot=robot, n_grid=30).sum())(jnp.asarray(w))
+    T, g = jax.value_and_grad(lambda v: jtotp.motion_time(v, limits, robot=robot, n_grid=30, backend="highs").sum())(
+        jnp.asarray(w))
     out[f"gradient_{k}"] = len(compiles) - before
     out[f"T_{k}"], out[f"g_{k}"] = res.duration.tolist(), np.asarray(g).ravel().tolist()
 out["programs"] = _cache.COMPILED
@@ -100,11 +101,12 @@ assert jtotp.wait_compiled(600), "the tuned form's compilation still runs after 
 names = os.listdir(os.environ["JTOTP_CACHE_DIR"])
 out["files"] = sorted(f.split("-")[0] + f.split(".", 1)[1] for f in names if f.startswith("ipm"))
 tuned = call()
-out.update(after=forms(), same=bool(np.array_equal(plain.duration, tuned.duration)), ok=tuned.ok.tolist(),
+default = jtotp.retime(paths, limits, robot=robot, n_grid=20)  # a small batch: the IPM, its tuned form on disk
+out.update(default="Newton" in default.message[0], after=forms(), same=bool(np.array_equal(plain.duration, tuned.duration)), ok=tuned.ok.tolist(),
            flags=os.environ.get("XLA_FLAGS") == flags)
 print(json.dumps(out))
 """
     out = run(code, tmp_path)
     assert out["first"] == [False] and out["programs"].count("ipm") == 1, out
     assert out["files"] == ["ipmbin", "ipmtuned.bin"], out  # the plain and the tuned form; no marker left
-    assert out["after"] == [True] and out["same"] and all(out["ok"]) and out["flags"], out
+    assert out["after"] == [True] and out["same"] and all(out["ok"]) and out["flags"] and out["default"], out
