@@ -5,10 +5,14 @@ u_k = (x_{k+1} - x_k) / (2 Delta_k) and dt_k = 2 Delta_k / (sqrt x_k + sqrt x_{k
 affine in (x, u) at each node (`Affine`): Q_k = second_k x_k + first_k u + rest_k, two-valued at a node: Q_k^+ with
 the next segment's u_k (the end node: u_{N-1}), Q_k^- with the previous one's u_{k-1}. Two quantities are bounded:
 the joint acceleration qdd = q'' x + q' u (rest 0) and, with a robot, the torque tau = c x + m u + g (m = M q',
-c = M q'' + C(q, q') q', g gravity). The families, each a value within its limit's signed (lower, upper):
+c = M q'' + C(q, q') q', g gravity), and, with the robot's tool site, the tool point's velocity v sdot and
+acceleration a x + v u (v = J q', a = J q'' + (dJ/dq q') q'; `tool_quantities`). The families, each a value
+within its limit's signed (lower, upper):
 
     velocity             q'_k sdot_k, every node                                 exact cap on x_k
+    tool_speed           |v_k| sdot_k, every node (the row |v_k|^2 x_k <= v^2)   exact cap on x_k
     acceleration, torque Q_k^+, every node                                       rows on (x_k, x_{k+1})
+    tool_acceleration    d_i . (a_k x_k + v_k u) / RHO, every node, 13 d_i      rows on (x_k, x_{k+1})
     jerk, torque_rate    (Q_{k+1}^+ - Q_k^+) / h_k, k = 0..N-2                   rows on (x_k, x_{k+1}, x_{k+2})
     *_left               (Q_{k+2}^- - Q_{k+1}^-) / h_k, k = 0..N-2               within h_k (lower, upper)
     *_ramps              (Q_0^+ - rest_0) / (dt_0 / 2) from rest,                exact caps on x_1, x_{N-1}
@@ -23,18 +27,22 @@ multipliers times the same rows, whose derivative is the gradient (`sensitivity`
 from __future__ import annotations
 
 import dataclasses
+import functools
+import itertools
 
 import numpy as np
 
 from . import timing
 from ._array import safe, xp_of
-from .limits import KINDS, Limits
+from .limits import KINDS, TOOL_KINDS, Limits, width
 from .samples import Samples
 
 # name -> (limit kind, quantity, form); the order is the order of the families in a Problem
 FAMILIES = {
     "velocity": ("velocity", "path", "speed"),
+    "tool_speed": ("tool_speed", "tool_speed", "square"),
     "acceleration": ("acceleration", "path", "node"),
+    "tool_acceleration": ("tool_acceleration", "tool_acceleration", "node"),
     "jerk": ("jerk", "path", "step"),
     "jerk_left": ("jerk", "path", "step_left"),
     "jerk_ramps": ("jerk", "path", "ramps"),
@@ -58,9 +66,41 @@ def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> 
 def multiplier_shapes(names, n1: int, dof: int) -> dict:
     """Shapes of the KKT multipliers per row family (an (upper, lower) pair first) and of the caps' ("cap")."""
     rows = {"node": n1, "step": n1 - 2, "step_left": n1 - 2}
+    cols = lambda name: len(_directions()) if name == "tool_acceleration" else dof
     out = {"cap": (n1,)}
-    out.update({name: (2, rows[FAMILIES[name][2]], dof) for name in names if FAMILIES[name][2] in rows})
+    out.update({name: (2, rows[FAMILIES[name][2]], cols(name)) for name in names if FAMILIES[name][2] in rows})
     return out
+
+
+@functools.lru_cache(maxsize=1)
+def _directions():
+    """The 13 unit directions d_i of the polytope {a : |d_i . a| <= RHO} inside the unit ball (the cube's faces,
+    edges and vertices: every nonzero {-1, 0, 1}^3 up to sign) and RHO, 1 / the largest norm of its vertices
+    (each the intersection of three of its planes), so that the polytope is the largest of these directions
+    inside the ball: an inner approximation of |a| <= 1 that keeps every row linear, exact along the d_i and
+    at most 1 - RHO (11%) conservative between them."""
+    d = np.array([v for v in itertools.product((-1, 0, 1), repeat=3) if v > tuple(-c for c in v)], np.float64)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    planes = np.concatenate([d, -d])
+    triples = np.array(list(itertools.combinations(range(len(planes)), 3)))
+    a = planes[triples]  # (T, 3, 3)
+    ok = np.abs(np.linalg.det(a)) > 1e-9
+    vert = np.linalg.solve(a[ok], np.ones((ok.sum(), 3, 1)))[..., 0]
+    vert = vert[np.all(vert @ planes.T <= 1 + 1e-9, axis=1)]
+    return d, 1.0 / np.max(np.linalg.norm(vert, axis=1))
+
+
+def tool_quantities(v, a) -> dict:
+    """The tool families' quantities from the tool site's v = J q' and a = J q'' + (dJ/dq q') q' (..., N+1, 3):
+    "tool_speed" with first = |v|^2 (..., N+1, 1) (its row |v|^2 x <= v_max^2 is linear in x), and
+    "tool_acceleration" the acceleration a x + v u along the 13 directions of `_directions`, divided by RHO, so
+    that bounds of +-a_max on each keep |acceleration| <= a_max (..., N+1, 13)."""
+    xp = xp_of(v, a)
+    d, rho = _directions()
+    zero = xp.zeros_like(v[..., :1])
+    along = lambda w: w @ xp.asarray(d.T / rho)
+    return {"tool_speed": Affine(xp.sum(v * v, axis=-1, keepdims=True), zero, zero),
+            "tool_acceleration": Affine(along(v), along(a), xp.zeros_like(along(v)))}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,12 +236,12 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
     bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known)."""
     path = quantities["path"]
     xp = xp_of(path.first, path.second)
-    shape = path.first.shape
-    cap = xp.full(shape[:-1], xp.inf)
+    cap = xp.full(path.first.shape[:-1], xp.inf)
     second, third = [], []
     for name in names:
         kind, which, form = FAMILIES[name]
         q = quantities[which]
+        shape = q.first.shape
         lo, hi = (xp.broadcast_to(b[kind], shape) for b in (lower, upper))
         jj = _limited(lo, hi) if select else np.arange(shape[-1])
         if not len(jj):
@@ -209,6 +249,8 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         pick = (lambda v: v) if len(jj) == shape[-1] else (lambda v: v[..., jj])
         if form == "speed":
             cap = xp.minimum(cap, power_cap(pick(q.first), pick(lo), pick(hi), 0.5))
+        elif form == "square":  # first x within the squared bounds
+            cap = xp.minimum(cap, power_cap(pick(q.first), pick(lo) * xp.abs(pick(lo)), pick(hi) ** 2, 1.0))
         elif form == "ramps":
             start, end = (pick(v) for v in ramp_terms(q, delta))
             lo, hi = pick(lo), pick(hi)
@@ -229,7 +271,8 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
 
 def values(quantities: dict, delta, x, names) -> dict:
     """The families' values at profiles x (..., N+1) as the physical quantities they bound (not the rows' forms):
-    {"velocity": q' sdot (..., N+1, dof), "acceleration"/"torque": Q^+ (..., N+1, dof), "jerk"/"torque_rate" and
+    {"velocity": q' sdot (..., N+1, dof), "tool_speed": |v| sdot (..., N+1, 1), "acceleration"/"torque"/
+    "tool_acceleration": Q^+ (..., N+1, dof or 13), "jerk"/"torque_rate" and
     "_left": the step divided by h (..., N-1, dof), "_ramps": (start (..., dof), end (..., 2, dof))}. Where dt is
     undefined (a path at rest) the steps and ramps are 0."""
     xp = xp_of(x)
@@ -242,6 +285,8 @@ def values(quantities: dict, delta, x, names) -> dict:
         q = quantities[which]
         if form == "speed":
             out[name] = q.first * xp.sqrt(x)[..., None]
+        elif form == "square":
+            out[name] = xp.sqrt(q.first * x[..., None])
         elif form == "ramps":
             plus = forward_values(q, x, delta)
             over = lambda v, d: xp.where(d > 0, v / safe(xp, d / 2), 0.0)
@@ -327,7 +372,7 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
     sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
     n1, dof = len(b.s), b.dq.shape[-1]
     shrunk = {kind for d in (derate or ()) for kind in d}
-    factor = {kind: np.stack([d.get(kind, np.ones((n1, dof))) for d in derate]) for kind in shrunk}
+    factor = {kind: np.stack([d.get(kind, np.ones((n1, width(kind, dof)))) for d in derate]) for kind in shrunk}
     lower = {kind: v[:, None] * factor.get(kind, 1.0) for kind, v in sb.lower.items()}  # (n, 1 or N+1, dof)
     upper = {kind: v[:, None] * factor.get(kind, 1.0) for kind, v in sb.upper.items()}
     dq = b.dq[idx]
@@ -338,12 +383,17 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
         quantities["torque"] = Affine(m, c, g * (tau[idx] ** 2)[:, None, None])
     else:
         kinds = tuple(k for k in KINDS if k not in ("torque", "torque_rate"))
+    if b.tool is not None:
+        quantities.update(tool_quantities(*(t[idx] for t in b.tool)))
+    else:
+        kinds = tuple(k for k in kinds if k not in TOOL_KINDS)
     names = families(kinds, jerk_sides, boundary_jerk)
     return problem(quantities, np.diff(b.s), lower, upper, names)
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:
-    """The constraint families (`families`) of the limits that are given (not None); the torque
+    """The constraint families (`families`) of the limits that are given (not None); the torque and tool
     terms only with a robot. They name the multipliers that the sensitivity receives."""
-    kinds = [k for k in KINDS if getattr(limits, k) is not None and (robot or k not in ("torque", "torque_rate"))]
+    dynamic = ("torque", "torque_rate") + TOOL_KINDS
+    kinds = [k for k in KINDS if getattr(limits, k) is not None and (robot or k not in dynamic)]
     return families(kinds, jerk_sides, boundary_jerk)

@@ -110,7 +110,8 @@ class Robot:
     mj_model: the dynamics-only `mujoco.MjModel` used (no contacts, constraints or passive forces);
     joint_names: the retimed joints, in the order of the path's columns; limits: what the model file or the bundled
     data sheet defines (`Limits`); torque_source: where each joint's torque limit came from;
-    position_lower/upper: joint ranges (+-inf where unlimited).
+    position_lower/upper: joint ranges (+-inf where unlimited); tool_site: the model's site whose speed and
+    acceleration `Limits.tool_speed` and `tool_acceleration` bound (None: no tool point).
     """
 
     mj_model: object
@@ -122,6 +123,7 @@ class Robot:
     torque_source: tuple
     position_lower: np.ndarray
     position_upper: np.ndarray
+    tool_site: str | None = None
 
     @property
     def dof(self) -> int:
@@ -129,15 +131,17 @@ class Robot:
 
     @classmethod
     def default(cls) -> "Robot":
-        """The bundled Franka Panda (7 DOF) with its data-sheet limits (jtotp/data/panda.xml)."""
-        return cls.from_file(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
+        """The bundled Franka Panda (7 DOF) with its data-sheet limits (jtotp/data/panda.xml); its tool site is
+        the flange ("flange", link 8's origin, 0.107 m beyond joint 7 on its axis)."""
+        return cls.from_file(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")), tool_site="flange")
 
     @classmethod
-    def from_file(cls, path, joints=None, locked=None) -> "Robot":
+    def from_file(cls, path, joints=None, locked=None, tool_site=None) -> "Robot":
         """Loads an MJCF or URDF file (hinge and slide joints).
 
         `joints`: names of the retimed joints (default: every hinge/slide joint); the others are locked at
         `locked` (a dict name -> position, default 0). Torque limits come from the model where it defines them.
+        `tool_site`: the name of a site of the model, the tool point of `Limits.tool_speed`/`tool_acceleration`.
         """
         import mujoco
 
@@ -168,6 +172,9 @@ class Robot:
                 template[m.jnt_qposadr[i]] = float(locked.pop(n, 0.0))
         if locked:
             raise RobotModelError(f"locked: {sorted(locked)} are not lockable joints of {path!r}")
+        if tool_site is not None and mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, str(tool_site)) < 0:
+            sites = [m.site(i).name for i in range(m.nsite)]
+            raise RobotModelError(f"tool_site {tool_site!r} is not a site of {path!r}; its sites are {sites}")
         lo, hi, src = _torque_limits(m, jid)
         limits = _sheet_limits(m, len(jid))
         torque = None if np.all(np.isinf(lo)) else (lo, hi)  # a joint without a limit stays unconstrained (inf)
@@ -177,7 +184,8 @@ class Robot:
         limited = m.jnt_limited[jid].astype(bool)
         return cls(mj_model=m, joint_names=tuple(joints), qpos_index=m.jnt_qposadr[jid].copy(),
                    dof_index=m.jnt_dofadr[jid].copy(), qpos_template=template, limits=limits, torque_source=src,
-                   position_lower=np.where(limited, rng[:, 0], -np.inf), position_upper=np.where(limited, rng[:, 1], np.inf))
+                   position_lower=np.where(limited, rng[:, 0], -np.inf), position_upper=np.where(limited, rng[:, 1], np.inf),
+                   tool_site=None if tool_site is None else str(tool_site))
 
     @functools.cached_property
     def _mjx_model(self):
@@ -252,6 +260,45 @@ class Robot:
 
         return jax.jit(jax.vmap(node))  # traced into the sensitivity's program, which carries the options
 
+    @functools.cached_property
+    def _tool(self):
+        if self.tool_site is None:
+            raise ValueError("this robot has no tool site: load it with Robot.from_file(..., tool_site=name) for "
+                             "tool_speed / tool_acceleration limits")
+        return self._shared(f"tool-{self.tool_site}", self._tool_function)
+
+    def _tool_function(self):
+        import mujoco
+
+        mjx, mx = _mjx(), self._mjx_model
+        qadr, _, template = self._constants
+        site = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, self.tool_site)
+
+        def position(q):
+            d = mjx.make_data(mx).replace(qpos=template.at[qadr].set(q))
+            return mjx.kinematics(mx, d).site_xpos[site]
+
+        def node(q, dq, ddq):
+            # forward mode through MJX's kinematics: J q' = d/ds p(q(s)), and its derivative along the path,
+            # d/ds (J q') = J q'' + (dJ/dq q') q', without forming J or its derivative
+            velocity = lambda q, dq: jax.jvp(position, (q,), (dq,))[1]
+            return jax.jvp(velocity, (q, dq), (dq, ddq))
+
+        return _cache.Program(jax.vmap(node), f"mjx-tool-{self.key[:16]}-{self.tool_site}",
+                              compiler_options=_xla.MJX)
+
+    def tool_terms(self, q, dq, ddq):
+        """(v, a) of the tool site, each (..., 3), for jax arrays (..., dof), traceable and differentiable (the
+        sensitivity's): its velocity is v sdot and its acceleration a sdot^2 + v sddot along a path q(s)
+        (v = J q', a = J q'' + (dJ/dq q') q', J the site's translational Jacobian, world frame)."""
+        shape = q.shape[:-1] + (3,)
+        v, a = self._tool(*(a.reshape(-1, self.dof) for a in (q, dq, ddq)))
+        return v.reshape(shape), a.reshape(shape)
+
+    def tool_coefficients(self, q, dq, ddq):
+        """`tool_terms` for numpy arrays (..., dof), in chunks as `coefficients`: (v, a), each (..., 3)."""
+        return self._chunked(self._tool, q, dq, ddq)
+
     def inverse_coefficients(self, q, dq, ddq):
         """(m, c, g) like `coefficients`, traceable and differentiable (the sensitivity's): one inverse-dynamics
         call (an RNE pass per state) at three states per node, tau(q, 0, 0) = g, tau(q, 0, q') = m + g and
@@ -266,6 +313,10 @@ class Robot:
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""
+        return self._chunked(self._coefficients, q, dq, ddq)
+
+    def _chunked(self, program, q, dq, ddq):
+        """program's outputs (..., width) for numpy states (..., dof), in fixed-size chunks on every core."""
         q, dq, ddq = (np.asarray(a, np.float64) for a in (q, dq, ddq))  # numpy: no conversion to compile
         if q.shape[-1] != self.dof:
             raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the path has "
@@ -279,7 +330,7 @@ class Robot:
 
         def part(i):
             with jax.enable_x64(True):  # a thread-local setting
-                return self._coefficients(*(a[i:i + size] for a in flat))
+                return program(*(a[i:i + size] for a in flat))
 
         starts = range(0, n + pad, size)
         if jax.default_backend() == "cpu":  # the chunks on all cores (XLA releases the GIL; one call keeps one busy)
@@ -287,7 +338,8 @@ class Robot:
                 parts = list(pool.map(lambda i: jax.device_get(part(i)), starts))
         else:  # every chunk dispatched before the first is fetched
             parts = jax.device_get([part(i) for i in starts])
-        return tuple(np.concatenate([p[j] for p in parts])[:n].reshape(q.shape) for j in range(3))
+        return tuple(np.concatenate([p[j] for p in parts])[:n].reshape(q.shape[:-1] + parts[0][j].shape[-1:])
+                     for j in range(len(parts[0])))
 
     @property
     def chunk(self) -> int:

@@ -8,7 +8,18 @@ from typing import Any, Optional
 import jax
 import numpy as np
 
-KINDS = ("velocity", "acceleration", "jerk", "torque", "torque_rate")
+JOINT_KINDS = ("velocity", "acceleration", "jerk", "torque", "torque_rate")
+TOOL_KINDS = ("tool_speed", "tool_acceleration")  # of the robot's tool site: one norm, not one value per joint
+KINDS = JOINT_KINDS + TOOL_KINDS
+# time order p of each kind: in a time unit of tau seconds a bound scales by tau**p (torque counts as order 2,
+# torque rate as 3: they are compared with m sddot + c sdot^2, whose units carry 1/s^2)
+ORDER = {"velocity": 1, "acceleration": 2, "jerk": 3, "torque": 2, "torque_rate": 3, "tool_speed": 1,
+         "tool_acceleration": 2}
+
+
+def width(kind: str, dof: int) -> int:
+    """Columns of a kind's bounds: one per joint, one for a tool kind (the norm)."""
+    return 1 if kind in TOOL_KINDS else dof
 
 
 @jax.tree_util.register_dataclass
@@ -23,6 +34,10 @@ class Limits:
     `jax.vmap`). Units are the
     robot's joint units per second, per second squared and per second cubed (torque: N m or N; torque rate:
     per second). Fields that hold arrays are pytree leaves, so a `Limits` can be differentiated.
+
+    tool_speed (m/s) and tool_acceleration (m/s^2) bound the norm of the velocity and of the acceleration of the
+    robot's tool site (`Robot.tool_site`; the bundled robot's is its flange): a positive scalar, or a (B,) array
+    of one value per path.
     """
 
     velocity: Any = None
@@ -30,27 +45,32 @@ class Limits:
     jerk: Any = None
     torque: Any = None
     torque_rate: Any = None
+    tool_speed: Any = None
+    tool_acceleration: Any = None
 
     def replace(self, **changes) -> "Limits":
         return dataclasses.replace(self, **changes)
 
     def path(self, i: int) -> "Limits":
         """Path i's limits: rows i of the per-path (B, dof) arrays, the other fields as they are."""
-        pick = lambda v: v[i] if np.ndim(v) == 2 else v
-        return Limits(**{k: (None if v is None else tuple(pick(a) for a in v) if isinstance(v, tuple) else pick(v))
-                         for k, v in ((k, getattr(self, k)) for k in KINDS)})
+        def pick(kind, v):
+            return v[i] if np.ndim(v) == (1 if kind in TOOL_KINDS else 2) else v
+
+        return Limits(**{k: (None if v is None else tuple(pick(k, a) for a in v) if isinstance(v, tuple) else
+                             pick(k, v)) for k, v in ((k, getattr(self, k)) for k in KINDS)})
 
     @property
     def per_path(self) -> bool:
-        """Whether some field holds per-path (B, dof) arrays."""
-        fields = [getattr(self, k) for k in KINDS]
-        return any(np.ndim(a) == 2 for v in fields if v is not None for a in (v if isinstance(v, tuple) else (v,)))
+        """Whether some field holds per-path arrays ((B, dof), or (B,) for a tool kind)."""
+        per = lambda kind, a: np.ndim(a) == (1 if kind in TOOL_KINDS else 2)
+        return any(per(k, a) for k in KINDS if getattr(self, k) is not None
+                   for a in (getattr(self, k) if isinstance(getattr(self, k), tuple) else (getattr(self, k),)))
 
 
 @dataclasses.dataclass(frozen=True)
 class Bounds:
-    """Numeric (lower, upper) bounds per kind, each `(dof,)` float64 (or `(B, dof)`: per path), +-inf where there
-    is no limit."""
+    """Numeric (lower, upper) bounds per kind, each `(dof,)` float64 (or `(B, dof)`: per path; tool kinds (1,) or
+    (B, 1)), +-inf where there is no limit."""
 
     lower: dict
     upper: dict
@@ -59,15 +79,13 @@ class Bounds:
         return bool(np.any(np.isfinite(self.lower[kind])) or np.any(np.isfinite(self.upper[kind])))
 
     def scaled(self, tau: float) -> "Bounds":
-        """The bounds in a time unit of `tau` seconds: a bound of time order p scales by tau**p (torque counts as
-        order 2, torque rate as 3: they are compared with m sddot + c sdot^2, whose units carry 1/s^2)."""
-        order = {"velocity": 1, "acceleration": 2, "jerk": 3, "torque": 2, "torque_rate": 3}
-        f = {k: tau ** order[k] for k in KINDS}
+        """The bounds in a time unit of `tau` seconds: a bound of time order p scales by tau**p (`ORDER`)."""
+        f = {k: tau ** ORDER[k] for k in KINDS}
         return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()})
 
     def take(self, idx) -> "Bounds":
         """Paths idx's bounds, (len(idx), dof) each."""
-        pick = lambda v: v[idx] if v.ndim == 2 else np.broadcast_to(v, (len(idx),) + v.shape)
+        pick = lambda v: v[idx] if v.ndim == 2 else np.broadcast_to(v, (len(idx),) + v.shape)  # (n, dof or 1)
         return Bounds({k: pick(v) for k, v in self.lower.items()}, {k: pick(v) for k, v in self.upper.items()})
 
 
@@ -95,7 +113,18 @@ def normalise(limits: Limits, dof: int, n_paths: int | None = None) -> Bounds:
     for kind in KINDS:
         value: Optional[Any] = getattr(limits, kind)
         if value is None:
-            lower[kind], upper[kind] = np.full(dof, -np.inf), np.full(dof, np.inf)
+            lower[kind], upper[kind] = np.full(width(kind, dof), -np.inf), np.full(width(kind, dof), np.inf)
+            continue
+        if kind in TOOL_KINDS:
+            arr = np.asarray(value, dtype=np.float64) if not isinstance(value, tuple) else None
+            if arr is None or not (arr.ndim == 0 or (n_paths is not None and arr.shape == (n_paths,))):
+                per_path = "" if n_paths is None else f" or a ({n_paths},) array of one per path"
+                raise ValueError(f"limits.{kind}: the norm of the tool point's {kind[5:]} is bounded by a positive "
+                                 f"scalar{per_path}, got {value!r}")
+            if np.any(np.isnan(arr)) or np.any(arr <= 0):
+                raise ValueError(f"limits.{kind} must be positive, got {arr.tolist()}; use None for 'no limit'")
+            hi = arr.reshape(-1, 1) if arr.ndim else arr.reshape(1)
+            lower[kind], upper[kind] = -hi, hi
             continue
         if isinstance(value, tuple):
             if len(value) != 2:
@@ -117,6 +146,6 @@ def normalise(limits: Limits, dof: int, n_paths: int | None = None) -> Bounds:
             lo = -hi
         lower[kind], upper[kind] = lo, hi
     if any(v.ndim == 2 for v in list(lower.values()) + list(upper.values())):
-        full = lambda v: np.broadcast_to(v, (n_paths, dof))
-        lower, upper = {k: full(v) for k, v in lower.items()}, {k: full(v) for k, v in upper.items()}
+        full = lambda k, v: np.broadcast_to(v, (n_paths, width(k, dof)))
+        lower, upper = {k: full(k, v) for k, v in lower.items()}, {k: full(k, v) for k, v in upper.items()}
     return Bounds(lower, upper)

@@ -22,7 +22,7 @@ from . import path as path_mod
 from . import constraints, dense, result, samples, slp, trajectory
 from .backend import HighsBackend
 from .ipm import IpmBackend
-from .limits import Limits, normalise
+from .limits import TOOL_KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
 
@@ -141,6 +141,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         limits = limits.replace(torque=robot.limits.torque)
     # the limits are checked against the waypoints' shape before anything is sampled or compiled
     shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
+    tool = False
     if len(shape) == 3 and shape[0] == 0:
         raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
     if len(shape) in (2, 3):
@@ -153,8 +154,12 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                              "else the motion time is zero (the problem is unbounded)")
         if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
             raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
+        tool = any(bounds.has(kind) for kind in TOOL_KINDS)
+        if tool and (robot is None or robot.tool_site is None):
+            raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
+                             "(Robot.default(), or Robot.from_file(..., tool_site=name))")
     with jax.enable_x64(True):
-        batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
+        batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated, tool)
     backend = _backend(backend, len(batch.valid), third_order)
     if getattr(backend, "batched", False) and third_order != "slp":
         raise ValueError(f"third_order={third_order!r} (a baseline) needs backend='highs'")

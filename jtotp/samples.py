@@ -1,5 +1,6 @@
 """Stage 1, the paths on the grid: the spline's q, q', q'' for a batch (one JAX program, vmapped) and, with a
-robot, MJX's dynamics coefficients m, c, g at every node; with the checks of the inputs they come from."""
+robot, MJX's dynamics coefficients m, c, g at every node (and its tool site's v, a where a tool limit is given);
+with the checks of the inputs they come from."""
 
 from __future__ import annotations
 
@@ -51,7 +52,8 @@ _sample_batch = _cache.Program(_spline_samples, "spline", static_argnames=("bc_t
 
 @dataclasses.dataclass(frozen=True)
 class Samples:
-    """The sampled batch in seconds: path derivatives (B, N+1, dof) and, with a robot, m, c, g (B, N+1, dof)."""
+    """The sampled batch in seconds: path derivatives (B, N+1, dof) and, with a robot, m, c, g (B, N+1, dof) and,
+    for tool limits, the tool site's v = J q' and a = J q'' + (dJ/dq q') q' (B, N+1, 3)."""
 
     s: np.ndarray
     q: np.ndarray
@@ -61,6 +63,7 @@ class Samples:
     dyn: tuple | None
     knots: np.ndarray | None = None  # (B, W', dof) per path spline, when given as waypoints (padded: see coeffs)
     coeffs: list | None = None
+    tool: tuple | None = None
 
 
 def _merge_repeated(w: np.ndarray, valid: np.ndarray):
@@ -92,7 +95,7 @@ def _check_sampled(p: path_mod.SampledPath):
     return s, arrays["q"], arrays["dq"], arrays["ddq"], single
 
 
-def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[Samples, bool]:
+def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = False) -> tuple[Samples, bool]:
     splines = None
     if isinstance(waypoints, path_mod.SampledPath):
         s, q, dq, ddq, single = _check_sampled(waypoints)
@@ -134,4 +137,5 @@ def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge) -> tuple[Sampl
         raise ValueError(f"the path has {q.shape[-1]} joints but the robot retimes {robot.dof} joints "
                          f"{list(robot.joint_names)}")
     dyn = None if robot is None else robot.coefficients(q, dq, ddq)
-    return Samples(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn, coeffs=splines), single
+    tool_terms = robot.tool_coefficients(q, dq, ddq) if tool else None
+    return Samples(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn, coeffs=splines, tool=tool_terms), single

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from . import _cache, _xla, constraints
 from . import path as path_mod
-from .limits import KINDS, Limits
+from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
 from .retime import solve_batch
 from .samples import check_knots
@@ -26,16 +26,17 @@ from .samples import grid_points
 
 
 def _bounds(limits: Limits, dof: int):
-    """(lower, upper): {kind: (1, dof)} jax arrays, +-inf where there is no limit; differentiable in the limits."""
+    """(lower, upper): {kind: (1, dof or 1)} jax arrays, +-inf where there is no limit; differentiable in the
+    limits."""
     lower, upper = {}, {}
     for kind in KINDS:
-        v = getattr(limits, kind)
+        v, cols = getattr(limits, kind), width(kind, dof)
         if v is None:
-            lo, hi = jnp.full(dof, -jnp.inf), jnp.full(dof, jnp.inf)
+            lo, hi = jnp.full(cols, -jnp.inf), jnp.full(cols, jnp.inf)
         elif isinstance(v, tuple):
-            lo, hi = (jnp.broadcast_to(jnp.asarray(a, jnp.float64), (dof,)) for a in v)
+            lo, hi = (jnp.broadcast_to(jnp.asarray(a, jnp.float64), (cols,)) for a in v)
         else:
-            hi = jnp.broadcast_to(jnp.asarray(v, jnp.float64), (dof,))
+            hi = jnp.broadcast_to(jnp.asarray(v, jnp.float64), (cols,))
             lo = -hi
         lower[kind], upper[kind] = lo[None], hi[None]
     return lower, upper
@@ -92,11 +93,15 @@ def _batch_lagrangian(waypoints, leaves, x, mu, ok, static: _Static):
     terms = {"path": (dq, ddq, jnp.zeros_like(dq))}
     if static.robot is not None:
         terms["torque"] = static.robot.inverse_coefficients(q, dq, ddq)  # (m, c, g)
+    if any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names):
+        terms["tool"] = static.robot.tool_terms(q, dq, ddq)  # (v, a)
     dof = waypoints.shape[-1]
 
     def one(terms, lv, xb, mb):
         lower, upper = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
-        quantities = {k: constraints.Affine(*v) for k, v in terms.items()}
+        quantities = {k: constraints.Affine(*v) for k, v in terms.items() if k != "tool"}
+        if "tool" in terms:
+            quantities.update(constraints.tool_quantities(*terms["tool"]))
         p = constraints.problem(quantities, jnp.asarray(np.diff(s)), lower, upper, static.names, select=False)
         return constraints.lagrangian(p, xb, mb)
 
@@ -140,6 +145,9 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     if wp.ndim not in (2, 3):
         raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {wp.shape}")
     knots = check_knots(knots, wp.shape[-2])
+    if any(getattr(limits, k) is not None for k in TOOL_KINDS) and getattr(robot, "tool_site", None) is None:
+        raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site (Robot.default(), "
+                         "or Robot.from_file(..., tool_site=name))")
     if robot is not None and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
     leaves, treedef = jax.tree_util.tree_flatten(limits)

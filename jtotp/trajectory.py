@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import path as path_mod
-from .limits import normalise
+from .limits import TOOL_KINDS, normalise
 from .result import Status
 
 
@@ -36,7 +36,9 @@ class Trajectory:
     (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else whether every sample
     lies inside it (the spline may overshoot between waypoints). A batch's samples (`sample_batch`) carry a
     leading B on every array, padded to the longest path: path b has `lengths[b]` samples and then holds its
-    last one (at rest, at t = T_b; torque rate 0); position_ok is then (B,). `lengths` is None for one path."""
+    last one (at rest, at t = T_b; torque rate 0); position_ok is then (B,). `lengths` is None for one path.
+    tool_speed, tool_acceleration (M,): the norms of the robot's tool site's velocity and acceleration, where the
+    limits bound one of them (else None)."""
 
     t: np.ndarray
     s: np.ndarray
@@ -51,6 +53,8 @@ class Trajectory:
     joint_names: tuple
     position_ok: bool | np.ndarray | None
     lengths: np.ndarray | None = None
+    tool_speed: np.ndarray | None = None
+    tool_acceleration: np.ndarray | None = None
 
 
 def _breakpoints(res):
@@ -126,7 +130,7 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
     qd = d1 * col(sd)
     qdd = d2 * col(sd**2) + d1 * col(sdd)
     jerk = d3 * col(sd**3) + 3 * d2 * col(sd * sdd) + d1 * col(sddd)
-    tau = rate = position_ok = None
+    tau = rate = position_ok = tool_speed = tool_acceleration = None
     names = tuple(f"q{j}" for j in range(q.shape[1]))
     if res.robot is not None:
         m, c, g = res.robot.coefficients(q, d1, d2)
@@ -134,16 +138,23 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
         rate = np.diff(tau, axis=0) / col(np.diff(t)) if len(t) > 1 else np.zeros((0, q.shape[1]))
         names = res.robot.joint_names
         position_ok = bool(np.all(q >= res.robot.position_lower - 1e-12) and np.all(q <= res.robot.position_upper + 1e-12))
+        if res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS):
+            v, a = res.robot.tool_coefficients(q, d1, d2)
+            tool_speed = np.linalg.norm(v, axis=-1) * sd
+            tool_acceleration = np.linalg.norm(a * col(sd**2) + v * col(sdd), axis=-1)
     return Trajectory(t=t, s=s, sdot=sd, sddot=sdd, q=q, qd=qd, qdd=qdd, jerk=jerk, tau=tau, torque_rate=rate,
-                      joint_names=names, position_ok=position_ok)
+                      joint_names=names, position_ok=position_ok, tool_speed=tool_speed,
+                      tool_acceleration=tool_acceleration)
 
 
 def _ratios(res, traj: Trajectory) -> dict:
     """{kind: (value / limit (M', dof), sample times (M',))} for each limited kind; torque rate, a difference of
     samples, is placed at the first sample of each pair."""
     bounds = normalise(res.limits, traj.q.shape[1])
+    norm = lambda v: None if v is None else v[:, None]  # one column: the tool point's
     values = {"velocity": traj.qd, "acceleration": traj.qdd, "jerk": traj.jerk, "torque": traj.tau,
-              "torque_rate": traj.torque_rate}
+              "torque_rate": traj.torque_rate, "tool_speed": norm(traj.tool_speed),
+              "tool_acceleration": norm(traj.tool_acceleration)}
     out = {}
     for kind, v in values.items():
         if v is None or not bounds.has(kind) or not len(v):
@@ -155,12 +166,14 @@ def _ratios(res, traj: Trajectory) -> dict:
 
 
 def check(res, rate_hz: float = 1000.0) -> dict:
-    """For each limited kind, {'ratio': worst value / limit over the dense samples, 't': when, 'joint': which}."""
+    """For each limited kind, {'ratio': worst value / limit over the dense samples, 't': when, 'joint': which
+    ("tool" for the tool kinds)}."""
     traj = sample(res, rate_hz)
     out = {}
     for kind, (ratio, t) in _ratios(res, traj).items():
         i, j = np.unravel_index(np.argmax(ratio), ratio.shape)
-        out[kind] = {"ratio": float(ratio[i, j]), "t": float(t[i]), "joint": traj.joint_names[j]}
+        joint = "tool" if kind in TOOL_KINDS else traj.joint_names[j]
+        out[kind] = {"ratio": float(ratio[i, j]), "t": float(t[i]), "joint": joint}
     return out
 
 

@@ -56,6 +56,7 @@
                               fullinertia="0.012516 0.010027 0.004815 -0.000428 -0.001196 -0.000741"/>
                     <joint name="joint7" axis="0 0 1" range="-2.8973 2.8973" actuatorfrcrange="-12 12"/>
                     <!-- flange (link8) at z = 0.107, hand rotated by -pi/4 about z -->
+                    <site name="flange" pos="0 0 0.107"/>
                     <body name="hand" pos="0 0 0.107" quat="0.9238795325112867 0 0 -0.3826834323650898">
                       <inertial pos="-0.01 0 0.03" mass="0.73" diaginertia="0.001 0.0025 0.0017"/>
                       <body name="left_finger" pos="0 0 0.0584">
