@@ -21,6 +21,7 @@ class Status(enum.IntEnum):
     MAX_ITER = 2  # iteration cap reached; the best feasible iterate is returned
     INVALID_INPUT = 3  # this path's input is unusable (NaN, ...); the rest of the batch is unaffected
     SOLVER_ERROR = 4  # the LP solver failed; the best feasible iterate is returned
+    TIME_LIMIT = 5  # retime's time_limit ran out first; the best feasible iterate is returned
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +115,9 @@ def status_of(sol: Solution, note: str) -> tuple[Status, str]:
         return Status.OK, f"converged: model gap {sol.gap:.1e} after {sol.iterations} {sol.counted}"
     if sol.lp_status == LPStatus.INFEASIBLE:
         return Status.INFEASIBLE, "no speed profile satisfies the limits along this path" + note
+    if sol.timed_out and sol.lp_status == LPStatus.OPTIMAL:
+        return Status.TIME_LIMIT, (f"time limit reached after {sol.iterations} {sol.counted} (gap {sol.gap:.1e}); "
+                                   "best feasible iterate kept")
     if sol.lp_status == LPStatus.ERROR:
         return Status.SOLVER_ERROR, (f"the LP solver failed after {sol.iterations} {sol.counted}; best feasible "
                                      "iterate kept")

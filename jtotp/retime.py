@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import os
+import time
 
 import jax
 import numpy as np
@@ -84,11 +85,12 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
            dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
-           jerk_sides: str | None = None) -> RetimeResult:
+           jerk_sides: str | None = None, time_limit: float | None = None) -> RetimeResult:
     res = solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
-                      progress=progress, third_order=third_order, jerk_sides=jerk_sides)[0]
+                      progress=progress, third_order=third_order, jerk_sides=jerk_sides,
+                      time_limit=time_limit)[0]
     return dataclasses.replace(res, **trajectory.position_fields(res))  # the robot's joint ranges (trajectory.py)
 
 
@@ -96,7 +98,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
                 workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
-                progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None):
+                progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None,
+                time_limit: float | None = None):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
@@ -122,7 +125,21 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     final worst ratio.
     `progress` shows a progress bar (tqdm, on stderr when it is a terminal). `third_order` = "tangent" or
     "pseudo" replaces the method by a one-shot baseline of the paper's evaluation (see `slp.solve`).
+    `time_limit` (seconds of wall time, counted from the call's start: sampling and any compilation included):
+    every SLP iterate is feasible, so a path still iterating when it runs out keeps its best feasible profile,
+    with `Status.TIME_LIMIT`; a path not started by then gets its first feasible iterate (one LP, and with
+    third-order limits a profile scaled down into them). It needs HiGHS (backend None picks it; the IPM runs a
+    fixed budget in one compiled program), and the dense check then repairs only the paths that converged.
     """
+    deadline = None
+    if time_limit is not None:
+        if isinstance(time_limit, bool) or not (np.isfinite(time_limit) and time_limit >= 0):
+            raise ValueError(f"time_limit: expected a finite number of seconds >= 0, got {time_limit!r}")
+        if getattr(backend, "batched", False) or backend == "ipm":
+            raise ValueError("time_limit needs backend='highs' (or None): the IPM solves its batch in one compiled "
+                             "program with a fixed iteration budget")
+        deadline = time.monotonic() + float(time_limit)
+        backend = HighsBackend() if backend is None else backend
     if third_order not in slp.THIRD_ORDER:
         raise ValueError(f"third_order: expected one of {slp.THIRD_ORDER}, got {third_order!r}")
     if jerk_sides is None:
@@ -217,7 +234,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             return done
         p = build([(i, derate or {})]).take(0)
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
-                                          third_order=third_order))
+                                          third_order=third_order, deadline=deadline))
 
     workers = workers or os.cpu_count() or 1
     pool = None

@@ -14,12 +14,14 @@ so does every point between it and xbar (both lie in the same polytope). Each st
 the true time from the feasible iterate; the first step from the jerk-free optimum is taken whole when that
 optimum violates the third-order rows. When that LP is empty (third-order rows with offsets, e.g. torque rate
 under gravity), the loop restarts from the jerk-free optimum scaled down until it satisfies the true rows.
-It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol`.
+It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol`, or at a deadline (`time.monotonic()`
+seconds), where it keeps its last iterate, feasible like every one of them (`Solution.timed_out`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 from scipy.optimize import brentq
@@ -43,6 +45,7 @@ class Solution:
     feasible: bool  # x satisfies every true row
     duals: "Duals | None" = None
     counted: str = "LPs"  # what `iterations` counts ("Newton steps" for the interior-point backend)
+    timed_out: bool = False  # stopped at the deadline before converging (x is its best feasible iterate)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,9 +190,10 @@ THIRD_ORDER = ("slp", "tangent", "pseudo")
 
 
 def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals: bool = False,
-          third_order: str = "slp") -> Solution:
+          third_order: str = "slp", deadline: float | None = None) -> Solution:
     """Runs the SLP on one path; returns the last feasible iterate (the best one found), and with `duals` the
-    KKT multipliers of a converged solution (see `_duals`).
+    KKT multipliers of a converged solution (see `_duals`). Past `deadline` (`time.monotonic()` seconds) no new
+    step starts: after the first LP (which gives the first feasible iterate) the loop stops where it is.
 
     `third_order` picks how the third-order rows are handled: "slp" (re-linearised at every iterate: the
     method), or two one-shot baselines from the paper's evaluation, each solved to optimality as a convex problem:
@@ -216,7 +220,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         if inner is not None:
             xbar = 0.5 * (xbar + inner)
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
-    loop = _Loop(p, lp, col, tol, max_iter, x_min)
+    loop = _Loop(p, lp, col, tol, max_iter, x_min, deadline)
     loop.add_cut(xbar)
     xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
     second_map = _second_map(built)
@@ -225,7 +229,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
             scaled = _scaled_feasible(p, xbar)
             xbar = scaled if scaled is not None else np.zeros(n + 1)
-        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult)
+        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult, timed_out=loop.timed_out)
     link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
     if third_order != "slp":
@@ -245,7 +249,8 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         fallback = _scaled_feasible(p, x_third)
         x_third = fallback if fallback is not None else np.zeros(n + 1)
     mult = _duals(lp, p, x_third, second_map, link, third_rows) if (duals and ok) else None
-    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult)
+    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult,
+                    timed_out=loop.timed_out)
 
 
 def _second_map(built):
@@ -288,9 +293,10 @@ def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows) -> Duals
 class _Loop:
     """LP step + line search + cuts, until the model gap closes or the iteration budget is spent."""
 
-    def __init__(self, p, lp, col, tol, max_iter, x_min):
+    def __init__(self, p, lp, col, tol, max_iter, x_min, deadline=None):
         self.p, self.lp, self.col, self.tol, self.max_iter, self.x_min = p, lp, col, tol, max_iter, x_min
         self.iterations, self.status, self.gap, self.feasible = 1, LPStatus.OPTIMAL, np.inf, True
+        self.deadline, self.timed_out = deadline, False
         self.cuts = []
 
     def add_cut(self, xhat):
@@ -307,6 +313,9 @@ class _Loop:
         p, lp, ny = self.p, self.lp, self.p.n - 1
         self.feasible = feasible
         while self.iterations < self.max_iter:
+            if self.deadline is not None and time.monotonic() >= self.deadline:
+                self.timed_out = True
+                return xbar, False
             if link is not None:
                 _relinearise(lp, p, xbar, link)
             self.iterations += 1
