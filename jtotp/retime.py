@@ -199,7 +199,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             node, j, lim = held
             return None, Status.INFEASIBLE, (
                 f"the robot cannot hold still at node {node} (s = {batch.s[node]:g}): gravity torque "
-                f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
+                f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its torque limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
         return None
@@ -210,10 +210,29 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         return constraints.batch_problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate,
                                           jerk_sides)
 
+    def why(i, p, sol):
+        """Where and what makes path i infeasible: gravity beyond a torque limit at a pose the path passes
+        through, else the row most violated at the slowest motion the solver allows (or, for third-order rows
+        that the scaled-down jerk-free optimum cannot meet, at the smallest scale tried: `Solution.culprit`)."""
+        if excesses[i] is not None:
+            k, j, lim = excesses[i]
+            return (f": gravity torque {batch.dyn[2][i][k, j]:.4g} at joint {names[j]!r} exceeds its torque limit "
+                    f"{lim:.4g} at node {k} (s = {batch.s[k]:g}), a pose the path passes through")
+        where = sol.culprit if sol.culprit is not None else slp.worst_row(p, slp.slowest(p))
+        if where is None:
+            return ""
+        name, k, j = where
+        if name == "cap":
+            what = "the velocity caps (joint, tool-speed and boundary-ramp limits)"
+        else:
+            kind = constraints.FAMILIES[name][0]
+            side = "" if name == kind else f" ({name.replace('_', ' ')} rows)"
+            what = (f"the {kind.replace('_', ' ')} limit of the tool point{side}" if kind in TOOL_KINDS else
+                    f"the {kind.replace('_', ' ')} limit of joint {names[j]!r}{side}")
+        return f": {what} at node {k} (s = {batch.s[k]:g}) cannot be met even at the slowest motion"
+
     def finish_one(i, p, sol):
-        excess = excesses[i]
-        note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
-                                          f"{names[excess[1]]!r}, node {excess[0]} exceeds its limit")
+        note = why(i, p, sol) if sol.lp_status == slp.LPStatus.INFEASIBLE else ""
         status, message = result.status_of(sol, note)
         if duals and status == Status.OK and sol.duals is None:  # never a silent zero gradient
             status, message = Status.SOLVER_ERROR, (f"{message}, but the solve for its KKT multipliers failed: no "

@@ -46,6 +46,7 @@ class Solution:
     duals: "Duals | None" = None
     counted: str = "LPs"  # what `iterations` counts ("Newton steps" for the interior-point backend)
     timed_out: bool = False  # stopped at the deadline before converging (x is its best feasible iterate)
+    culprit: tuple | None = None  # infeasible: `worst_row` at the slowest profile tried
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +79,31 @@ def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) 
             if _violation(lo, f.values(x), hi, np.maximum(np.abs(lo), np.abs(hi))) > rtol:
                 return False
     return True
+
+
+def worst_row(p: Problem, x: np.ndarray):
+    """(family name, node, column) of the row of p most violated at the profile x (N+1,), or where none is, the
+    tightest, by (value - bound) / |bound| (a step row k: its centre, node k + 1; a cap: ("cap", node, None))."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        over = np.where(np.isfinite(p.x_cap), (x - p.x_cap) / np.maximum(p.x_cap, 1e-300), -np.inf)
+    worst = float(np.max(over))
+    where = ("cap", int(np.argmax(over)), None) if worst > -np.inf else None
+    h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None] if p.third else None
+    for f, shift in [(f, 0) for f in p.second] + [(f, 1) for f in p.third]:
+        lo, hi = (f.lower, f.upper) if shift == 0 else (f.lower * h, f.upper * h)
+        value = f.values(x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.maximum(value - hi, lo - value) / np.maximum(np.maximum(np.abs(lo), np.abs(hi)), 1e-300)
+        v = np.where(np.isnan(v) | (np.abs(v) == np.inf), -np.inf, v)
+        if v.size and np.max(v) > worst:
+            k, j = np.unravel_index(np.argmax(v), v.shape)
+            worst, where = float(v[k, j]), (f.name, int(k) + shift, int(f.joints[j]))
+    return where
+
+
+def slowest(p: Problem) -> np.ndarray:
+    """The slowest profile the solver allows: x_k = min(X_MIN, cap_k / 2) inside, at rest at the ends."""
+    return np.concatenate([[0.0], np.minimum(X_MIN, 0.5 * p.x_cap[1:-1]), [0.0]])
 
 
 def _col(n: int) -> np.ndarray:
@@ -212,7 +238,8 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
                        np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), rows)
     status = lp.solve()
     if status != LPStatus.OPTIMAL:
-        return Solution(np.zeros(n + 1), status, False, 1, np.inf, False)
+        culprit = worst_row(p, slowest(p)) if status == LPStatus.INFEASIBLE else None
+        return Solution(np.zeros(n + 1), status, False, 1, np.inf, False, culprit=culprit)
     xbar = np.concatenate([[0.0], np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]), [0.0]])
     if np.any(xbar[1:-1] <= 2 * x_min):
         # a vertex at rest inside the path has no finite tangent of dt there: move into the interior
@@ -241,16 +268,19 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if loop.status == LPStatus.INFEASIBLE and not start_ok:
         # The LP linearised at the infeasible start is empty: restart from a truly feasible scaled-down profile.
         restart = _scaled_feasible(p, xbar)
-        if restart is None:
-            return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False)
+        if restart is None:  # even 1e-12 of the jerk-free optimum violates a third-order row: name it
+            return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
+                            culprit=worst_row(p, 1e-12 * xbar))
         loop.status = LPStatus.OPTIMAL
         x_third, ok = loop.run(restart, feasible=True, link=link)
     if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
         fallback = _scaled_feasible(p, x_third)
         x_third = fallback if fallback is not None else np.zeros(n + 1)
     mult = _duals(lp, p, x_third, second_map, link, third_rows) if (duals and ok) else None
+    # an empty LP linearised at a feasible profile: the row that binds there is what keeps it from moving on
+    culprit = worst_row(p, x_third) if loop.status == LPStatus.INFEASIBLE else None
     return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult,
-                    timed_out=loop.timed_out)
+                    timed_out=loop.timed_out, culprit=culprit)
 
 
 def _second_map(built):

@@ -127,7 +127,7 @@ def test_gravity_beyond_the_limit_is_infeasible_and_isolated(panda):
     lim = robot.limits.replace(torque=torque, torque_rate=None)
     res = jtotp.retime(np.stack([good, bad, good[::-1]]), lim, robot=robot)
     assert res.status[1] == jtotp.Status.INFEASIBLE
-    assert "joint2" in res.message[1] and "node 100" in res.message[1]
+    assert "joint2" in res.message[1] and "node 100 (s = 1)" in res.message[1] and "torque limit" in res.message[1]
     assert res.status[0] == jtotp.Status.OK and res.status[2] == jtotp.Status.OK
     alone = jtotp.retime(good, lim, robot=robot)
     np.testing.assert_array_equal(alone.x, res.x[0])

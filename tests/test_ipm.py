@@ -2,6 +2,7 @@
 independent node checks, the same statuses on infeasible inputs, and the same gradients."""
 
 import importlib.resources
+import re
 
 import jax
 import jax.numpy as jnp
@@ -102,6 +103,8 @@ def test_statuses_agree_on_bad_and_infeasible_inputs():
         h = jtotp.retime(paths, limits, robot=robot)
         p = jtotp.retime(paths, limits, robot=robot, backend="ipm")
         np.testing.assert_array_equal(p.status, h.status)
+        for msg in np.asarray(p.message)[p.status == jtotp.Status.INFEASIBLE]:
+            assert re.search(r"at node \d+ \(s = [0-9.]+\): gravity torque .* at joint 'joint\d' exceeds its torque limit", msg), msg
 
 
 def test_gradients_agree():
@@ -142,6 +145,7 @@ def chunk_case():
     limits = robot.limits.replace(torque=torque)
     one = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend())
     assert np.sum(one.ok) == 4 and one.status[2] == jtotp.Status.INFEASIBLE, one.message
+    assert f"at joint 'joint{j + 1}' exceeds its torque limit" in one.message[2] and "at node" in one.message[2]
     return robot, paths, limits, torque, one
 
 
