@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.resources
 import json
 import pathlib
 import sys
@@ -91,13 +92,14 @@ def _load_waypoints(path: str) -> np.ndarray:
     return np.asarray(data, dtype=np.float64)
 
 
-def _load_robot(arg: str):
+def _load_robot(arg: str, tool_site: str | None = None):
     import xml.etree.ElementTree as ET
 
     import jtotp
 
     if arg == "default":
-        return jtotp.Robot.default()
+        return jtotp.Robot.default() if tool_site is None else jtotp.Robot.from_file(
+            str(importlib.resources.files("jtotp").joinpath("data/panda.xml")), tool_site=tool_site)
     if not pathlib.Path(arg).is_file():
         raise InputError(f"--robot: robot model file not found: {arg}")
     try:
@@ -107,7 +109,7 @@ def _load_robot(arg: str):
     if root not in ("mujoco", "robot"):
         raise InputError(f"--robot {arg}: not an MJCF or URDF model (its root element is <{root}>, expected "
                          "<mujoco> or <robot>)")
-    return jtotp.Robot.from_file(arg)
+    return jtotp.Robot.from_file(arg, tool_site=tool_site)
 
 
 def _output_format(out: str, fmt: str | None) -> str:
@@ -189,9 +191,16 @@ def _retime(args) -> int:
     if (wps.ndim == 3 and wps.shape[0] == 0) or wps.shape == (0,):
         raise InputError(f"{args.input}: the batch is empty ('waypoints' has shape {wps.shape}); "
                          "give at least one path")
-    robot = _load_robot(args.robot) if args.robot else None
+    if args.tool_site and not args.robot:
+        raise InputError("--tool-site needs --robot")
+    robot = _load_robot(args.robot, args.tool_site) if args.robot else None
     base = robot.limits if robot is not None else jtotp.Limits()
     given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
+    for k in ("tool_speed", "tool_acceleration"):
+        value = _vector(getattr(args, k))
+        if np.ndim(value):
+            raise InputError(f"--{k.replace('_', '-')}: expected one number, got {getattr(args, k)!r}")
+        given[k] = value
     limits = base.replace(**{k: v for k, v in given.items() if v is not None})
     dense = (args.rate or 1000.0) if args.dense_check else None
     res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense,
@@ -369,6 +378,10 @@ def main(argv=None) -> int:
     rt.add_argument("--robot", help="MJCF/URDF file, or 'default' for the bundled Panda (enables torque limits)")
     for name in ("velocity", "acceleration", "jerk", "torque", "torque-rate"):
         rt.add_argument(f"--{name}", help=f"{name} limit: one number or one per joint, comma-separated")
+    rt.add_argument("--tool-speed", help="limit on the speed of the robot's tool site [m/s] (needs --robot)")
+    rt.add_argument("--tool-acceleration", help="limit on the acceleration of the robot's tool site [m/s^2]")
+    rt.add_argument("--tool-site", help="the model's site that --tool-speed/--tool-acceleration bound (default: "
+                                        "the bundled robot's flange)")
     rt.add_argument("--n-grid", type=int, default=100, help="grid segments in s (default 100)")
     rt.add_argument("--rate", type=float, help="sample the trajectories at this rate [Hz]; default: the grid")
     rt.add_argument("--dense-check", action=argparse.BooleanOptionalAction, default=True,

@@ -132,3 +132,20 @@ def test_gradient_matches_central_differences(panda):
     fd_v = (t(0.5 * (1 + EPS)) - t(0.5 * (1 - EPS))) / (2 * 0.5 * EPS)
     assert g < 0
     np.testing.assert_allclose(g, fd_v, rtol=1e-4)
+
+
+def test_command_line_tool_speed(panda, tmp_path, capsys):
+    from jtotp.cli import main
+
+    robot, _, paths = panda
+    np.savez(tmp_path / "p.npz", waypoints=paths[:2])
+    out = tmp_path / "r.npz"
+    assert main(["retime", str(tmp_path / "p.npz"), "--robot", "default", "--tool-speed", "0.5", "--out", str(out),
+                 "--no-dense-check"]) == 0
+    ref = jtotp.retime(paths[:2], robot.limits.replace(tool_speed=0.5), robot=robot)
+    np.testing.assert_allclose(np.load(out)["duration"], ref.duration, rtol=1e-12)
+    assert main(["retime", str(tmp_path / "p.npz"), "--velocity", "1", "--tool-speed", "0.5", "--out", str(out)]) == 2
+    assert "tool site" in capsys.readouterr().err
+    assert main(["retime", str(tmp_path / "p.npz"), "--robot", "default", "--tool-site", "nope", "--tool-speed",
+                 "0.5", "--out", str(out)]) == 2
+    assert "'nope' is not a site" in capsys.readouterr().err
