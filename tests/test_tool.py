@@ -73,15 +73,17 @@ def test_tool_speed_within_the_limit_at_nodes_and_samples(panda, speed):
 
 def test_backends_agree_and_per_path_speeds(panda):
     robot, _, paths = panda
-    speeds = np.array([0.25, 0.5, 1.0])
-    lim = robot.limits.replace(jerk=None, torque_rate=None, tool_speed=speeds)
-    highs = jtotp.retime(paths, lim, robot=robot, backend="highs")
-    ipm = jtotp.retime(paths, lim, robot=robot, backend="ipm")
-    assert np.all(highs.status == jtotp.Status.OK) and np.all(ipm.status == jtotp.Status.OK)
-    np.testing.assert_allclose(ipm.duration, highs.duration, rtol=1e-6)
-    for i in range(3):
-        one = jtotp.retime(paths[i], lim.replace(tool_speed=speeds[i]), robot=robot, backend="highs")
-        np.testing.assert_allclose(one.duration, highs.duration[i], rtol=1e-12)
+    speeds, accelerations = np.array([0.25, 0.5, 1.0]), np.array([5.0, 3.0, 2.0])
+    for jerk in (None, robot.limits.jerk):
+        lim = robot.limits.replace(jerk=jerk, torque_rate=None, tool_speed=speeds, tool_acceleration=accelerations)
+        highs = jtotp.retime(paths, lim, robot=robot, backend="highs")
+        ipm = jtotp.retime(paths, lim, robot=robot, backend="ipm")
+        assert np.all(highs.status == jtotp.Status.OK) and np.all(ipm.status == jtotp.Status.OK)
+        np.testing.assert_allclose(ipm.duration, highs.duration, rtol=1e-6)
+        for i in range(3):
+            one = jtotp.retime(paths[i], lim.replace(tool_speed=speeds[i], tool_acceleration=accelerations[i]),
+                               robot=robot, backend="highs")
+            np.testing.assert_allclose(one.duration, highs.duration[i], rtol=1e-12)
 
 
 def test_tool_acceleration_within_the_limit(panda):
