@@ -175,12 +175,14 @@ class Third:
 class Problem:
     """One path's rows (or a batch's: arrays lead with the path axis, except the shared delta; `take(k)` is path k's):
     grid steps delta (N,), exact caps on x (..., N+1) (velocity and ramps), node rows `second` and step rows `third`
-    (only the joints that have limits, unless built with select=False)."""
+    (only the joints that have limits, unless built with select=False); ends (..., 2): the fixed x_0, x_N of a
+    path that starts or ends moving (None: both at rest)."""
 
     delta: object
     x_cap: object
     second: tuple
     third: tuple
+    ends: object = None
 
     @property
     def n(self) -> int:
@@ -188,7 +190,7 @@ class Problem:
 
     def take(self, k: int) -> "Problem":
         return Problem(delta=self.delta, x_cap=self.x_cap[k], second=tuple(f.take(k) for f in self.second),
-                       third=tuple(f.take(k) for f in self.third))
+                       third=tuple(f.take(k) for f in self.third), ends=None if self.ends is None else self.ends[k])
 
 
 def power_cap(coef, lower, upper, power):
@@ -363,11 +365,12 @@ def time_unit(b: Samples, bounds) -> np.ndarray:
 
 
 def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=None,
-              jerk_sides: str = "forward") -> Problem:
+              jerk_sides: str = "forward", ends=None) -> Problem:
     """The rows of paths idx (n,), each in its own time unit tau[idx], built for all of them at once: one
     Problem whose arrays lead with the path axis (delta, the grid's, is shared); `.take(k)` is path idx[k]'s.
     A joint limited in some of the paths only has infinite bounds in the others. `derate` (optional, one per
-    path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair)."""
+    path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair).
+    `ends` (B, 2), optional: every path's fixed x_0, x_N in seconds (sdot^2 of its start and end states)."""
     idx = np.asarray(idx)
     sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
     n1, dof = len(b.s), b.dq.shape[-1]
@@ -388,7 +391,8 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
     else:
         kinds = tuple(k for k in kinds if k not in TOOL_KINDS)
     names = families(kinds, jerk_sides, boundary_jerk)
-    return problem(quantities, np.diff(b.s), lower, upper, names)
+    p = problem(quantities, np.diff(b.s), lower, upper, names)
+    return p if ends is None else dataclasses.replace(p, ends=np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None])
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:

@@ -81,16 +81,51 @@ def _gravity_excess(b: samples.Samples, bounds, nodes=None) -> list:
     return out
 
 
+ANGLE_TOL = 1e-6  # rad: how far a start or end velocity may point off the path's tangent
+
+
+def _check_velocity(value, name: str, shape):
+    """A start/end velocity as (B, dof) float64 (None: at rest), checked against the waypoints' shape."""
+    if value is None:
+        return None
+    v = np.asarray(value, dtype=np.float64)
+    n, dof = (shape[0] if len(shape) == 3 else 1), shape[-1]
+    if v.shape not in ((dof,), (n, dof)):
+        raise ValueError(f"{name}: expected joint velocities of shape ({dof},) or ({n}, {dof}), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return np.broadcast_to(v, (n, dof))
+
+
+def _path_speed(v, tangent, name: str, where: str):
+    """sdot (B,) of joint velocities v (B, dof) along the path's tangents q' (B, dof) at one end: v = q' sdot,
+    sdot >= 0; a ValueError names the angle between v and q' where they are not parallel (within ANGLE_TOL)."""
+    nv, nt = np.linalg.norm(v, axis=1), np.linalg.norm(tangent, axis=1)
+    out = np.zeros(len(v))
+    for i in np.flatnonzero(nv > 0):
+        if nt[i] == 0:
+            raise ValueError(f"{name} of path {i} moves, but the path's tangent q' at {where} is zero (a cusp): the "
+                             "path cannot be entered or left there at a nonzero speed")
+        angle = float(np.arccos(np.clip(v[i] @ tangent[i] / (nv[i] * nt[i]), -1.0, 1.0)))
+        if angle > ANGLE_TOL:
+            raise ValueError(f"{name} of path {i} is {np.degrees(angle):.6g} degrees ({angle:.3g} rad) off the "
+                             f"path's tangent at {where}; it must be parallel to q' there (within {ANGLE_TOL:g} "
+                             "rad) and point forward along the path")
+        out[i] = v[i] @ tangent[i] / nt[i] ** 2
+    return out
+
+
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
            dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
-           jerk_sides: str | None = None, time_limit: float | None = None) -> RetimeResult:
+           jerk_sides: str | None = None, time_limit: float | None = None, start_velocity=None,
+           end_velocity=None) -> RetimeResult:
     res = solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
                       progress=progress, third_order=third_order, jerk_sides=jerk_sides,
-                      time_limit=time_limit)[0]
+                      time_limit=time_limit, start_velocity=start_velocity, end_velocity=end_velocity)[0]
     return dataclasses.replace(res, **trajectory.position_fields(res))  # the robot's joint ranges (trajectory.py)
 
 
@@ -99,7 +134,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
                 progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None,
-                time_limit: float | None = None):
+                time_limit: float | None = None, start_velocity=None, end_velocity=None):
     """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
@@ -130,6 +165,11 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     with `Status.TIME_LIMIT`; a path not started by then gets its first feasible iterate (one LP, and with
     third-order limits a profile scaled down into them). It needs HiGHS (backend None picks it; the IPM runs a
     fixed budget in one compiled program), and the dense check then repairs only the paths that converged.
+    `start_velocity`, `end_velocity`: joint velocities (dof,) or (B, dof) at s = 0 and s = 1 (default: rest),
+    each parallel to the path's tangent q' there and pointing forward (a ValueError names the angle otherwise);
+    a moving end is x_0 (x_N) = |v|^2 / |q'|^2, held fixed, with no ramp there (the ramps belong to the ends at
+    rest). Supported with HiGHS (backend None picks it) and limits of second order (velocity, acceleration,
+    torque, tool speed and acceleration); a jerk or torque-rate limit with a moving end is a ValueError.
     """
     deadline = None
     if time_limit is not None:
@@ -159,6 +199,11 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     # the limits are checked against the waypoints' shape before anything is sampled or compiled
     shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
     tool = False
+    if (start_velocity is not None or end_velocity is not None) and len(shape) not in (2, 3):
+        raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {shape}")
+    velocities = [_check_velocity(v, name, shape) for v, name in ((start_velocity, "start_velocity"),
+                                                                   (end_velocity, "end_velocity"))]
+    moving_ends = any(v is not None and np.any(v != 0) for v in velocities)
     if len(shape) == 3 and shape[0] == 0:
         raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
     if len(shape) in (2, 3):
@@ -175,6 +220,14 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if tool and (robot is None or robot.tool_site is None):
             raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
                              "(Robot.default(), or Robot.from_file(..., tool_site=name))")
+        if moving_ends and (bounds.has("jerk") or bounds.has("torque_rate")):
+            raise ValueError("start_velocity / end_velocity: a moving start or end works with limits of second "
+                             "order only (velocity, acceleration, torque, tool); jerk and torque-rate limits need a "
+                             "state of acceleration there too, which retime does not take yet")
+    if moving_ends:
+        if getattr(backend, "batched", False) or backend == "ipm":
+            raise ValueError("start_velocity / end_velocity need backend='highs' (or None)")
+        backend = HighsBackend() if backend is None else backend
     with jax.enable_x64(True):
         batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated, tool)
     backend = _backend(backend, len(batch.valid), third_order)
@@ -183,6 +236,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     dof = batch.dq.shape[-1]
     invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
                        "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
+    ends = None
+    if moving_ends:  # x_0, x_N (B, 2) in seconds
+        zero = np.zeros(len(batch.valid))
+        ends = np.stack([(zero if v is None else _path_speed(np.where(batch.valid[:, None], v, 0.0),
+                                                             batch.dq[:, k], name, f"s = {k and 1}")) ** 2
+                         for v, k, name in ((velocities[0], 0, "start_velocity"),
+                                            (velocities[1], -1, "end_velocity"))], axis=1)
     tau = constraints.time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
@@ -195,7 +255,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
         held = holding[i]
-        if held:
+        if held and not (ends is not None and ends[i, held[0] and 1] > 0):  # a moving end does not hold still
             node, j, lim = held
             return None, Status.INFEASIBLE, (
                 f"the robot cannot hold still at node {node} (s = {batch.s[node]:g}): gravity torque "
@@ -208,7 +268,17 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         """The problems of items (i,) or (i, derate), as one batched Problem."""
         derate = [item[1] if len(item) > 1 else {} for item in items]
         return constraints.batch_problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate,
-                                          jerk_sides)
+                                          jerk_sides, ends)
+
+    def _cap_name(i, k):
+        """Which limit caps path i's speed at node k: the joint velocity limit of the joint that binds, or the
+        tool-speed limit."""
+        vel = np.abs(batch.dq[i, k]) / np.broadcast_to(bounds.upper["velocity"], batch.dq.shape[::2])[i]
+        joint = f"velocity limit of joint {names[int(np.argmax(vel))]!r}"
+        if batch.tool is None or not bounds.has("tool_speed"):
+            return joint
+        tool = np.linalg.norm(batch.tool[0][i, k]) / np.broadcast_to(bounds.upper["tool_speed"], (len(tau), 1))[i, 0]
+        return "tool-speed limit" if tool > vel.max() else joint
 
     def why(i, p, sol):
         """Where and what makes path i infeasible: gravity beyond a torque limit at a pose the path passes
@@ -252,6 +322,12 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if done is not None:
             return done
         p = build([(i, derate or {})]).take(0)
+        if p.ends is not None and np.any(p.ends > p.x_cap[[0, -1]]):
+            k = 0 if p.ends[0] > p.x_cap[0] else len(batch.s) - 1
+            return None, Status.INFEASIBLE, (
+                f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
+                f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
+                f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order, deadline=deadline))
 

@@ -102,8 +102,14 @@ def worst_row(p: Problem, x: np.ndarray):
 
 
 def slowest(p: Problem) -> np.ndarray:
-    """The slowest profile the solver allows: x_k = min(X_MIN, cap_k / 2) inside, at rest at the ends."""
-    return np.concatenate([[0.0], np.minimum(X_MIN, 0.5 * p.x_cap[1:-1]), [0.0]])
+    """The slowest profile the solver allows: x_k = min(X_MIN, cap_k / 2) inside, the ends' states at the ends."""
+    return _with_ends(p, np.minimum(X_MIN, 0.5 * p.x_cap[1:-1]))
+
+
+def _with_ends(p: Problem, inner: np.ndarray) -> np.ndarray:
+    """A profile (N+1,) of the interior values `inner` (N-1,) and p's fixed end states (rest: 0)."""
+    x0, xn = (0.0, 0.0) if p.ends is None else p.ends
+    return np.concatenate([[x0], inner, [xn]])
 
 
 def _col(n: int) -> np.ndarray:
@@ -113,10 +119,14 @@ def _col(n: int) -> np.ndarray:
     return c
 
 
-def _second_rows(f: Second, col: np.ndarray) -> tuple[CSR, np.ndarray]:
+def _second_rows(f: Second, col: np.ndarray, ends=None) -> tuple[CSR, np.ndarray]:
     """The family's rows (rows with no free variable or no finite bound are left out) and, for each LP row, its
-    position in the flattened (N+1, J) array of the family."""
+    position in the flattened (N+1, J) array of the family. Fixed end states `ends` (x_0, x_N) move their terms
+    into the bounds."""
     n = len(col) - 1
+    if ends is not None:
+        fixed = f.values(np.concatenate([[ends[0]], np.zeros(n - 1), [ends[1]]]))
+        f = Second(f.self_, f.other, f.lower - fixed, f.upper - fixed, f.joints, f.name)
     nodes = np.arange(n + 1)
     other = np.concatenate([nodes[1:], [n - 1]])
     cols = np.broadcast_to(np.stack([col, col[other]], axis=-1)[:, None, :], f.self_.shape + (2,)).reshape(-1, 2)
@@ -190,26 +200,27 @@ def _line_search(p: Problem, xbar: np.ndarray, xlp: np.ndarray) -> np.ndarray:
 
 
 def _scaled_feasible(p: Problem, x: np.ndarray, third: bool = True):
-    """The largest lambda x (lambda in (0, 1]) that satisfies the true rows, or None. Rows without offsets
-    scale like lambda^p; with offsets the feasible lambdas need not be an interval, so search down, then refine."""
+    """x with its interior scaled by the largest lambda in (0, 1] that satisfies the true rows (the end states
+    kept), or None. Rows without offsets scale like lambda^p; with offsets (or moving ends) the feasible lambdas
+    need not be an interval, so search down, then refine."""
     if feasible(p, x, 0.0, third):
         return x
+    inside = lambda lam: _with_ends(p, lam * x[1:-1])  # the end states stay as they are
     lam = 1.0
     while lam > 1e-12:
         lam *= 0.7
-        if feasible(p, lam * x, 0.0, third):
+        if feasible(p, inside(lam), 0.0, third):
             lo, hi = lam, lam / 0.7
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if feasible(p, mid * x, 0.0, third) else (lo, mid)
-            return lo * x
+                lo, hi = (mid, hi) if feasible(p, inside(mid), 0.0, third) else (lo, mid)
+            return inside(lo)
     return None
 
 
 def _uniform_point(p: Problem):
     """A strictly positive profile satisfying the second-order rows (x = c on the interior nodes), or None."""
-    x = np.concatenate([[0.0], np.full(p.n - 1, np.min(p.x_cap[1:-1])), [0.0]])
-    return _scaled_feasible(p, x, third=False)
+    return _scaled_feasible(p, _with_ends(p, np.full(p.n - 1, np.min(p.x_cap[1:-1]))), third=False)
 
 
 THIRD_ORDER = ("slp", "tangent", "pseudo")
@@ -229,7 +240,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     n = p.n
     col = _col(n)
     ny = n - 1
-    built = [_second_rows(f, col) for f in p.second]
+    built = [_second_rows(f, col, p.ends) for f in p.second]
     rows = CSR.concat([b[0] for b in built]) if built else CSR.empty()
     # The largest profile (a lattice maximum when the rows allow one) is the first linearisation point.
     weight = 0.5 * (p.delta[:-1] + p.delta[1:])
@@ -240,7 +251,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if status != LPStatus.OPTIMAL:
         culprit = worst_row(p, slowest(p)) if status == LPStatus.INFEASIBLE else None
         return Solution(np.zeros(n + 1), status, False, 1, np.inf, False, culprit=culprit)
-    xbar = np.concatenate([[0.0], np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]), [0.0]])
+    xbar = _with_ends(p, np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]))
     if np.any(xbar[1:-1] <= 2 * x_min):
         # a vertex at rest inside the path has no finite tangent of dt there: move into the interior
         inner = _uniform_point(p)
@@ -352,7 +363,7 @@ class _Loop:
             self.status = lp.solve()
             if self.status != LPStatus.OPTIMAL:
                 return xbar, False
-            xlp = np.concatenate([[0.0], np.clip(lp.primal()[:ny], self.x_min, p.x_cap[1:-1]), [0.0]])
+            xlp = _with_ends(p, np.clip(lp.primal()[:ny], self.x_min, p.x_cap[1:-1]))
             model = self.model(xlp)
             xbar = _line_search(p, xbar, xlp) if self.feasible else xlp
             self.feasible = True

@@ -1,0 +1,104 @@
+"""Start and end states other than rest (retime's start_velocity / end_velocity): a one-joint line against
+Ruckig's time-optimal motion from the same state (second order: infinite jerk), a path split in two and rejoined
+at the split's speed, the limits recomputed from scipy's spline and MuJoCo C, and the errors at the boundary."""
+
+import importlib.resources
+
+import mujoco
+import numpy as np
+import pytest
+import ruckig
+
+import jtotp
+from jtotp.examples import example_paths
+from reference import joint_torques, spline_derivatives, worst_ratios
+
+V, A, L = 2.0, 10.0, 2.0
+LIMITS = jtotp.Limits(velocity=V, acceleration=A)
+LINE = np.array([[0.0], [L]])
+
+
+def ruckig_duration(v0, v1):
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [L]
+    inp.current_velocity, inp.target_velocity = [v0], [v1]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [V], [A], [np.inf]  # second order
+    traj = ruckig.Trajectory(1)
+    assert ruckig.Ruckig(1).calculate(inp, traj) == ruckig.Result.Working
+    return traj.duration
+
+
+@pytest.mark.parametrize("v0,v1", [(1.0, 0.0), (2.0, 0.0), (0.0, 1.5), (1.0, 1.5)])
+def test_line_from_a_moving_state_matches_ruckig(v0, v1):
+    res = jtotp.retime(LINE, LIMITS, n_grid=400, start_velocity=[v0], end_velocity=[v1])
+    assert res.ok, res.message
+    t_ref = ruckig_duration(v0, v1)
+    assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
+    np.testing.assert_allclose([res.qd[0, 0], res.qd[-1, 0]], [v0, v1], rtol=1e-12)
+    ratios, _ = worst_ratios(LINE, res.s, res.x, v=V, a=A)
+    assert max(ratios.values()) <= 1 + 1e-9
+    traj = res.sample(1000.0)  # the time law starts and ends at the given speeds
+    np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2)
+
+
+def test_split_path_rejoined_at_the_split_speed():
+    w = np.random.default_rng(3).uniform(-1, 1, (6, 3))
+    s = np.linspace(0.0, 1.0, 401)
+    q, dq, ddq = spline_derivatives(w, s)
+    lim = jtotp.Limits(velocity=[1.0, 1.5, 2.0], acceleration=(-4.0, 6.0))
+    whole = jtotp.retime(jtotp.SampledPath(s, q, dq, ddq), lim)
+    assert whole.ok, whole.message
+    k = 200
+    qd_split = dq[k] * np.sqrt(whole.x[k])
+    halves = []
+    for part, ends in ((slice(0, k + 1), dict(end_velocity=qd_split)), (slice(k, None), dict(start_velocity=qd_split))):
+        # the same geometry, each half parametrised over [0, 1]: q'(sigma) = q'(s) / 2, q'' / 4
+        half = jtotp.SampledPath(2 * (s[part] - s[part][0]), q[part], dq[part] / 2, ddq[part] / 4)
+        res = jtotp.retime(half, lim, **ends)
+        assert res.ok, res.message
+        halves.append(float(res.duration))
+    total = sum(halves)
+    assert total >= float(whole.duration) * (1 - 1e-9)  # no faster than the whole
+    assert total <= float(whole.duration) * 1.01, (total, float(whole.duration))
+
+
+def test_torque_limits_from_a_moving_start():
+    robot = jtotp.Robot.default()
+    model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
+    w = example_paths()[0]
+    lim = robot.limits.replace(jerk=None, torque_rate=None, torque=0.3 * np.asarray(robot.limits.torque))
+    s = np.linspace(0.0, 1.0, 101)
+    _, dq, _ = spline_derivatives(w, s)  # scipy's tangent: parallel to jtotp's to rounding
+    rest = jtotp.retime(w, lim, robot=robot)
+    res = jtotp.retime(w, lim, robot=robot, start_velocity=dq[0] * 0.5)
+    assert rest.ok and res.ok, res.message
+    assert res.duration < rest.duration  # a running start saves time
+    tau = joint_torques(model, w, res.s, res.x, robot.qpos_index, robot.dof_index)
+    assert np.all(np.abs(tau) <= lim.torque * (1 + 1e-6))
+    ratios, _ = worst_ratios(w, res.s, res.x, v=lim.velocity, a=lim.acceleration)
+    assert max(ratios.values()) <= 1 + 1e-9
+
+
+def test_infeasible_end_states_say_where_and_why():
+    fast = jtotp.retime(LINE, LIMITS, start_velocity=[2.5])
+    assert fast.status == jtotp.Status.INFEASIBLE
+    assert "start state at node 0 (s = 0)" in fast.message and "velocity limit of joint 'q0'" in fast.message
+    short = np.array([[0.0], [0.01]])  # braking from 2 rad/s at 10 rad/s^2 takes 0.2 rad
+    res = jtotp.retime(short, LIMITS, start_velocity=[2.0])
+    assert res.status == jtotp.Status.INFEASIBLE
+    assert "the acceleration limit of joint 'q0' at node" in res.message and "(s = " in res.message, res.message
+
+
+def test_bad_boundary_states_are_errors():
+    w = np.array([[0.0, 0.0], [1.0, 1.0]])
+    with pytest.raises(ValueError, match=r"start_velocity of path 0 is 45 degrees"):
+        jtotp.retime(w, LIMITS, start_velocity=[1.0, 0.0])
+    with pytest.raises(ValueError, match="180 degrees"):  # backwards along the path
+        jtotp.retime(w, LIMITS, end_velocity=[-1.0, -1.0])
+    with pytest.raises(ValueError, match=r"shape \(2,\) or \(1, 2\)"):
+        jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="second order only"):
+        jtotp.retime(w, LIMITS.replace(jerk=100.0), start_velocity=[1.0, 1.0])
+    with pytest.raises(ValueError, match="backend='highs'"):
+        jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0], backend="ipm")
+    np.testing.assert_array_equal(jtotp.retime(w, LIMITS, start_velocity=[0.0, 0.0]).x, jtotp.retime(w, LIMITS).x)
