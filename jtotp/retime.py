@@ -135,7 +135,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
                 progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None,
                 time_limit: float | None = None, start_velocity=None, end_velocity=None):
-    """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
+    """Time-optimal retiming of one path (W, dof) or a batch (B, W, dof) of paths, from rest to rest unless
+    `start_velocity` / `end_velocity` say otherwise.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
     Limits: see `Limits`; with a `robot` (`jtotp.Robot`), torque and torque-rate limits apply too, and

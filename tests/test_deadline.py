@@ -1,6 +1,8 @@
 """retime(..., time_limit=seconds): paths still iterating at the deadline keep their best feasible iterate with
 Status.TIME_LIMIT; checked against limits recomputed from scipy's spline (tests/reference.py)."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -14,9 +16,13 @@ LIMITS = jtotp.Limits(velocity=V, acceleration=A, jerk=J)
 @pytest.fixture(scope="module")
 def runs():
     paths = np.random.default_rng(7).uniform(-1, 1, (8, 5, 7))
+    jtotp.retime(paths, LIMITS, backend="highs", workers=1)  # compiled: the budget below is the solver's
+    start = time.perf_counter()
     best = jtotp.retime(paths, LIMITS, backend="highs", workers=1)
+    elapsed = time.perf_counter() - start
     first = jtotp.retime(paths, LIMITS, backend="highs", workers=1, time_limit=0.0)
-    budget = jtotp.retime(paths, LIMITS, backend="highs", workers=1, time_limit=0.003 * len(paths))
+    # 3 ms per path, or less on a machine fast enough to finish in that
+    budget = jtotp.retime(paths, LIMITS, backend="highs", workers=1, time_limit=min(0.003 * len(paths), elapsed / 4))
     return paths, best, first, budget
 
 
