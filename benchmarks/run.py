@@ -118,13 +118,16 @@ def rows_from(name: str, r: dict, sha: str, cpu: str) -> list:
     elif r["case"] == "latency":
         for x in r["rows"]:
             extra = "; the paper's C++ solver: 7.5 ms at 20-30 grid points" if x["N"] == 30 else ""
-            rows.append(dict(figure=f"one-path latency, N = {x['N']}, v/a, jerk 1000 (median of {x['paths']} paths{extra})",
-                             value=ms(x["jtotp_ms"]), unit="ms", peer="toppra (second order)",
-                             peer_value=ms(x["toppra_ms"]), ratio=round(x["toppra_ms"]["median"] / x["jtotp_ms"]["median"], 3),
-                             T_over_peer=round(x["T_over_toppra"]["median"], 4), **base))
+            for label, key in ((f"default backend ({x['solver']})", "jtotp_ms"), ("HiGHS", "highs_ms")):
+                rows.append(dict(figure=f"one-path latency, {label}, N = {x['N']}, v/a, jerk 1000 "
+                                        f"(median of {x['paths']} paths{extra})",
+                                 value=ms(x[key]), unit="ms", peer="toppra (second order)",
+                                 peer_value=ms(x["toppra_ms"]), ratio=round(x["toppra_ms"]["median"] / x[key]["median"], 3),
+                                 T_over_peer=round(x["T_over_toppra"]["median"], 4), **base))
     elif r["case"] == "scaling":
-        span = f"N = {r['rows'][0]['N']}-{r['rows'][-1]['N']}"
         for backend, p in r["exponent"].items():
+            have = [x["N"] for x in r["rows"] if f"{backend}_ms" in x]
+            span = f"N = {have[0]}-{have[-1]}"
             rows.append(dict(figure=f"N-scaling exponent, {backend}, {span} (time per path ~ N^p)", value=round(p, 3),
                              unit="p", peer=None, peer_value=None, ratio=None, **base))
     elif r["case"] == "gradient":
@@ -203,9 +206,9 @@ def plot(results: dict) -> None:
     ax_b.legend(fontsize=7)
     sc = results.get("scaling")
     if sc:
-        ns = [x["N"] for x in sc["rows"]]
         for backend in ("highs", "ipm"):
-            ax_n.plot(ns, [x[f"{backend}_ms"] for x in sc["rows"]], "o-",
+            have = [x for x in sc["rows"] if f"{backend}_ms" in x]
+            ax_n.plot([x["N"] for x in have], [x[f"{backend}_ms"] for x in have], "o-",
                       label=f"jtotp {backend} (p = {sc['exponent'][backend]:.2f})")
     ax_n.set(xscale="log", yscale="log", xlabel="grid intervals N", ylabel="ms per path",
              title="against N (16 paths, v/a/j, 1 core)")

@@ -10,8 +10,10 @@ Cases:
 - throughput: retime of B candidate paths (bundled Panda, N = 100) against toppra's second-order TOPP-RA of the
   same spline on the same grid; `--limits torque` (data-sheet v/a/torque, jerk 1000) or `kinematic` (v/a, jerk
   1000); jtotp's IPM and HiGHS backends.
-- latency: one path per call, warm, 20 paths, N = 100 and 30, jtotp's default backend against toppra.
-- scaling: time per path against N (16 paths, kinematic v/a/j, HiGHS and IPM), the fitted exponent.
+- latency: one path per call, warm, 20 paths, N = 100 and 30, jtotp's default backend (the IPM once its tuned
+  program is on disk) and HiGHS against toppra.
+- scaling: time per path against N (16 paths, kinematic v/a/j, HiGHS, and the IPM up to N = 400), the fitted
+  exponents.
 - gradient: `jax.vjp(motion_time)`: the forward pass and the backward pass alone (the returned function).
 """
 
@@ -202,18 +204,25 @@ def latency(args):
     rows = []
     for n in (100, 30):
         peer = Toppra(sheet, False, n)
-        jtotp.retime(candidate_paths(1, seed=6)[0], limits, robot=robot, n_grid=n)  # one path of this shape
-        ours, theirs, T = [], [], []
+        warm = candidate_paths(1, seed=6)[0]  # one path of this shape: the default backend's first call starts
+        jtotp.retime(warm, limits, robot=robot, n_grid=n)  # the IPM's compilation in the background
+        jtotp.wait_compiled(900)
+        jtotp.retime(warm, limits, robot=robot, n_grid=n)
+        jtotp.retime(warm, limits, robot=robot, n_grid=n, backend="highs")
+        ours, highs, theirs, T = [], [], [], []
         for wp, kn in zip(paths, knots):
             t0 = time.perf_counter()
             res = jtotp.retime(wp, limits, robot=robot, n_grid=n)
             ours.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            jtotp.retime(wp, limits, robot=robot, n_grid=n, backend="highs")
+            highs.append(time.perf_counter() - t0)
             seconds, d = peer(wp[None], kn[None])
             theirs.append(seconds)
             T.append(float(res.duration / d[0]))
-        rows.append(dict(N=n, jtotp_ms={k: 1e3 * v for k, v in spread(ours).items() if k != "n"},
-                         toppra_ms={k: 1e3 * v for k, v in spread(theirs).items() if k != "n"},
-                         T_over_toppra=spread(T), paths=len(paths)))
+        ms = lambda t: {k: 1e3 * v for k, v in spread(t).items() if k != "n"}
+        rows.append(dict(N=n, jtotp_ms=ms(ours), highs_ms=ms(highs), toppra_ms=ms(theirs), T_over_toppra=spread(T),
+                         paths=len(paths), solver="ipm" if "Newton" in res.message else "highs"))
         print(json.dumps(rows[-1]), flush=True)
     return dict(case="latency", limits="bundled Panda v/a, jerk 1000 (kinematic)", rows=rows)
 
@@ -226,7 +235,7 @@ def scaling(args):
     rows = []
     for n in args.grids:
         row = dict(N=n)
-        for backend in ("highs", "ipm"):
+        for backend in ("highs", "ipm") if n <= args.ipm_max_n else ("highs",):
             jtotp.retime(wps, limits, n_grid=n, backend=backend, workers=1)
             if backend == "ipm":
                 jtotp.wait_compiled(900)
@@ -240,8 +249,10 @@ def scaling(args):
             row[f"{backend}_ok"] = int(res.ok.sum())
         rows.append(row)
         print(json.dumps(row), flush=True)
-    ns = np.array([r["N"] for r in rows])
-    fit = {b: float(np.polyfit(np.log(ns), np.log([r[f"{b}_ms"] for r in rows]), 1)[0]) for b in ("highs", "ipm")}
+    fit = {}
+    for b in ("highs", "ipm"):
+        have = [r for r in rows if f"{b}_ms" in r]
+        fit[b] = float(np.polyfit(np.log([r["N"] for r in have]), np.log([r[f"{b}_ms"] for r in have]), 1)[0])
     return dict(case="scaling", limits="v 2, a 10, j 1000, 16 random paths, 7 joints, one thread", rows=rows,
                 exponent=fit)
 
@@ -291,6 +302,8 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="*", default=[256])
     ap.add_argument("--grids", type=int, nargs="*", default=[50, 100, 200, 400])
     ap.add_argument("--highs-max", type=int, default=256, help="HiGHS is timed up to this B")
+    ap.add_argument("--ipm-max-n", type=int, default=400, help="scaling: the IPM is timed up to this N (each N "
+                                                                 "compiles its programs)")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     if args.cores:

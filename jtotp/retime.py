@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import os
+import time
 
 import jax
 import numpy as np
@@ -22,7 +23,7 @@ from . import path as path_mod
 from . import constraints, dense, result, samples, slp, trajectory
 from .backend import HighsBackend
 from .ipm import IpmBackend
-from .limits import Limits, normalise
+from .limits import TOOL_KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
 
@@ -89,15 +90,51 @@ def _gravity_excess(b: samples.Samples, bounds, nodes=None) -> list:
     return out
 
 
+ANGLE_TOL = 1e-6  # rad: how far a start or end velocity may point off the path's tangent
+
+
+def _check_velocity(value, name: str, shape):
+    """A start/end velocity as (B, dof) float64 (None: at rest), checked against the waypoints' shape."""
+    if value is None:
+        return None
+    v = np.asarray(value, dtype=np.float64)
+    n, dof = (shape[0] if len(shape) == 3 else 1), shape[-1]
+    if v.shape not in ((dof,), (n, dof)):
+        raise ValueError(f"{name}: expected joint velocities of shape ({dof},) or ({n}, {dof}), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return np.broadcast_to(v, (n, dof))
+
+
+def _path_speed(v, tangent, name: str, where: str):
+    """sdot (B,) of joint velocities v (B, dof) along the path's tangents q' (B, dof) at one end: v = q' sdot,
+    sdot >= 0; a ValueError names the angle between v and q' where they are not parallel (within ANGLE_TOL)."""
+    nv, nt = np.linalg.norm(v, axis=1), np.linalg.norm(tangent, axis=1)
+    out = np.zeros(len(v))
+    for i in np.flatnonzero(nv > 0):
+        if nt[i] == 0:
+            raise ValueError(f"{name} of path {i} moves, but the path's tangent q' at {where} is zero (a cusp): the "
+                             "path cannot be entered or left there at a nonzero speed")
+        angle = float(np.arccos(np.clip(v[i] @ tangent[i] / (nv[i] * nt[i]), -1.0, 1.0)))
+        if angle > ANGLE_TOL:
+            raise ValueError(f"{name} of path {i} is {np.degrees(angle):.6g} degrees ({angle:.3g} rad) off the "
+                             f"path's tangent at {where}; it must be parallel to q' there (within {ANGLE_TOL:g} "
+                             "rad) and point forward along the path")
+        out[i] = v[i] @ tangent[i] / nt[i] ** 2
+    return out
+
+
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
            dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
-           jerk_sides: str | None = None) -> RetimeResult:
+           jerk_sides: str | None = None, time_limit: float | None = None, start_velocity=None,
+           end_velocity=None) -> RetimeResult:
     res = solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
-                      progress=progress, third_order=third_order, jerk_sides=jerk_sides)[0]
+                      progress=progress, third_order=third_order, jerk_sides=jerk_sides,
+                      time_limit=time_limit, start_velocity=start_velocity, end_velocity=end_velocity)[0]
     return dataclasses.replace(res, **trajectory.position_fields(res))  # the robot's joint ranges (trajectory.py)
 
 
@@ -105,8 +142,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
                 workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
-                progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None):
-    """Time-optimal, rest-to-rest retiming of one path (W, dof) or a batch (B, W, dof) of paths.
+                progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None,
+                time_limit: float | None = None, start_velocity=None, end_velocity=None):
+    """Time-optimal retiming of one path (W, dof) or a batch (B, W, dof) of paths, from rest to rest unless
+    `start_velocity` / `end_velocity` say otherwise.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
     Limits: see `Limits`; with a `robot` (`jtotp.Robot`), torque and torque-rate limits apply too, and
@@ -133,7 +172,26 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     `progress` shows a progress bar (tqdm, on stderr when it is a terminal) from the call's start, which names
     the stage (sampling and dynamics, then the solver; each compiled once per machine). `third_order` = "tangent" or
     "pseudo" replaces the method by a one-shot baseline of the paper's evaluation (see `slp.solve`).
+    `time_limit` (seconds of wall time, counted from the call's start: sampling and any compilation included):
+    every SLP iterate is feasible, so a path still iterating when it runs out keeps its best feasible profile,
+    with `Status.TIME_LIMIT`; a path not started by then gets its first feasible iterate (one LP, and with
+    third-order limits a profile scaled down into them). It needs HiGHS (backend None picks it; the IPM runs a
+    fixed budget in one compiled program), and the dense check then repairs only the paths that converged.
+    `start_velocity`, `end_velocity`: joint velocities (dof,) or (B, dof) at s = 0 and s = 1 (default: rest),
+    each parallel to the path's tangent q' there and pointing forward (a ValueError names the angle otherwise);
+    a moving end is x_0 (x_N) = |v|^2 / |q'|^2, held fixed, with no ramp there (the ramps belong to the ends at
+    rest). Supported with HiGHS (backend None picks it) and limits of second order (velocity, acceleration,
+    torque, tool speed and acceleration); a jerk or torque-rate limit with a moving end is a ValueError.
     """
+    deadline = None
+    if time_limit is not None:
+        if isinstance(time_limit, bool) or not (np.isfinite(time_limit) and time_limit >= 0):
+            raise ValueError(f"time_limit: expected a finite number of seconds >= 0, got {time_limit!r}")
+        if getattr(backend, "batched", False) or backend == "ipm":
+            raise ValueError("time_limit needs backend='highs' (or None): the IPM solves its batch in one compiled "
+                             "program with a fixed iteration budget")
+        deadline = time.monotonic() + float(time_limit)
+        backend = HighsBackend() if backend is None else backend
     if third_order not in slp.THIRD_ORDER:
         raise ValueError(f"third_order: expected one of {slp.THIRD_ORDER}, got {third_order!r}")
     if jerk_sides is None:
@@ -152,6 +210,12 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         limits = limits.replace(torque=robot.limits.torque)
     # the limits are checked against the waypoints' shape before anything is sampled or compiled
     shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
+    tool = False
+    if (start_velocity is not None or end_velocity is not None) and len(shape) not in (2, 3):
+        raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {shape}")
+    velocities = [_check_velocity(v, name, shape) for v, name in ((start_velocity, "start_velocity"),
+                                                                   (end_velocity, "end_velocity"))]
+    moving_ends = any(v is not None and np.any(v != 0) for v in velocities)
     if len(shape) == 3 and shape[0] == 0:
         raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
     if len(shape) in (2, 3):
@@ -164,12 +228,24 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                              "else the motion time is zero (the problem is unbounded)")
         if robot is None and (bounds.has("torque") or bounds.has("torque_rate")):
             raise ValueError("limits: torque and torque_rate limits need a robot (pass robot=jtotp.Robot...)")
+        tool = any(bounds.has(kind) for kind in TOOL_KINDS)
+        if tool and (robot is None or robot.tool_site is None):
+            raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
+                             "(Robot.default(), or Robot.from_file(..., tool_site=name))")
+        if moving_ends and (bounds.has("jerk") or bounds.has("torque_rate")):
+            raise ValueError("start_velocity / end_velocity: a moving start or end works with limits of second "
+                             "order only (velocity, acceleration, torque, tool); jerk and torque-rate limits need a "
+                             "state of acceleration there too, which retime does not take yet")
+    if moving_ends:
+        if getattr(backend, "batched", False) or backend == "ipm":
+            raise ValueError("start_velocity / end_velocity need backend='highs' (or None)")
+        backend = HighsBackend() if backend is None else backend
     bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
     bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +
                         " (compiled once per machine)")
     try:
         with jax.enable_x64(True):
-            batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated)
+            batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated, tool)
     except BaseException:
         bar.close()
         raise
@@ -179,6 +255,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     dof = batch.dq.shape[-1]
     invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
                        "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
+    ends = None
+    if moving_ends:  # x_0, x_N (B, 2) in seconds
+        zero = np.zeros(len(batch.valid))
+        ends = np.stack([(zero if v is None else _path_speed(np.where(batch.valid[:, None], v, 0.0),
+                                                             batch.dq[:, k], name, f"s = {k and 1}")) ** 2
+                         for v, k, name in ((velocities[0], 0, "start_velocity"),
+                                            (velocities[1], -1, "end_velocity"))], axis=1)
     tau = constraints.time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
@@ -191,11 +274,11 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if not batch.valid[i]:
             return None, Status.INVALID_INPUT, invalid_message
         held = holding[i]
-        if held:
+        if held and not (ends is not None and ends[i, held[0] and 1] > 0):  # a moving end does not hold still
             node, j, lim = held
             return None, Status.INFEASIBLE, (
                 f"the robot cannot hold still at node {node} (s = {batch.s[node]:g}): gravity torque "
-                f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its limit {lim:.4g}")
+                f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its torque limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
         return None
@@ -204,12 +287,41 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         """The problems of items (i,) or (i, derate), as one batched Problem."""
         derate = [item[1] if len(item) > 1 else {} for item in items]
         return constraints.batch_problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate,
-                                          jerk_sides)
+                                          jerk_sides, ends)
+
+    def _cap_name(i, k):
+        """Which limit caps path i's speed at node k: the joint velocity limit of the joint that binds, or the
+        tool-speed limit."""
+        vel = np.abs(batch.dq[i, k]) / np.broadcast_to(bounds.upper["velocity"], batch.dq.shape[::2])[i]
+        joint = f"velocity limit of joint {names[int(np.argmax(vel))]!r}"
+        if batch.tool is None or not bounds.has("tool_speed"):
+            return joint
+        tool = np.linalg.norm(batch.tool[0][i, k]) / np.broadcast_to(bounds.upper["tool_speed"], (len(tau), 1))[i, 0]
+        return "tool-speed limit" if tool > vel.max() else joint
+
+    def why(i, p, sol):
+        """Where and what makes path i infeasible: gravity beyond a torque limit at a pose the path passes
+        through, else the row most violated at the slowest motion the solver allows (or, for third-order rows
+        that the scaled-down jerk-free optimum cannot meet, at the smallest scale tried: `Solution.culprit`)."""
+        if excesses[i] is not None:
+            k, j, lim = excesses[i]
+            return (f": gravity torque {batch.dyn[2][i][k, j]:.4g} at joint {names[j]!r} exceeds its torque limit "
+                    f"{lim:.4g} at node {k} (s = {batch.s[k]:g}), a pose the path passes through")
+        where = sol.culprit if sol.culprit is not None else slp.worst_row(p, slp.slowest(p))
+        if where is None:
+            return ""
+        name, k, j = where
+        if name == "cap":
+            what = "the velocity caps (joint, tool-speed and boundary-ramp limits)"
+        else:
+            kind = constraints.FAMILIES[name][0]
+            side = "" if name == kind else f" ({name.replace('_', ' ')} rows)"
+            what = (f"the {kind.replace('_', ' ')} limit of the tool point{side}" if kind in TOOL_KINDS else
+                    f"the {kind.replace('_', ' ')} limit of joint {names[j]!r}{side}")
+        return f": {what} at node {k} (s = {batch.s[k]:g}) cannot be met even at the slowest motion"
 
     def finish_one(i, p, sol):
-        excess = excesses[i]
-        note = "" if excess is None else (f"; gravity torque {batch.dyn[2][i][excess[0], excess[1]]:.4g} at joint "
-                                          f"{names[excess[1]]!r}, node {excess[0]} exceeds its limit")
+        note = why(i, p, sol) if sol.lp_status == slp.LPStatus.INFEASIBLE else ""
         status, message = result.status_of(sol, note)
         if duals and status == Status.OK and sol.duals is None:  # never a silent zero gradient
             status, message = Status.SOLVER_ERROR, (f"{message}, but the solve for its KKT multipliers failed: no "
@@ -229,8 +341,14 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if done is not None:
             return done
         p = build([(i, derate or {})]).take(0)
+        if p.ends is not None and np.any(p.ends > p.x_cap[[0, -1]]):
+            k = 0 if p.ends[0] > p.x_cap[0] else len(batch.s) - 1
+            return None, Status.INFEASIBLE, (
+                f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
+                f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
+                f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
-                                          third_order=third_order))
+                                          third_order=third_order, deadline=deadline))
 
     workers = workers or os.cpu_count() or 1
     pool = None

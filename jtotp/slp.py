@@ -14,12 +14,14 @@ so does every point between it and xbar (both lie in the same polytope). Each st
 the true time from the feasible iterate; the first step from the jerk-free optimum is taken whole when that
 optimum violates the third-order rows. When that LP is empty (third-order rows with offsets, e.g. torque rate
 under gravity), the loop restarts from the jerk-free optimum scaled down until it satisfies the true rows.
-It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol`.
+It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol`, or at a deadline (`time.monotonic()`
+seconds), where it keeps its last iterate, feasible like every one of them (`Solution.timed_out`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 from scipy.optimize import brentq
@@ -43,6 +45,8 @@ class Solution:
     feasible: bool  # x satisfies every true row
     duals: "Duals | None" = None
     counted: str = "LPs"  # what `iterations` counts ("Newton steps" for the interior-point backend)
+    timed_out: bool = False  # stopped at the deadline before converging (x is its best feasible iterate)
+    culprit: tuple | None = None  # infeasible: `worst_row` at the slowest profile tried
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +81,37 @@ def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) 
     return True
 
 
+def worst_row(p: Problem, x: np.ndarray):
+    """(family name, node, column) of the row of p most violated at the profile x (N+1,), or where none is, the
+    tightest, by (value - bound) / |bound| (a step row k: its centre, node k + 1; a cap: ("cap", node, None))."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        over = np.where(np.isfinite(p.x_cap), (x - p.x_cap) / np.maximum(p.x_cap, 1e-300), -np.inf)
+    worst = float(np.max(over))
+    where = ("cap", int(np.argmax(over)), None) if worst > -np.inf else None
+    h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None] if p.third else None
+    for f, shift in [(f, 0) for f in p.second] + [(f, 1) for f in p.third]:
+        lo, hi = (f.lower, f.upper) if shift == 0 else (f.lower * h, f.upper * h)
+        value = f.values(x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.maximum(value - hi, lo - value) / np.maximum(np.maximum(np.abs(lo), np.abs(hi)), 1e-300)
+        v = np.where(np.isnan(v) | (np.abs(v) == np.inf), -np.inf, v)
+        if v.size and np.max(v) > worst:
+            k, j = np.unravel_index(np.argmax(v), v.shape)
+            worst, where = float(v[k, j]), (f.name, int(k) + shift, int(f.joints[j]))
+    return where
+
+
+def slowest(p: Problem) -> np.ndarray:
+    """The slowest profile the solver allows: x_k = min(X_MIN, cap_k / 2) inside, the ends' states at the ends."""
+    return _with_ends(p, np.minimum(X_MIN, 0.5 * p.x_cap[1:-1]))
+
+
+def _with_ends(p: Problem, inner: np.ndarray) -> np.ndarray:
+    """A profile (N+1,) of the interior values `inner` (N-1,) and p's fixed end states (rest: 0)."""
+    x0, xn = (0.0, 0.0) if p.ends is None else p.ends
+    return np.concatenate([[x0], inner, [xn]])
+
+
 def _col(n: int) -> np.ndarray:
     """Column of y for node k = 0..N (-1 for the fixed end nodes)."""
     c = np.arange(-1, n, dtype=np.int64)
@@ -84,10 +119,14 @@ def _col(n: int) -> np.ndarray:
     return c
 
 
-def _second_rows(f: Second, col: np.ndarray) -> tuple[CSR, np.ndarray]:
+def _second_rows(f: Second, col: np.ndarray, ends=None) -> tuple[CSR, np.ndarray]:
     """The family's rows (rows with no free variable or no finite bound are left out) and, for each LP row, its
-    position in the flattened (N+1, J) array of the family."""
+    position in the flattened (N+1, J) array of the family. Fixed end states `ends` (x_0, x_N) move their terms
+    into the bounds."""
     n = len(col) - 1
+    if ends is not None:
+        fixed = f.values(np.concatenate([[ends[0]], np.zeros(n - 1), [ends[1]]]))
+        f = Second(f.self_, f.other, f.lower - fixed, f.upper - fixed, f.joints, f.name)
     nodes = np.arange(n + 1)
     other = np.concatenate([nodes[1:], [n - 1]])
     cols = np.broadcast_to(np.stack([col, col[other]], axis=-1)[:, None, :], f.self_.shape + (2,)).reshape(-1, 2)
@@ -161,35 +200,37 @@ def _line_search(p: Problem, xbar: np.ndarray, xlp: np.ndarray) -> np.ndarray:
 
 
 def _scaled_feasible(p: Problem, x: np.ndarray, third: bool = True):
-    """The largest lambda x (lambda in (0, 1]) that satisfies the true rows, or None. Rows without offsets
-    scale like lambda^p; with offsets the feasible lambdas need not be an interval, so search down, then refine."""
+    """x with its interior scaled by the largest lambda in (0, 1] that satisfies the true rows (the end states
+    kept), or None. Rows without offsets scale like lambda^p; with offsets (or moving ends) the feasible lambdas
+    need not be an interval, so search down, then refine."""
     if feasible(p, x, 0.0, third):
         return x
+    inside = lambda lam: _with_ends(p, lam * x[1:-1])  # the end states stay as they are
     lam = 1.0
     while lam > 1e-12:
         lam *= 0.7
-        if feasible(p, lam * x, 0.0, third):
+        if feasible(p, inside(lam), 0.0, third):
             lo, hi = lam, lam / 0.7
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if feasible(p, mid * x, 0.0, third) else (lo, mid)
-            return lo * x
+                lo, hi = (mid, hi) if feasible(p, inside(mid), 0.0, third) else (lo, mid)
+            return inside(lo)
     return None
 
 
 def _uniform_point(p: Problem):
     """A strictly positive profile satisfying the second-order rows (x = c on the interior nodes), or None."""
-    x = np.concatenate([[0.0], np.full(p.n - 1, np.min(p.x_cap[1:-1])), [0.0]])
-    return _scaled_feasible(p, x, third=False)
+    return _scaled_feasible(p, _with_ends(p, np.full(p.n - 1, np.min(p.x_cap[1:-1]))), third=False)
 
 
 THIRD_ORDER = ("slp", "tangent", "pseudo")
 
 
 def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals: bool = False,
-          third_order: str = "slp") -> Solution:
+          third_order: str = "slp", deadline: float | None = None) -> Solution:
     """Runs the SLP on one path; returns the last feasible iterate (the best one found), and with `duals` the
-    KKT multipliers of a converged solution (see `_duals`).
+    KKT multipliers of a converged solution (see `_duals`). Past `deadline` (`time.monotonic()` seconds) no new
+    step starts: after the first LP (which gives the first feasible iterate) the loop stops where it is.
 
     `third_order` picks how the third-order rows are handled: "slp" (re-linearised at every iterate: the
     method), or two one-shot baselines from the paper's evaluation, each solved to optimality as a convex problem:
@@ -199,7 +240,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     n = p.n
     col = _col(n)
     ny = n - 1
-    built = [_second_rows(f, col) for f in p.second]
+    built = [_second_rows(f, col, p.ends) for f in p.second]
     rows = CSR.concat([b[0] for b in built]) if built else CSR.empty()
     # The largest profile (a lattice maximum when the rows allow one) is the first linearisation point.
     weight = 0.5 * (p.delta[:-1] + p.delta[1:])
@@ -208,15 +249,16 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
                        np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), rows)
     status = lp.solve()
     if status != LPStatus.OPTIMAL:
-        return Solution(np.zeros(n + 1), status, False, 1, np.inf, False)
-    xbar = np.concatenate([[0.0], np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]), [0.0]])
+        culprit = worst_row(p, slowest(p)) if status == LPStatus.INFEASIBLE else None
+        return Solution(np.zeros(n + 1), status, False, 1, np.inf, False, culprit=culprit)
+    xbar = _with_ends(p, np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]))
     if np.any(xbar[1:-1] <= 2 * x_min):
         # a vertex at rest inside the path has no finite tangent of dt there: move into the interior
         inner = _uniform_point(p)
         if inner is not None:
             xbar = 0.5 * (xbar + inner)
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
-    loop = _Loop(p, lp, col, tol, max_iter, x_min)
+    loop = _Loop(p, lp, col, tol, max_iter, x_min, deadline)
     loop.add_cut(xbar)
     xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
     second_map = _second_map(built)
@@ -225,7 +267,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
             scaled = _scaled_feasible(p, xbar)
             xbar = scaled if scaled is not None else np.zeros(n + 1)
-        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult)
+        return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult, timed_out=loop.timed_out)
     link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
     if third_order != "slp":
@@ -237,15 +279,19 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if loop.status == LPStatus.INFEASIBLE and not start_ok:
         # The LP linearised at the infeasible start is empty: restart from a truly feasible scaled-down profile.
         restart = _scaled_feasible(p, xbar)
-        if restart is None:
-            return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False)
+        if restart is None:  # even 1e-12 of the jerk-free optimum violates a third-order row: name it
+            return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
+                            culprit=worst_row(p, 1e-12 * xbar))
         loop.status = LPStatus.OPTIMAL
         x_third, ok = loop.run(restart, feasible=True, link=link)
     if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
         fallback = _scaled_feasible(p, x_third)
         x_third = fallback if fallback is not None else np.zeros(n + 1)
     mult = _duals(lp, p, x_third, second_map, link, third_rows) if (duals and ok) else None
-    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult)
+    # an empty LP linearised at a feasible profile: the row that binds there is what keeps it from moving on
+    culprit = worst_row(p, x_third) if loop.status == LPStatus.INFEASIBLE else None
+    return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult,
+                    timed_out=loop.timed_out, culprit=culprit)
 
 
 def _second_map(built):
@@ -288,9 +334,10 @@ def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows) -> Duals
 class _Loop:
     """LP step + line search + cuts, until the model gap closes or the iteration budget is spent."""
 
-    def __init__(self, p, lp, col, tol, max_iter, x_min):
+    def __init__(self, p, lp, col, tol, max_iter, x_min, deadline=None):
         self.p, self.lp, self.col, self.tol, self.max_iter, self.x_min = p, lp, col, tol, max_iter, x_min
         self.iterations, self.status, self.gap, self.feasible = 1, LPStatus.OPTIMAL, np.inf, True
+        self.deadline, self.timed_out = deadline, False
         self.cuts = []
 
     def add_cut(self, xhat):
@@ -307,13 +354,16 @@ class _Loop:
         p, lp, ny = self.p, self.lp, self.p.n - 1
         self.feasible = feasible
         while self.iterations < self.max_iter:
+            if self.deadline is not None and time.monotonic() >= self.deadline:
+                self.timed_out = True
+                return xbar, False
             if link is not None:
                 _relinearise(lp, p, xbar, link)
             self.iterations += 1
             self.status = lp.solve()
             if self.status != LPStatus.OPTIMAL:
                 return xbar, False
-            xlp = np.concatenate([[0.0], np.clip(lp.primal()[:ny], self.x_min, p.x_cap[1:-1]), [0.0]])
+            xlp = _with_ends(p, np.clip(lp.primal()[:ny], self.x_min, p.x_cap[1:-1]))
             model = self.model(xlp)
             xbar = _line_search(p, xbar, xlp) if self.feasible else xlp
             self.feasible = True

@@ -10,7 +10,8 @@ from and to zero acceleration (as the boundary rows assume), at 4/3 of the end s
 lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
 shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths; s is
 rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees the
-result. s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
+result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) has no ramp at that end:
+s(t) starts at its sdot_0 (within the rescaling's O(1/N)) and holds the segment's u up to the moving end. s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
 the spline.
 """
 
@@ -25,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import path as path_mod
-from .limits import normalise
+from .limits import TOOL_KINDS, normalise
 from .result import Status
 
 
@@ -36,7 +37,9 @@ class Trajectory:
     (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else whether every sample
     lies inside it (the spline may overshoot between waypoints). A batch's samples (`sample_batch`) carry a
     leading B on every array, padded to the longest path: path b has `lengths[b]` samples and then holds its
-    last one (at rest, at t = T_b; torque rate 0); position_ok is then (B,). `lengths` is None for one path."""
+    last one (at rest, at t = T_b; torque rate 0); position_ok is then (B,). `lengths` is None for one path.
+    tool_speed, tool_acceleration (M,): the norms of the robot's tool site's velocity and acceleration, where the
+    limits bound one of them (else None)."""
 
     t: np.ndarray
     s: np.ndarray
@@ -51,21 +54,30 @@ class Trajectory:
     joint_names: tuple
     position_ok: bool | np.ndarray | None
     lengths: np.ndarray | None = None
+    tool_speed: np.ndarray | None = None
+    tool_acceleration: np.ndarray | None = None
 
 
 def _breakpoints(res):
-    """The time law's sddot as a piecewise-linear function of t: breakpoint times and values (see module doc)."""
+    """The time law's sddot as a piecewise-linear function of t: breakpoint times and values (see module doc).
+    An end that moves (x_0 or x_N > 0) has no ramp: sddot is its segment's u up to it."""
     t, dt = res.t, np.diff(res.t)
     u = np.diff(res.x) / (2 * np.diff(res.s))
     if len(u) == 1:  # one segment: ramp up and down at once
         return np.array([0.0, 0.5 * dt[0], t[-1]]), np.array([0.0, 2 * u[0], 0.0])
     # the ramps from and to rest take dt/2 (as the boundary rows assume); the level keeps the segment's speed gain
-    level = np.concatenate([[u[0] * 4 / 3], u[1:-1], [u[-1] * 4 / 3]])
+    moving = res.x[0] > 0, res.x[-1] > 0
+    ramp = lambda v, at_rest: v * 4 / 3 if at_rest else v  # rounded as (v * 4) / 3
+    level = np.concatenate([[ramp(u[0], not moving[0])], u[1:-1], [ramp(u[-1], not moving[1])]])
     half = 0.5 * np.minimum(dt[:-1], dt[1:])  # window half-widths at the interior nodes
     times = np.concatenate([[0.0, 0.5 * dt[0]], np.stack([t[1:-1] - half, t[1:-1] + half], axis=1).reshape(-1),
                             [t[-1] - 0.5 * dt[-1], t[-1]]])
     values = np.concatenate([[0.0, level[0]], np.stack([level[:-1], level[1:]], axis=1).reshape(-1),
                              [level[-1], 0.0]])
+    if moving[0]:
+        times, values = np.concatenate([[0.0], times[2:]]), np.concatenate([[level[0]], values[2:]])
+    if moving[1]:
+        times, values = np.concatenate([times[:-2], [t[-1]]]), np.concatenate([values[:-2], [level[-1]]])
     return times, values
 
 
@@ -74,8 +86,8 @@ def time_law(res, t):
     bt, bv = _breakpoints(res)
     width = np.diff(bt)
     slope = np.divide(np.diff(bv), width, out=np.zeros_like(width), where=width > 0)
-    # exact integration piece by piece: sdot and s at the breakpoints
-    v = np.concatenate([[0.0], np.cumsum(0.5 * (bv[:-1] + bv[1:]) * width)])
+    # exact integration piece by piece: sdot and s at the breakpoints, from the start's sdot
+    v = np.sqrt(res.x[0]) + np.concatenate([[0.0], np.cumsum(0.5 * (bv[:-1] + bv[1:]) * width)])
     pos = np.concatenate([[0.0], np.cumsum(v[:-1] * width + bv[:-1] * width**2 / 2 + slope * width**3 / 6)])
     i = np.clip(np.searchsorted(bt, t, side="right") - 1, 0, len(width) - 1)
     d = np.clip(t - bt[i], 0.0, width[i])
@@ -126,7 +138,7 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
     qd = d1 * col(sd)
     qdd = d2 * col(sd**2) + d1 * col(sdd)
     jerk = d3 * col(sd**3) + 3 * d2 * col(sd * sdd) + d1 * col(sddd)
-    tau = rate = position_ok = None
+    tau = rate = position_ok = tool_speed = tool_acceleration = None
     names = tuple(f"q{j}" for j in range(q.shape[1]))
     if res.robot is not None:
         m, c, g = res.robot.coefficients(q, d1, d2)
@@ -134,16 +146,23 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
         rate = np.diff(tau, axis=0) / col(np.diff(t)) if len(t) > 1 else np.zeros((0, q.shape[1]))
         names = res.robot.joint_names
         position_ok = bool(np.all(q >= res.robot.position_lower - 1e-12) and np.all(q <= res.robot.position_upper + 1e-12))
+        if res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS):
+            v, a = res.robot.tool_coefficients(q, d1, d2)
+            tool_speed = np.linalg.norm(v, axis=-1) * sd
+            tool_acceleration = np.linalg.norm(a * col(sd**2) + v * col(sdd), axis=-1)
     return Trajectory(t=t, s=s, sdot=sd, sddot=sdd, q=q, qd=qd, qdd=qdd, jerk=jerk, tau=tau, torque_rate=rate,
-                      joint_names=names, position_ok=position_ok)
+                      joint_names=names, position_ok=position_ok, tool_speed=tool_speed,
+                      tool_acceleration=tool_acceleration)
 
 
 def _ratios(res, traj: Trajectory) -> dict:
     """{kind: (value / limit (M', dof), sample times (M',))} for each limited kind; torque rate, a difference of
     samples, is placed at the first sample of each pair."""
     bounds = normalise(res.limits, traj.q.shape[1])
+    norm = lambda v: None if v is None else v[:, None]  # one column: the tool point's
     values = {"velocity": traj.qd, "acceleration": traj.qdd, "jerk": traj.jerk, "torque": traj.tau,
-              "torque_rate": traj.torque_rate}
+              "torque_rate": traj.torque_rate, "tool_speed": norm(traj.tool_speed),
+              "tool_acceleration": norm(traj.tool_acceleration)}
     out = {}
     for kind, v in values.items():
         if v is None or not bounds.has(kind) or not len(v):
@@ -155,12 +174,14 @@ def _ratios(res, traj: Trajectory) -> dict:
 
 
 def check(res, rate_hz: float = 1000.0) -> dict:
-    """For each limited kind, {'ratio': worst value / limit over the dense samples, 't': when, 'joint': which}."""
+    """For each limited kind, {'ratio': worst value / limit over the dense samples, 't': when, 'joint': which
+    ("tool" for the tool kinds)}."""
     traj = sample(res, rate_hz)
     out = {}
     for kind, (ratio, t) in _ratios(res, traj).items():
         i, j = np.unravel_index(np.argmax(ratio), ratio.shape)
-        out[kind] = {"ratio": float(ratio[i, j]), "t": float(t[i]), "joint": traj.joint_names[j]}
+        joint = "tool" if kind in TOOL_KINDS else traj.joint_names[j]
+        out[kind] = {"ratio": float(ratio[i, j]), "t": float(t[i]), "joint": joint}
     return out
 
 
