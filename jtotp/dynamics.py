@@ -127,6 +127,11 @@ class Robot:
     def dof(self) -> int:
         return len(self.joint_names)
 
+    def __getstate__(self):
+        # pickled (to Ray workers, other processes) as its fields, the MjModel as MJB bytes (MuJoCo's own pickling),
+        # never the JAX arrays and compiled functions cached on it: the receiver builds its own
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
     @classmethod
     def default(cls) -> "Robot":
         """The bundled Franka Panda (7 DOF) with its data-sheet limits (jtotp/data/panda.xml)."""

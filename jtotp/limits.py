@@ -40,6 +40,12 @@ class Limits:
         return Limits(**{k: (None if v is None else tuple(pick(a) for a in v) if isinstance(v, tuple) else pick(v))
                          for k, v in ((k, getattr(self, k)) for k in KINDS)})
 
+    def take(self, idx) -> "Limits":
+        """Paths idx's limits (a shard of a batch): rows idx of the per-path (B, dof) arrays, the others as they are."""
+        pick = lambda v: np.asarray(v)[idx] if np.ndim(v) == 2 else v
+        return Limits(**{k: (None if v is None else tuple(pick(a) for a in v) if isinstance(v, tuple) else pick(v))
+                         for k, v in ((k, getattr(self, k)) for k in KINDS)})
+
     @property
     def per_path(self) -> bool:
         """Whether some field holds per-path (B, dof) arrays."""
@@ -120,3 +126,28 @@ def normalise(limits: Limits, dof: int, n_paths: int | None = None) -> Bounds:
         full = lambda v: np.broadcast_to(v, (n_paths, dof))
         lower, upper = {k: full(v) for k, v in lower.items()}, {k: full(v) for k, v in upper.items()}
     return Bounds(lower, upper)
+
+
+def concatenate(parts: list, sizes: list, dof: int) -> Limits:
+    """The limits of batches of `sizes` paths, one after another (the inverse of `Limits.take` over shards): a
+    field equal in every part stays as it is; any other becomes per-path (B, dof) rows, as (lower, upper) where
+    some part gives a pair or no limit."""
+    def same(a, b):
+        if a is None or b is None or isinstance(a, tuple) != isinstance(b, tuple):
+            return a is None and b is None
+        pairs = zip(a, b) if isinstance(a, tuple) else [(a, b)]
+        return all(np.ndim(x) < 2 and np.ndim(y) < 2 and np.array_equal(x, y) for x, y in pairs)
+
+    rows = lambda v, n: np.broadcast_to(np.asarray(v, np.float64), (n, dof))
+    out = {}
+    for kind in KINDS:
+        values = [getattr(p, kind) for p in parts]
+        if all(same(values[0], v) for v in values):
+            out[kind] = values[0]
+        elif all(v is not None and not isinstance(v, tuple) for v in values):
+            out[kind] = np.concatenate([rows(v, n) for v, n in zip(values, sizes)])
+        else:
+            pair = lambda v: (-np.inf, np.inf) if v is None else v if isinstance(v, tuple) else (-np.asarray(v), v)
+            out[kind] = tuple(np.concatenate([rows(pair(v)[side], n) for v, n in zip(values, sizes)])
+                              for side in (0, 1))
+    return Limits(**out)

@@ -7,7 +7,7 @@ import enum
 
 import numpy as np
 
-from . import constraints, timing
+from . import constraints, limits as limits_mod, timing
 from .backend import LPStatus
 from .samples import Samples
 from .slp import Solution
@@ -107,6 +107,40 @@ class RetimeResult:
         if self.limits is not None:
             out["limits"] = self.limits.path(i)
         return RetimeResult(**out)
+
+
+PER_PATH_TUPLES = ("message", "knots", "coeffs", "position_violation")  # per path, but tuples (ragged or objects)
+
+
+def concatenate(parts) -> RetimeResult:
+    """One batched result of the batched results `parts`, their paths one after another (shards gathered in input
+    order). They must share the grid and the robot; their limits become per-path rows where they differ."""
+    parts = list(parts)
+    if not parts or not all(p.batched for p in parts):
+        raise ValueError("concatenate: expected one or more batched RetimeResults")
+    first = parts[0]
+    if any(p.s.shape != first.s.shape or not np.array_equal(p.s, first.s) for p in parts):
+        raise ValueError("concatenate: the results have different grids s")
+    if any(p.robot is not first.robot and (p.robot is None or first.robot is None or p.robot.key != first.robot.key)
+           for p in parts):
+        raise ValueError("concatenate: the results are of different robots")
+    out = {}
+    for f in dataclasses.fields(RetimeResult):
+        values = [getattr(p, f.name) for p in parts]
+        if f.name in ("s", "robot"):
+            out[f.name] = values[0]
+        elif f.name == "limits":
+            out[f.name] = None if values[0] is None else limits_mod.concatenate(
+                values, [len(p) for p in parts], first.q.shape[-1])
+        elif all(v is None for v in values):
+            out[f.name] = None
+        elif any(v is None for v in values):
+            raise ValueError(f"concatenate: {f.name} is given in some results and not in others")
+        elif f.name in PER_PATH_TUPLES:
+            out[f.name] = tuple(x for v in values for x in v)
+        else:
+            out[f.name] = np.concatenate(values)
+    return RetimeResult(**out)
 
 
 def status_of(sol: Solution, note: str) -> tuple[Status, str]:
