@@ -7,6 +7,10 @@ milliseconds. The key holds everything an executable depends on: jtotp's source,
 backend, device kind and CPU instruction set, the program's name, its static arguments and the shapes and dtypes
 of its inputs. Nothing process-wide is changed (no `jax.config`, no `XLA_FLAGS`).
 
+With several local devices (GPUs; on a CPU, devices made with `--xla_force_host_platform_device_count`), a
+program's inputs are laid out over all of them along the batch axis (`batch_layout`): XLA then partitions the
+vmapped stages (spline, MJX) by paths, each device computing its own. The layout is part of the key.
+
 Directory: $JTOTP_CACHE_DIR, else $XDG_CACHE_HOME/jtotp, else ~/.cache/jtotp. JTOTP_CACHE_DIR=off turns the
 disk cache off (each process then compiles once). Called with tracers (inside a user's jit or vmap), a program
 is traced like any nested jitted function (with the caller's compiler options) and nothing is cached.
@@ -92,8 +96,8 @@ class Program:
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
             return self.nested(*args, **kwargs, **static)
         leaves = [_canonical(leaf) for leaf in leaves]
-        args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         key = self.key(static, tree, leaves)
+        args, kwargs = jax.tree_util.tree_unflatten(tree, _placed(leaves))
         exe = self._executables.get(key)
         if exe is None:
             with self._lock:
@@ -105,8 +109,9 @@ class Program:
     def key(self, static, tree, leaves) -> str:
         """The executable's key: the process's fingerprint, the program, its static arguments and input types."""
         avals = [(tuple(leaf.shape), str(leaf.dtype), bool(getattr(leaf, "weak_type", False))) for leaf in leaves]
+        layout = batch_layout(leaves)
         text = repr((_fingerprint(), self.name, sorted(static.items()), str(tree), avals,
-                     str(jnp.result_type(float))))
+                     str(jnp.result_type(float))) + (() if layout is None else (layout,)))
         return hashlib.sha256(text.encode()).hexdigest()[:40]
 
     def _split(self, args, kwargs):
@@ -186,6 +191,26 @@ class Program:
             except Exception:  # an unwritable cache costs the next process a compilation, nothing more
                 pass
         return exe
+
+
+def batch_layout(leaves):
+    """(devices, B) where the inputs are spread over the local devices: with several devices, by the leading
+    axis B of the first array input, where B is a multiple of their number; None otherwise (one device)."""
+    n = jax.local_device_count()
+    batch = next((leaf.shape[0] for leaf in leaves if np.ndim(leaf) > 0), None)
+    return None if n < 2 or batch is None or batch % n else (n, batch)
+
+
+def _placed(leaves):
+    """The inputs laid out as `batch_layout` says: arrays with the batch's leading axis split over the devices
+    ("batch" of a one-axis mesh), the other arrays replicated; scalars as they are."""
+    layout = batch_layout(leaves)
+    if layout is None:
+        return leaves
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()), ("batch",))
+    split, whole = (jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*spec)) for spec in (("batch",), ()))
+    return [leaf if np.ndim(leaf) == 0 else jax.device_put(leaf, split if leaf.shape[0] == layout[1] else whole)
+            for leaf in leaves]
 
 
 def _canonical(leaf):

@@ -120,14 +120,34 @@ def _pool(ray, actors, cpus, gpus, n_shards: int) -> list:
                         max_restarts=-1, max_task_retries=0).remote() for i in range(max(1, actors))]
 
 
+def release() -> int:
+    """Ends this job's pool of `retime_ray` actors (kept warm until the driver ends, holding their CPUs and GPUs);
+    returns how many there were. The next `retime_ray` starts a new pool."""
+    ray = _ray()
+    if not ray.is_initialized():
+        return 0
+    names = [n for n in ray.util.list_named_actors() if n.startswith("jtotp-solver-")]
+    for name in names:
+        ray.kill(ray.get_actor(name), no_restart=True)
+    return len(names)
+
+
 def _run_shards(ray, pool: list, submit, n_shards: int) -> list:
     """Each shard's result by index. An actor takes a shard once it answers a ping (one that restarts elsewhere or
     waits for resources holds up nothing); a shard whose actor died or became unreachable goes back to the queue
-    and runs on the next actor that answers; a ping that fails drops the actor from this call."""
+    for the next free actor, and its actor is pinged again; a ping that fails drops the actor from this call."""
     results, attempts = [None] * n_shards, [0] * n_shards
-    todo = list(range(n_shards))
+    todo, idle = list(range(n_shards)), []
     pending = {actor.ping.remote(): (actor, None) for actor in pool}
     while any(r is None for r in results):
+        todo = [k for k in todo if results[k] is None]
+        while todo and idle:
+            k, actor = todo.pop(0), idle.pop()
+            attempts[k] += 1
+            if attempts[k] > ATTEMPTS:
+                raise RuntimeError(f"retime_ray: shard {k} ended its Ray worker {ATTEMPTS} times; retime its paths "
+                                   "with jtotp.retime to see why")
+            pending[submit(actor, k)] = (actor, k)
         if not pending:
             raise RuntimeError(f"retime_ray: every Ray actor of the pool ({len(pool)}) died; "
                                f"{sum(r is None for r in results)} of {n_shards} shards not done")
@@ -136,21 +156,13 @@ def _run_shards(ray, pool: list, submit, n_shards: int) -> list:
         try:
             value = ray.get(ref)
         except ray.exceptions.RayActorError:
-            if k is None:
-                continue
-            todo.insert(0, k)
-            pending[actor.ping.remote()] = (actor, None)
+            if k is not None:
+                todo.insert(0, k)
+                pending[actor.ping.remote()] = (actor, None)
             continue
         if k is not None and results[k] is None:
             results[k] = value
-        todo = [j for j in todo if results[j] is None]
-        if todo:
-            k = todo.pop(0)
-            attempts[k] += 1
-            if attempts[k] > ATTEMPTS:
-                raise RuntimeError(f"retime_ray: shard {k} ended its Ray worker {ATTEMPTS} times; retime its paths "
-                                   "with jtotp.retime to see why")
-            pending[submit(actor, k)] = (actor, k)
+        idle.append(actor)
     return results
 
 

@@ -154,3 +154,33 @@ def test_invalid_input_raises(kwargs, words):
     args.update(kwargs)
     with pytest.raises(ValueError, match=words):
         jtotp.retime(**args)
+
+
+def test_concatenate_shards_equals_the_batch():
+    """`result.concatenate` of shards (with `Limits.take`'s rows of per-path limits) is the batch's result; limits
+    that differ between parts become per-path rows."""
+    import dataclasses
+
+    from jtotp import limits as limits_mod
+    from jtotp import result
+
+    w = np.random.default_rng(1).uniform(-1, 1, (5, 4, 2))
+    w[2, 1, 0] = np.nan
+    lim = jtotp.Limits(velocity=np.linspace(1, 2, 5)[:, None] * np.ones(2), acceleration=(-3.0, 4.0), jerk=50.0)
+    whole = jtotp.retime(w, lim, n_grid=20)
+    res = result.concatenate([jtotp.retime(w[a:b], lim.take(slice(a, b)), n_grid=20) for a, b in ((0, 2), (2, 3), (3, 5))])
+    for f in dataclasses.fields(whole):
+        a, b = getattr(whole, f.name), getattr(res, f.name)
+        if f.name in ("knots", "coeffs"):
+            assert all(np.array_equal(x, y) for x, y in zip(a, b)) and len(a) == len(b)
+        elif f.name == "limits":
+            np.testing.assert_array_equal(b.velocity, a.velocity)
+            assert b.acceleration == a.acceleration and b.jerk == a.jerk
+        elif f.name == "message":
+            assert a == b
+        elif a is not None:
+            np.testing.assert_array_equal(b, a)
+    mixed = limits_mod.concatenate([jtotp.Limits(velocity=1.0, jerk=(-2.0, 3.0)), jtotp.Limits(velocity=2.0)], [1, 2], 2)
+    np.testing.assert_array_equal(mixed.velocity, [[1, 1], [2, 2], [2, 2]])
+    np.testing.assert_array_equal(mixed.jerk[0], [[-2, -2], [-np.inf, -np.inf], [-np.inf, -np.inf]])
+    np.testing.assert_array_equal(mixed.jerk[1], [[3, 3], [np.inf, np.inf], [np.inf, np.inf]])

@@ -1,0 +1,169 @@
+"""jtotp on Ray (`jtotp.distributed`) against `jtotp.retime` in this process: equal motion times (1e-12) and
+statuses for 64 bundled-robot paths, with per-path limits and a NaN path; a shard that ends its Ray worker once;
+a node of a two-node cluster removed mid-run. The Ray workers keep jtotp's compiled programs in a cache of the
+test's own (each new worker then loads them instead of compiling)."""
+
+import dataclasses
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import jtotp
+from jtotp.examples import example_paths
+
+ray = pytest.importorskip("ray")
+from jtotp import distributed  # noqa: E402
+
+N_GRID = 30
+KW = dict(n_grid=N_GRID)  # backend=None: HiGHS for 64 paths on a CPU, here and in the shards
+
+
+@dataclasses.dataclass(frozen=True)
+class EndsItsWorkerOnce(jtotp.HighsBackend):
+    """HiGHS, except that the first LP anywhere ends its process (os._exit), once: `marker` is created then."""
+
+    marker: str = ""
+
+    def model(self, *args):
+        try:
+            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            return super().model(*args)
+        os._exit(1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Announces(jtotp.HighsBackend):
+    """HiGHS, writing a file named after its process into `folder` at each LP (which processes are solving)."""
+
+    folder: str = ""
+
+    def model(self, *args):
+        open(os.path.join(self.folder, str(os.getpid())), "a").close()
+        return super().model(*args)
+
+
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the backends above travel to the workers
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return jtotp.Robot.default()
+
+
+@pytest.fixture(scope="module")
+def paths():
+    w = np.concatenate([example_paths()] * 4)  # 64 paths
+    w = w + np.random.default_rng(0).normal(0, 0.05, w.shape)
+    w[5, 2, 3] = np.nan  # a bad path in the first shard
+    return w
+
+
+@pytest.fixture(scope="module")
+def limits(robot, paths):
+    """Per-path velocity limits (64, 7): each shard takes its rows."""
+    return robot.limits.replace(velocity=robot.limits.velocity * np.linspace(0.5, 1.0, len(paths))[:, None])
+
+
+@pytest.fixture(scope="module")
+def local(robot, paths, limits):
+    return jtotp.retime(paths, limits, robot=robot, **KW)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("jtotp-cache"))
+
+
+@pytest.fixture(scope="module")
+def one_node(cache):
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"JTOTP_CACHE_DIR": cache}})
+    yield
+    distributed.release()
+    ray.shutdown()
+
+
+def assert_equal(res, ref):
+    assert len(res) == len(ref)
+    np.testing.assert_array_equal(res.status, ref.status)
+    np.testing.assert_allclose(res.duration, ref.duration, rtol=0, atol=1e-12)
+    assert res.message == ref.message
+    np.testing.assert_allclose(res.x, ref.x, rtol=0, atol=1e-9)
+
+
+def test_retime_ray_equals_local(one_node, robot, paths, limits, local):
+    res = distributed.retime_ray(paths, limits, robot=robot, shard=16, **KW)
+    assert_equal(res, local)
+    assert res.robot is robot
+    np.testing.assert_array_equal(res.limits.velocity, limits.velocity)
+    assert res.status[5] == jtotp.Status.INVALID_INPUT and res.message[5] == "waypoints contain NaN or inf"
+    assert np.sum(res.ok) == 63  # the bad path is isolated: every other path is OK
+
+
+def test_a_shard_that_ends_its_worker(one_node, robot, paths, limits, local, tmp_path):
+    marker = tmp_path / "ended"
+    res = distributed.retime_ray(paths, limits, robot=robot, shard=16, backend=EndsItsWorkerOnce(marker=str(marker)), **KW)
+    assert marker.exists()  # a worker did end, once
+    assert_equal(res, local)
+
+
+def test_retime_dataset_equals_local(one_node, robot, paths, limits, local):
+    """Ragged W (some rows have a waypoint fewer), limits per row as a column, an id column passed through."""
+    short = paths[:, [0, 1, 2, 4, 5]]
+    rows = [dict(id=i, velocity=limits.velocity[i], waypoints=short[i] if i % 3 == 0 else paths[i])
+            for i in range(len(paths))]
+    ds = ray.data.from_items(rows[::-1], override_num_blocks=4)  # out of order: results join back by id
+    out = distributed.retime_dataset(ds, robot.limits, robot=robot, batch_size=16, actors=2, rate_hz=100.0,
+                                     **KW).take_all()
+    assert sorted(o["id"] for o in out) == list(range(len(paths)))
+    by_id = {o["id"]: o for o in out}
+    for group in (np.arange(0, 64, 3), np.setdiff1d(np.arange(64), np.arange(0, 64, 3))):
+        w = short[group] if group[0] == 0 else paths[group]
+        ref = jtotp.retime(w, limits.take(group), robot=robot, **KW)
+        got = [by_id[i] for i in group]
+        np.testing.assert_array_equal([o["status"] for o in got], ref.status)
+        np.testing.assert_allclose([o["duration"] for o in got], ref.duration, rtol=0, atol=1e-12)
+        assert tuple(o["message"] for o in got) == ref.message
+        np.testing.assert_allclose(np.stack([o["x"] for o in got]), ref.x, rtol=0, atol=1e-9)
+        k = int(np.flatnonzero(ref.ok)[0])
+        np.testing.assert_allclose(got[k]["q"], ref[k].sample(100.0).q, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(got[k]["velocity"], limits.velocity[group[k]])  # passed through
+    assert by_id[5]["status_name"] == "INVALID_INPUT" and len(by_id[5]["q"]) == 0
+
+
+def test_node_removed_mid_run(one_node, robot, paths, limits, local, cache, tmp_path):
+    """Two nodes of one CPU, an actor on each; the worker node goes while both are solving. Its calls in flight
+    fail (ActorUnavailableError or ActorDiedError), its actor cannot come back (no CPU left), and the head's actor
+    runs its shards again: the result equals the local one."""
+    from ray.cluster_utils import Cluster
+
+    distributed.release()
+    ray.shutdown()
+    cluster = Cluster(initialize_head=True, head_node_args=dict(num_cpus=1, include_dashboard=False))
+    try:
+        node = cluster.add_node(num_cpus=1)
+        ray.init(address=cluster.address, runtime_env={"env_vars": {"JTOTP_CACHE_DIR": cache}})
+        cluster.wait_for_nodes()
+        solving = tmp_path / "solving"
+        solving.mkdir()
+
+        def remove_when_both_solve():
+            while len(os.listdir(solving)) < 2:
+                time.sleep(0.05)
+            cluster.remove_node(node)
+
+        remover = threading.Thread(target=remove_when_both_solve, daemon=True)
+        remover.start()
+        res = distributed.retime_ray(paths, limits, robot=robot, shard=8, actors=2,
+                                     backend=Announces(folder=str(solving)), **KW)
+        remover.join(timeout=60)
+        assert not remover.is_alive() and len(ray.nodes()) == 2 and sum(n["Alive"] for n in ray.nodes()) == 1
+        assert_equal(res, local)
+    finally:
+        distributed.release()
+        ray.shutdown()
+        cluster.shutdown()
