@@ -15,8 +15,9 @@ import time
 
 import numpy as np
 
-EPILOG_RETIME = """example:
+EPILOG_RETIME = """examples:
   jtotp retime paths.npz --robot default --jerk 500 --rate 1000 --out result.json
+  jtotp retime 'paths/*.parquet' --robot default --ray --out results/      (on Ray, Parquet in and out)
   (the format comes from the suffix of --out, or --format; paths.npz holds `waypoints` (B, W, dof) or (W, dof);
    a JSON input holds {"waypoints": [...]}.
    Limits not given are the robot's data sheet for --robot default; --torque defaults to the model's.)"""
@@ -178,10 +179,70 @@ def _demo(args) -> int:
     return 0 if all(np.all(r.ok) for _, r, _ in runs) and not outside else 1
 
 
+def _limits(args, robot):
+    import jtotp
+
+    base = robot.limits if robot is not None else jtotp.Limits()
+    given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
+    return base.replace(**{k: v for k, v in given.items() if v is not None})
+
+
+def _distributed(address):
+    """jtotp.distributed, connected to Ray at `address` ('' or None: RAY_ADDRESS or a new local Ray)."""
+    try:
+        from jtotp import distributed
+
+        distributed.connect(address or None)
+    except ImportError as e:
+        raise InputError(str(e)) from None
+    return distributed
+
+
+def _retime_parquet(args) -> int:
+    """Parquet files (a `waypoints` column, any others passed through) retimed on Ray into Parquet files in the
+    folder --out (`jtotp.distributed.retime_dataset`): streamed, so the set may be larger than memory."""
+    import glob
+
+    if args.ray is None:
+        raise InputError(f"{args.input}: Parquet inputs are retimed on Ray; add --ray [ADDRESS]")
+    files = sorted(glob.glob(args.input)) if glob.has_magic(args.input) else [args.input]
+    if not files or not all(pathlib.Path(f).exists() for f in files):
+        raise InputError(f"input not found: {args.input}")
+    out = pathlib.Path(args.out)
+    if args.format or out.suffix.lower().lstrip(".") in FORMATS or (out.exists() and not out.is_dir()):
+        raise InputError(f"--out {out}: Parquet inputs give Parquet files in a folder; name a folder (no --format)")
+    if out.is_dir() and any(out.iterdir()):
+        raise InputError(f"--out {out}: the folder is not empty; name a new or empty one")
+    robot = _load_robot(args.robot) if args.robot else None
+    limits = _limits(args, robot)
+    distributed = _distributed(args.ray)
+    import pyarrow.parquet as pq
+    import ray
+
+    ds = ray.data.read_parquet(files)
+    if "waypoints" not in ds.schema().names:
+        raise InputError(f"{args.input}: expected a 'waypoints' column of (W, dof) arrays; it has {ds.schema().names}")
+    dense = (args.rate or 1000.0) if args.dense_check else None
+    distributed.retime_dataset(ds, limits, robot=robot, rate_hz=args.rate, n_grid=args.n_grid,
+                               dense_check=dense).write_parquet(str(out))
+    table = pq.read_table(out, columns=["status_name", "message"]).to_pydict()
+    failed = [(st, msg) for st, msg in zip(table["status_name"], table["message"]) if st != "OK"]
+    n = len(table["status_name"])
+    print(f"{n - len(failed)}/{n} paths OK; written to {out}/ (parquet, one row per path, the input's other columns "
+          "kept)")
+    for st, msg in failed[:20]:
+        print(f"{st}: {msg}")
+    if len(failed) > 20:
+        print(f"... and {len(failed) - 20} more")
+    return 1 if failed else 0
+
+
 def _retime(args) -> int:
     import jtotp
     from jtotp import trajectory
 
+    if args.input.lower().endswith(".parquet") or pathlib.Path(args.input).is_dir():
+        return _retime_parquet(args)
     fmt = _output_format(args.out, args.format)
     if pathlib.Path(args.out).resolve() == pathlib.Path(args.input).resolve():
         raise InputError(f"--out is the input file ({args.input}); name another file")
@@ -190,12 +251,15 @@ def _retime(args) -> int:
         raise InputError(f"{args.input}: the batch is empty ('waypoints' has shape {wps.shape}); "
                          "give at least one path")
     robot = _load_robot(args.robot) if args.robot else None
-    base = robot.limits if robot is not None else jtotp.Limits()
-    given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
-    limits = base.replace(**{k: v for k, v in given.items() if v is not None})
+    limits = _limits(args, robot)
     dense = (args.rate or 1000.0) if args.dense_check else None
-    res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense,
-                       progress=np.ndim(wps) == 3 and len(wps) >= 32)
+    if args.ray is not None:  # one path goes as a batch of one
+        res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
+                                                n_grid=args.n_grid, dense_check=dense)
+        res = res if wps.ndim == 3 else res[0]
+    else:
+        res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense,
+                           progress=np.ndim(wps) == 3 and len(wps) >= 32)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     trajectory.write_result(res, str(out), fmt, rate_hz=args.rate)
@@ -365,7 +429,9 @@ def main(argv=None) -> int:
     rt = sub.add_parser("retime", help="retime waypoints from a file", epilog=EPILOG_RETIME,
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         description="Retime the paths in INPUT and write the trajectories.")
-    rt.add_argument("input", help="npz or json file with 'waypoints' (B, W, dof) or (W, dof)")
+    rt.add_argument("input", help="npz or json file with 'waypoints' (B, W, dof) or (W, dof); with --ray also Parquet "
+                                  "files (a file, a folder or a quoted glob 'paths/*.parquet') with a 'waypoints' "
+                                  "column of (W, dof) arrays")
     rt.add_argument("--robot", help="MJCF/URDF file, or 'default' for the bundled Panda (enables torque limits)")
     for name in ("velocity", "acceleration", "jerk", "torque", "torque-rate"):
         rt.add_argument(f"--{name}", help=f"{name} limit: one number or one per joint, comma-separated")
@@ -375,7 +441,10 @@ def main(argv=None) -> int:
                     help="re-solve until samples at --rate (default 1000 Hz) are within 0.1%% of every limit "
                          "(default: on; --no-dense-check checks the limits at the grid points only)")
     rt.add_argument("--out", required=True, help="output file; its suffix (.npz, .json, .csv) gives the format "
-                                                  "unless --format is given")
+                                                  "unless --format is given; for Parquet inputs a folder")
+    rt.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                    help="retime on Ray (pip install \"jtotp[ray]\"): at ADDRESS (as ray.init), else RAY_ADDRESS "
+                         "or a new local Ray; Parquet inputs stream through Ray Data into Parquet files in --out")
     rt.add_argument("--format", choices=FORMATS, default=None,
                     help="npz, json (ROS JointTrajectory-like) or csv; default: from the suffix of --out (a "
                          "suffix of another format is refused). Every format holds every input path in order, "

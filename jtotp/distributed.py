@@ -102,7 +102,8 @@ def _actor_class():
     return _ray().remote(_Solver)
 
 
-def _connect(address):
+def connect(address=None):
+    """Ray, connected to `address` (as `ray.init`; None: RAY_ADDRESS or a new local Ray) unless it is initialised."""
     ray = _ray()
     if not ray.is_initialized():
         ray.init(address=address)
@@ -190,7 +191,7 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     limits = _limits_of(limits, robot)
     normalise(limits, w.shape[2], n_paths=len(w))  # bad limits are refused here, not in every shard
     retime_kwargs.pop("progress", None)  # a bar per worker would only clutter the driver's log
-    ray = _connect(address)
+    ray = connect(address)
     bounds = [(a, min(a + int(shard), len(w))) for a in range(0, len(w), int(shard))]
     pool = _pool(ray, actors, cpus_per_actor, gpus_per_actor, len(bounds))
     robot_ref = ray.put(robot)

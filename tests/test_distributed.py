@@ -135,6 +135,33 @@ def test_retime_dataset_equals_local(one_node, robot, paths, limits, local):
     assert by_id[5]["status_name"] == "INVALID_INPUT" and len(by_id[5]["q"]) == 0
 
 
+def test_cli_on_ray(one_node, robot, paths, tmp_path):
+    """`jtotp retime 'in/*.parquet' --ray --out folder/` (Parquet lists of lists in, an id column kept) and an npz
+    input with --ray, against `jtotp.retime`."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from jtotp.cli import main
+
+    w = paths[:8]
+    ref = jtotp.retime(w, robot.limits, robot=robot, **KW)
+    (tmp_path / "in").mkdir()
+    for part in (0, 1):
+        rows = range(4 * part, 4 * part + 4)
+        pq.write_table(pa.table({"id": list(rows), "waypoints": [w[i].tolist() for i in rows]}),
+                       tmp_path / "in" / f"part{part}.parquet")
+    common = ["--robot", "default", "--n-grid", str(N_GRID), "--no-dense-check", "--ray"]
+    assert main(["retime", str(tmp_path / "in" / "*.parquet"), *common, "--out", str(tmp_path / "out")]) == 1
+    got = pq.read_table(tmp_path / "out").to_pydict()
+    order = np.argsort(got["id"])
+    np.testing.assert_allclose(np.array(got["duration"])[order], ref.duration, rtol=0, atol=1e-12)
+    assert [got["status_name"][i] for i in order] == [jtotp.Status(int(v)).name for v in ref.status]
+    np.savez(tmp_path / "in.npz", waypoints=w)
+    assert main(["retime", str(tmp_path / "in.npz"), *common, "--out", str(tmp_path / "out.npz")]) == 1
+    with np.load(tmp_path / "out.npz") as f:
+        np.testing.assert_allclose(f["duration"], np.where(ref.ok, ref.duration, np.nan), rtol=0, atol=1e-12)
+
+
 def test_node_removed_mid_run(one_node, robot, paths, limits, local, cache, tmp_path):
     """Two nodes of one CPU, an actor on each; the worker node goes while both are solving. Its calls in flight
     fail (ActorUnavailableError or ActorDiedError), its actor cannot come back (no CPU left), and the head's actor
