@@ -244,6 +244,7 @@ def _compile_from_spec(marker: str) -> None:
             static, tree, flat = program._split(args, {**kwargs, **spec["static"]})
             key = program.key(static, tree, flat)
             if key == spec["key"]:  # else jtotp or jax changed under it: nothing to do
+                args, kwargs = jax.tree_util.tree_unflatten(tree, _placed(flat))  # laid out as the caller's
                 program._load_or_compile(key, args, kwargs, static)
     finally:
         pathlib.Path(marker).unlink(missing_ok=True)

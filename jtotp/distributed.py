@@ -110,33 +110,38 @@ def connect(address=None):
     return ray
 
 
+_POOLS: dict = {}  # (Ray job, CPUs, GPUs) -> actor handles, held: a Ray actor ends with its last handle
+
+
 def _pool(ray, actors, cpus, gpus, n_shards: int) -> list:
-    """The driver's named actors (found again by name on later calls: warm; they end with the driver's job); by
-    default as many as the cluster's CPUs (or GPUs) hold, at most one per shard."""
+    """`actors` of this job's actors of `cpus` CPUs and `gpus` GPUs, started where missing and kept for later calls
+    (warm); by default as many as the cluster's CPUs (or GPUs) hold, at most one per shard."""
     if actors is None:
         have = ray.cluster_resources()
         actors = min(n_shards, int(have.get("GPU", 0) // gpus) if gpus else int(have.get("CPU", 1) // cpus))
-    cls = _actor_class()
-    return [cls.options(name=f"jtotp-solver-{cpus}-{gpus}-{i}", get_if_exists=True, num_cpus=cpus, num_gpus=gpus,
-                        max_restarts=-1, max_task_retries=0).remote() for i in range(max(1, actors))]
+    pool = _POOLS.setdefault((ray.get_runtime_context().get_job_id(), cpus, gpus), [])
+    while len(pool) < max(1, actors):
+        pool.append(_actor_class().options(num_cpus=cpus, num_gpus=gpus, max_restarts=-1,
+                                           max_task_retries=0).remote())
+    return pool[:max(1, actors)]
 
 
 def release() -> int:
-    """Ends this job's pool of `retime_ray` actors (kept warm until the driver ends, holding their CPUs and GPUs);
-    returns how many there were. The next `retime_ray` starts a new pool."""
+    """Ends the actors that `retime_ray` keeps warm (they hold their CPUs and GPUs until the driver ends); returns
+    how many there were. The next `retime_ray` starts new ones."""
     ray = _ray()
-    if not ray.is_initialized():
-        return 0
-    names = [n for n in ray.util.list_named_actors() if n.startswith("jtotp-solver-")]
-    for name in names:
-        ray.kill(ray.get_actor(name), no_restart=True)
-    return len(names)
+    actors = [a for pool in _POOLS.values() for a in pool]
+    _POOLS.clear()
+    if ray.is_initialized():
+        for actor in actors:
+            ray.kill(actor, no_restart=True)
+    return len(actors)
 
 
 def _run_shards(ray, pool: list, submit, n_shards: int) -> list:
     """Each shard's result by index. An actor takes a shard once it answers a ping (one that restarts elsewhere or
     waits for resources holds up nothing); a shard whose actor died or became unreachable goes back to the queue
-    for the next free actor, and its actor is pinged again; a ping that fails drops the actor from this call."""
+    for the next free actor, and its actor is pinged again; a ping that fails drops the actor from the pool."""
     results, attempts = [None] * n_shards, [0] * n_shards
     todo, idle = list(range(n_shards)), []
     pending = {actor.ping.remote(): (actor, None) for actor in pool}
@@ -160,11 +165,23 @@ def _run_shards(ray, pool: list, submit, n_shards: int) -> list:
             if k is not None:
                 todo.insert(0, k)
                 pending[actor.ping.remote()] = (actor, None)
+            elif actor in pool:
+                pool.remove(actor)
             continue
         if k is not None and results[k] is None:
             results[k] = value
         idle.append(actor)
     return results
+
+
+def _first_answer(ray, pool: list, call):
+    """`call(actor)`'s value from the first actor of the pool that runs it."""
+    for actor in pool:
+        try:
+            return ray.get(call(actor))
+        except ray.exceptions.RayActorError:
+            continue
+    raise RuntimeError(f"retime_ray: every Ray actor of the pool ({len(pool)}) died")
 
 
 def _limits_of(limits: Limits, robot) -> Limits:
@@ -178,7 +195,6 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     `cpus_per_actor` CPUs (HiGHS's threads) and `gpus_per_actor` GPUs each, gathered in input order. Connects to
     `address` (as `ray.init`; None: RAY_ADDRESS or a local Ray) unless Ray is initialised. Per-path limits
     ((B, dof) arrays) are split with the paths. The result equals `jtotp.retime`'s with the same backend."""
-    ray = _ray()
     w = np.asarray(waypoints, np.float64)
     if w.ndim != 3 or len(w) == 0:
         raise ValueError(f"waypoints: retime_ray takes a batch (B, W, dof) with B >= 1, got shape {w.shape}; "
@@ -195,15 +211,19 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     bounds = [(a, min(a + int(shard), len(w))) for a in range(0, len(w), int(shard))]
     pool = _pool(ray, actors, cpus_per_actor, gpus_per_actor, len(bounds))
     robot_ref = ray.put(robot)
-    backend = ray.get(pool[0].backend.remote(retime_kwargs.pop("backend", None), len(w), *_one_valid(w, limits),
-                                             robot_ref, retime_kwargs))
+    given = retime_kwargs.pop("backend", None)
+    backend = _first_answer(ray, pool, lambda a: a.backend.remote(given, len(w), *_one_valid(w, limits), robot_ref,
+                                                                  retime_kwargs))
     kwargs = dict(retime_kwargs, backend=backend)
 
     def submit(actor, k):
         a, b = bounds[k]
         return actor.retime.remote(w[a:b], limits.take(slice(a, b)), robot_ref, kwargs)
 
+    used = list(pool)
     res = result_mod.concatenate(_run_shards(ray, pool, submit, len(bounds)))
+    for held in _POOLS.values():  # actors whose ping failed are gone for good
+        held[:] = [a for a in held if a in pool or a not in used]
     return dataclasses.replace(res, robot=robot)
 
 
@@ -298,12 +318,14 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
     jerk (and tau with a robot) of `RetimeResult.sample` (empty for a path that is not OK). Per-path limits may
     come as columns (`_limit_columns`). With `backend=None` the backend is `retime`'s for a batch of the dataset's
     size (`ds.count()`, from metadata for Parquet); where that is "the IPM once compiled" each worker decides once,
-    on its first batch (its machine's disk cache), so pass `backend=` for one solver throughout a cluster."""
+    on its first batch (its machine's disk cache), so pass `backend=` for one solver throughout a cluster.
+    The actors that `retime_ray` keeps warm are released first (see `release`)."""
     _ray()
     if rate_hz is not None and not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
+    release()  # retime_ray's warm actors would hold the CPUs (GPUs) that Ray Data's actors wait for
     n_paths = ds.count() if retime_kwargs.get("backend") is None else 0
     retime_kwargs.pop("progress", None)
     return ds.map_batches(_DatasetSolver, batch_size=batch_size, batch_format="numpy", concurrency=actors,
