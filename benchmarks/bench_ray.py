@@ -4,8 +4,8 @@ threads (equal cores). Also the round trip of an empty actor call, and the bytes
 result as Ray ships them (pickled), and the overhead of one task (a one-path shard on an actor against the same
 `retime` here, medians of 30), for the README's cluster sizing.
 
-Run: python benchmarks/bench_ray.py [--paths 1024] [--n-grid 50] [--shard 64] [--repeats 2]. Each case runs once
-to warm up (64 paths), then --repeats times; the best run counts (the machine may be shared: the load average is
+Run: python benchmarks/bench_ray.py [--paths 1024] [--n-grid 50] [--shard 64] [--repeats 2]. Each case warms up
+first (64 paths here, or a shard on each of its actors), then the cases run in turn, --repeats rounds; each case's best run counts (the machine may be shared: the load average is
 recorded around each run). Writes results/ray.json.
 """
 
@@ -58,14 +58,29 @@ def main():
         "ray_1_actor": lambda w: distributed.retime_ray(w, limits, robot=robot, shard=args.shard, actors=1, **kw),
         "ray_2_actors": lambda w: distributed.retime_ray(w, limits, robot=robot, shard=args.shard, actors=2, **kw),
     }
-    out, results = {}, {}
-    for name, f in cases.items():
-        f(paths[:64])  # warm: compiled (or loaded) programs, actors started
-        results[name], runs = timed(lambda: f(paths), args.repeats)
-        best = min(r["seconds"] for r in runs)
-        out[name] = dict(runs=runs, best_s=best, paths_per_s=args.paths / best)
-        print(f"{name}: {best:.2f} s, {args.paths / best:.1f} paths/s (loads {[r['load_before'] for r in runs]})",
-              flush=True)
+    robot_ref = ray.put(robot)
+    kw1 = dict(kw, workers=1)
+
+    def warm(name):
+        """Compiled (or loaded) programs in this process, or in every actor of the case (a shard each)."""
+        if name.startswith("local"):
+            return cases[name](paths[:64])
+        pool = distributed._pool(ray, int(name.split("_")[1]), 1, 0, args.paths)
+        ray.get([a.retime.remote(paths[:args.shard], limits, robot_ref, kw1) for a in pool])
+
+    for name in cases:
+        warm(name)
+    runs, results = {name: [] for name in cases}, {}
+    for _ in range(args.repeats):  # the cases in turn, so that a change of the machine's load meets them all
+        for name, f in cases.items():
+            results[name], run = timed(lambda: f(paths), 1)
+            runs[name] += run
+    out = {}
+    for name in cases:
+        best = min(r["seconds"] for r in runs[name])
+        out[name] = dict(runs=runs[name], best_s=best, paths_per_s=args.paths / best)
+        print(f"{name}: {best:.2f} s, {args.paths / best:.1f} paths/s (loads "
+              f"{[round(r['load_before'], 2) for r in runs[name]]})", flush=True)
     ref = results["local_1_thread"]
     for name, res in results.items():
         assert np.array_equal(res.status, ref.status), name
@@ -77,8 +92,6 @@ def main():
         ray.get(actor.ping.remote())
     ping = (time.perf_counter() - t0) / 200
     one = lambda f: np.median([timed(f, 1)[1][0]["seconds"] for _ in range(30)])
-    robot_ref = ray.put(robot)
-    kw1 = dict(kw, workers=1)
     task = one(lambda: ray.get(actor.retime.remote(paths[:1], limits, robot_ref, kw1))) - one(
         lambda: jtotp.retime(paths[:1], limits, robot=robot, **kw1))
     shard = dataclasses.replace(results["ray_1_actor"], robot=None)

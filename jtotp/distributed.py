@@ -20,16 +20,14 @@ import os
 
 import numpy as np
 
-from . import result as result_mod
-from .retime import _WhenCompiled, _backend, retime
 from .backend import HighsBackend
 from .limits import KINDS, Limits, normalise
-from .result import Status
+from .result import RetimeResult, Status, concatenate
+from .retime import _WhenCompiled, _backend, retime
 
 RAY_NEEDED = 'jtotp.distributed needs Ray: pip install "jtotp[ray]"'
 ATTEMPTS = 3  # runs of one shard before retime_ray gives up (a shard that ends its worker every time)
-RESULT_COLUMNS = ("duration", "status", "status_name", "message", "s", "x")
-SAMPLE_COLUMNS = ("t", "sdot", "q", "qd", "qdd", "jerk", "tau")
+SAMPLE_COLUMNS = ("t", "sdot", "q", "qd", "qdd", "jerk")  # retime_dataset's with rate_hz (and tau with a robot)
 
 
 def _ray():
@@ -189,7 +187,7 @@ def _limits_of(limits: Limits, robot) -> Limits:
 
 
 def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, address=None, actors: int | None = None,
-               cpus_per_actor: int = 1, gpus_per_actor: float = 0, **retime_kwargs) -> result_mod.RetimeResult:
+               cpus_per_actor: int = 1, gpus_per_actor: float = 0, **retime_kwargs) -> RetimeResult:
     """`jtotp.retime(waypoints, limits, robot=robot, **retime_kwargs)` of a batch (B, W, dof) on Ray: in shards of
     `shard` paths over `actors` Ray actors (default: as many as the cluster's CPUs, or GPUs, allow) of
     `cpus_per_actor` CPUs (HiGHS's threads) and `gpus_per_actor` GPUs each, gathered in input order. Connects to
@@ -221,7 +219,7 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
         return actor.retime.remote(w[a:b], limits.take(slice(a, b)), robot_ref, kwargs)
 
     used = list(pool)
-    res = result_mod.concatenate(_run_shards(ray, pool, submit, len(bounds)))
+    res = concatenate(_run_shards(ray, pool, submit, len(bounds)))
     for held in _POOLS.values():  # actors whose ping failed are gone for good
         held[:] = [a for a in held if a in pool or a not in used]
     return dataclasses.replace(res, robot=robot)
@@ -253,7 +251,7 @@ def _rows(res, rate_hz) -> dict:
     if rate_hz is not None:
         samples = [res[i].sample(rate_hz) if res.ok[i] else None for i in range(len(res))]
         empty = lambda col: np.zeros((0,) if col in ("t", "sdot") else (0, res.q.shape[-1]))
-        for col in SAMPLE_COLUMNS[:-1] + (("tau",) if res.robot is not None else ()):
+        for col in SAMPLE_COLUMNS + (("tau",) if res.robot is not None else ()):
             out[col] = [empty(col) if tr is None else getattr(tr, col) for tr in samples]
     return out
 
@@ -283,7 +281,7 @@ class _DatasetSolver:
         cols = {}
         for idx in groups.values():
             res = retime(np.stack([rows[i] for i in idx]), limits.take(np.array(idx)), robot=self.robot,
-                                    **dict(kwargs, backend=self.backend))
+                         **dict(kwargs, backend=self.backend))
             for k, v in _rows(res, self.rate_hz).items():
                 col = cols.setdefault(k, [None] * n)
                 for j, i in enumerate(idx):
