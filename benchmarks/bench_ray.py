@@ -40,6 +40,19 @@ def timed(f, repeats):
     return out, runs
 
 
+SPIN = "import time; t = time.perf_counter(); x = sum(range(30_000_000)); print(time.perf_counter() - t)"
+
+
+def contention() -> float:
+    """Time of two busy processes at once over one alone: 1 on an idle 2-core machine, 2 when it gives one core."""
+    import subprocess
+
+    spin = lambda n: [subprocess.Popen([sys.executable, "-c", SPIN], stdout=subprocess.PIPE, text=True)
+                      for _ in range(n)]
+    alone = float(spin(1)[0].communicate()[0])
+    return max(float(p.communicate()[0]) for p in spin(2)) / alone
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--paths", type=int, default=1024)
@@ -51,6 +64,7 @@ def main():
     paths = candidate_paths(args.paths)
     limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
     kw = dict(n_grid=args.n_grid, backend="highs")
+    before = contention()
     ray.init(num_cpus=2, include_dashboard=False)
     cases = {
         "local_1_thread": lambda w: jtotp.retime(w, limits, robot=robot, workers=1, **kw),
@@ -107,11 +121,13 @@ def main():
         bytes_in_per_path=len(pickle.dumps(paths)) / args.paths,
         bytes_out_per_path=len(pickle.dumps(shard)) / args.paths,
     )
+    summary["contention_before_after"] = [before, contention()]
     print(json.dumps(summary, indent=1))
     doc = dict(paths=args.paths, n_grid=args.n_grid, shard=args.shard, repeats=args.repeats,
                limits="data sheet velocity/acceleration/torque, jerk 1000, no torque rate", backend="highs",
                cpus=os.cpu_count(), machine=platform.processor() or platform.machine(), ray=ray.__version__,
-               note="this 2-core machine is shared with other work: see each run's load average",
+               note="this 2-core machine is shared with other work: see each run's load average and "
+                    "summary.contention_before_after (two busy processes' time over one's: 1 idle, 2 one core)",
                cases=out, summary=summary)
     (HERE / "results").mkdir(exist_ok=True)
     (HERE / "results" / "ray.json").write_text(json.dumps(doc, indent=1) + "\n")
