@@ -5,6 +5,7 @@ test's own (each new worker then loads them instead of compiling)."""
 
 import dataclasses
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -111,11 +112,13 @@ def test_a_shard_that_ends_its_worker(one_node, robot, paths, limits, local, tmp
     assert_equal(res, local)
 
 
-def test_retime_dataset_equals_local(one_node, robot, paths, limits, local):
-    """Ragged W (some rows have a waypoint fewer), limits per row as a column, an id column passed through."""
+def test_retime_dataset_equals_local(one_node, robot, paths, limits):
+    """Ragged W (some rows have a waypoint fewer), limits per row as columns, an id column passed through."""
     short = paths[:, [0, 1, 2, 4, 5]]
-    rows = [dict(id=i, velocity=limits.velocity[i], waypoints=short[i] if i % 3 == 0 else paths[i])
-            for i in range(len(paths))]
+    acc = robot.limits.acceleration * np.linspace(0.6, 1.0, len(paths))[:, None]
+    limits = limits.replace(acceleration=(-acc, 1.5 * acc))  # asymmetric, per row: lower_/upper_ columns
+    rows = [dict(id=i, velocity=limits.velocity[i], lower_acceleration=-acc[i], upper_acceleration=1.5 * acc[i],
+                 waypoints=short[i] if i % 3 == 0 else paths[i]) for i in range(len(paths))]
     ds = ray.data.from_items(rows[::-1], override_num_blocks=4)  # out of order: results join back by id
     out = distributed.retime_dataset(ds, robot.limits, robot=robot, batch_size=16, actors=2, rate_hz=100.0,
                                      **KW).take_all()
@@ -133,6 +136,14 @@ def test_retime_dataset_equals_local(one_node, robot, paths, limits, local):
         np.testing.assert_allclose(got[k]["q"], ref[k].sample(100.0).q, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(got[k]["velocity"], limits.velocity[group[k]])  # passed through
     assert by_id[5]["status_name"] == "INVALID_INPUT" and len(by_id[5]["q"]) == 0
+
+
+def test_without_ray_the_error_says_what_to_install():
+    code = ("import sys; sys.modules['ray'] = None\nimport numpy as np, jtotp\nfrom jtotp import distributed\n"
+            "try:\n    distributed.retime_ray(np.zeros((2, 3, 1)), jtotp.Limits(velocity=1.0))\n"
+            "except ImportError as e:\n    print(e)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == 'jtotp.distributed needs Ray: pip install "jtotp[ray]"', out.stderr[-2000:]
 
 
 def test_cli_on_ray(one_node, robot, paths, tmp_path):
