@@ -105,7 +105,7 @@ def main():
     s = np.linspace(0.0, 1.0, args.n_grid + 1)
     for dense, sides in ((None, "forward"), (None, "both"), (RATE, "both")):  # warm-up: compiled for this shape
         jtotp.retime(wps[0], jtotp.Limits(**limits[0]), grid=s, dense_check=dense, workers=args.workers,
-                     jerk_sides=sides)
+                     jerk_sides=sides, backend="highs")
     rows = []
     for i in range(args.paths):
         lim = limits[i]
@@ -118,7 +118,8 @@ def main():
         for label, dense, sides in (("jtotp", None, "forward"), ("jtotp both", None, "both"),
                                     ("jtotp dense", RATE, "both")):
             t0 = time.perf_counter()
-            res = jtotp.retime(wps[i], jl, grid=s, dense_check=dense, workers=args.workers, jerk_sides=sides)
+            res = jtotp.retime(wps[i], jl, grid=s, dense_check=dense, workers=args.workers, jerk_sides=sides,
+                               backend="highs")
             elapsed = time.perf_counter() - t0
             s_of_t = trajectory.time_law(res, uniform_times(res.duration))[0]
             row[label] = dict(seconds=elapsed, duration=float(res.duration), status=res.status.name,

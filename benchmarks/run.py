@@ -1,7 +1,7 @@
 """Every benchmark figure the READMEs quote, from one command: `python benchmarks/run.py [--quick] [--gpu]`.
 
 Runs the cases of `suite.py` (each in a fresh process: per core, pinned to one core, and on the whole machine),
-the COPP protocol (`bench_copp.py`) and, without --quick, the first calls (`bench_first_call.py`); with --gpu,
+the COPP protocol (`bench_copp.py`) and, with --first-call, the first calls (`bench_first_call.py`); with --gpu,
 the GPU runs (`gpu_call_c.sh`, on a machine with a GPU). It writes the raw results under `results/raw/`, then
 `results/summary.json` (rows {figure, value, unit, peer, peer_value, ratio, threads, device, commit, command})
 and `results/summary.md`, and `results/scaling.png` (time per path against B and against N). Figures that this
@@ -80,8 +80,9 @@ def plan(quick: bool) -> list:
     cases = []
     for limits in ("torque", "kinematic"):
         for view, pin in (("core", ["--cores", "0"]), ("machine", [])):
+            b = sizes if limits == "torque" or quick else ["16", "256", "1024"]
             cases.append((f"throughput_{limits}_{view}",
-                          ["throughput", "--limits", limits, "--sizes", *sizes, *pin, *rep]))
+                          ["throughput", "--limits", limits, "--sizes", *b, *pin, *rep]))
     cases += [("latency", ["latency", "--cores", "0"]),
               ("scaling", ["scaling", "--cores", "0", "--grids", *grids, *rep]),
               ("gradient", ["gradient", "--sizes", "1", "16" if quick else "64", *rep])]
@@ -132,7 +133,7 @@ def rows_from(name: str, r: dict, sha: str, cpu: str) -> list:
                              unit="p", peer=None, peer_value=None, ratio=None, **base))
     elif r["case"] == "gradient":
         for x in r["rows"]:
-            rows.append(dict(figure=f"gradient, backward pass alone, B = {x['B']} (torque, jerk 500)",
+            rows.append(dict(figure=f"gradient, backward pass alone, B = {x['B']} (torque, jerk 500, HiGHS forward)",
                              value=ms(x["backward_ms"]), unit="ms", peer="forward pass (retime + dual LP)",
                              peer_value=ms(x["forward_ms"]),
                              ratio=round(x["backward_ms"]["median"] / x["forward_ms"]["median"], 3),
@@ -237,6 +238,8 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--gpu", action="store_true", help="also run the GPU cases here (needs a GPU)")
     ap.add_argument("--only", nargs="*", default=None, help="only these cases (names as in results/raw)")
+    ap.add_argument("--first-call", action="store_true", help="also rerun the first calls (bench_first_call.py, "
+                                                              "fresh processes on an empty cache: about 4 minutes)")
     args = ap.parse_args()
     RAW.mkdir(parents=True, exist_ok=True)
     sha, meta_machine = commit(), machine()
@@ -253,11 +256,11 @@ def main():
             rows += rows_from(name, r, sha if args.only is None or name in args.only else r["_commit"], cpu)
     if args.only is None or "copp" in args.only:
         rows += copp_rows(args.quick, sha, cpu)
-    if not args.quick and (args.only is None or "first_call" in args.only):
+    if args.first_call or (args.only is not None and "first_call" in args.only):
         subprocess.run([sys.executable, str(HERE / "bench_first_call.py"), "--out", str(RAW)], check=False)
     fc = committed(RAW / "first_call.json") or committed(RESULTS / "first_call.json")
     if fc:
-        rows += first_call_rows(fc, fc["_commit"] if args.quick else sha, cpu)
+        rows += first_call_rows(fc, sha if args.first_call else fc["_commit"], cpu)
     gpu_files = sorted(RESULTS.glob("gpu_*.json"))
     if args.gpu:
         env = dict(os.environ, COMMIT=sha, OUT=str(RAW))
@@ -269,6 +272,7 @@ def main():
     for f in gpu_files:
         rows += list(rows_of(json.loads(f.read_text())))
     command = "python benchmarks/run.py" + (" --quick" if args.quick else "") + (" --gpu" if args.gpu else "") + \
+        (" --first-call" if args.first_call else "") + \
         (" --only " + " ".join(args.only) if args.only else "")
     meta = dict(command=command, commit=sha, machine=meta_machine)
     (RESULTS / "summary.json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1))

@@ -14,7 +14,8 @@ Cases:
   program is on disk) and HiGHS against toppra.
 - scaling: time per path against N (16 paths, kinematic v/a/j, HiGHS, and the IPM up to N = 400), the fitted
   exponents.
-- gradient: `jax.vjp(motion_time)`: the forward pass and the backward pass alone (the returned function).
+- gradient: `jax.vjp(motion_time)` (HiGHS forward): the forward pass and the backward pass alone (the returned
+  function).
 """
 
 from __future__ import annotations
@@ -268,7 +269,7 @@ def gradient(args):
     rows = []
     for b in args.sizes:
         wps = jnp.asarray(candidate_paths(b, seed=7))
-        f = lambda w: jtotp.motion_time(w, limits, robot=robot)
+        f = lambda w: jtotp.motion_time(w, limits, robot=robot, backend="highs")  # one solver throughout
         with jax.enable_x64(True):
             t0 = time.perf_counter()
             T, vjp = jax.vjp(f, wps)

@@ -231,7 +231,7 @@ def _retime_parquet(args) -> int:
         raise InputError(f"{args.input}: expected a 'waypoints' column of (W, dof) arrays; it has {ds.schema().names}")
     dense = (args.rate or 1000.0) if args.dense_check else None
     distributed.retime_dataset(ds, limits, robot=robot, rate_hz=args.rate, n_grid=args.n_grid,
-                               dense_check=dense).write_parquet(str(out))
+                               dense_check=dense, backend=args.backend).write_parquet(str(out))
     table = pq.read_table(out, columns=["status_name", "message"]).to_pydict()
     failed = [(st, msg) for st, msg in zip(table["status_name"], table["message"]) if st != "OK"]
     n = len(table["status_name"])
@@ -264,10 +264,10 @@ def _retime(args) -> int:
     dense = (args.rate or 1000.0) if args.dense_check else None
     if args.ray is not None:  # one path goes as a batch of one
         res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
-                                                n_grid=args.n_grid, dense_check=dense)
+                                                n_grid=args.n_grid, dense_check=dense, backend=args.backend)
         res = res if wps.ndim == 3 else res[0]
     else:
-        res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense,
+        res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense, backend=args.backend,
                            progress=np.ndim(wps) == 3 and len(wps) >= 32)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -455,6 +455,8 @@ def main(argv=None) -> int:
                          "(default: on; --no-dense-check checks the limits at the grid points only)")
     rt.add_argument("--out", required=True, help="output file; its suffix (.npz, .json, .csv) gives the format "
                                                   "unless --format is given; for Parquet inputs a folder")
+    rt.add_argument("--backend", choices=("highs", "ipm"), default=None,
+                    help="the LP backend (default: as retime's backend=None, see the README's Backends)")
     rt.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                     help="retime on Ray (pip install \"jtotp[ray]\"): at ADDRESS (as ray.init), else RAY_ADDRESS "
                          "or a new local Ray; Parquet inputs stream through Ray Data into Parquet files in --out")

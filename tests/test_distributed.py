@@ -20,7 +20,9 @@ ray = pytest.importorskip("ray")
 from jtotp import distributed  # noqa: E402
 
 N_GRID = 30
-KW = dict(n_grid=N_GRID)  # backend=None: HiGHS for 64 paths on a CPU, here and in the shards
+# HiGHS here and in the shards: with backend=None the workers, which keep a disk cache, would take the IPM once a
+# background process had compiled its tuned form, and the reference (no disk cache in the suite) HiGHS
+KW = dict(n_grid=N_GRID, backend="highs")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +109,7 @@ def test_retime_ray_equals_local(one_node, robot, paths, limits, local):
 
 def test_a_shard_that_ends_its_worker(one_node, robot, paths, limits, local, tmp_path):
     marker = tmp_path / "ended"
-    res = distributed.retime_ray(paths, limits, robot=robot, shard=16, backend=EndsItsWorkerOnce(marker=str(marker)), **KW)
+    res = distributed.retime_ray(paths, limits, robot=robot, shard=16, **dict(KW, backend=EndsItsWorkerOnce(marker=str(marker))))
     assert marker.exists()  # a worker did end, once
     assert_equal(res, local)
 
@@ -161,7 +163,7 @@ def test_cli_on_ray(one_node, robot, paths, tmp_path):
         rows = range(4 * part, 4 * part + 4)
         pq.write_table(pa.table({"id": list(rows), "waypoints": [w[i].tolist() for i in rows]}),
                        tmp_path / "in" / f"part{part}.parquet")
-    common = ["--robot", "default", "--n-grid", str(N_GRID), "--no-dense-check", "--ray"]
+    common = ["--robot", "default", "--n-grid", str(N_GRID), "--no-dense-check", "--backend", "highs", "--ray"]
     assert main(["retime", str(tmp_path / "in" / "*.parquet"), *common, "--out", str(tmp_path / "out")]) == 1
     got = pq.read_table(tmp_path / "out").to_pydict()
     order = np.argsort(got["id"])
@@ -197,7 +199,7 @@ def test_node_removed_mid_run(one_node, robot, paths, limits, local, cache, tmp_
         remover = threading.Thread(target=remove_when_both_solve, daemon=True)
         remover.start()
         res = distributed.retime_ray(paths, limits, robot=robot, shard=8, actors=2,
-                                     backend=Announces(folder=str(solving)), **KW)
+                                     **dict(KW, backend=Announces(folder=str(solving))))
         remover.join(timeout=60)
         assert not remover.is_alive() and len(ray.nodes()) == 2 and sum(n["Alive"] for n in ray.nodes()) == 1
         assert_equal(res, local)
