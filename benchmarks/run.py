@@ -56,8 +56,9 @@ def machine() -> dict:
                 versions=versions, date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
 
 
-def run_case(name: str, argv: list, quick: bool) -> dict | None:
-    """Runs `suite.py` with argv in a fresh process; its JSON result with the command, or None if it failed."""
+def run_case(name: str, argv: list, sha: str) -> dict | None:
+    """Runs `suite.py` with argv in a fresh process; its JSON result with the command and commit, or None if it
+    failed."""
     out = RAW / f"{name}.json"
     cmd = [sys.executable, str(HERE / "suite.py"), *argv, "--out", str(out)]
     shown = "python benchmarks/suite.py " + " ".join(argv)
@@ -68,7 +69,7 @@ def run_case(name: str, argv: list, quick: bool) -> dict | None:
         print(f"   {name} failed (exit {proc.returncode})", flush=True)
         return None
     result = json.loads(out.read_text())
-    result["command"] = shown
+    result.update(command=shown, commit=sha)
     out.write_text(json.dumps(result, indent=1))
     return result
 
@@ -143,15 +144,24 @@ def rows_from(name: str, r: dict, sha: str, cpu: str) -> list:
     return rows
 
 
-def copp_rows(quick: bool, sha: str, cpu: str) -> list:
+def run_copp(quick: bool, sha: str) -> None:
+    """COPP's protocol at 1000 intervals (`bench_copp.py`) into results/raw, with its command and commit."""
     n_paths = 5 if quick else 20
     cmd = f"python benchmarks/bench_copp.py --paths {n_paths} --n-grid 1000"
     print(f"== copp: {cmd}", flush=True)
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     if subprocess.run([sys.executable, str(HERE / "bench_copp.py"), "--paths", str(n_paths), "--n-grid", "1000",
-                       "--out", str(RAW)], env=env).returncode != 0:
+                       "--out", str(RAW)], env=env).returncode == 0:
+        path = RAW / "copp_n1000.json"
+        path.write_text(json.dumps(dict(json.loads(path.read_text()), command=cmd, commit=sha), indent=1))
+
+
+def copp_rows(cpu: str) -> list:
+    path = RAW / "copp_n1000.json"
+    if not path.is_file():
         return []
-    s = json.loads((RAW / "copp_n1000.json").read_text())["summary"]
+    result = json.loads(path.read_text())
+    s, n_paths, cmd, sha = result["summary"], result["meta"]["paths"], result["command"], result["commit"]
     ref = s["TOPP3-SOCP"]
     rows = []
     for name, x in s.items():
@@ -171,7 +181,7 @@ def first_call_rows(result: dict, sha: str, cpu: str) -> list:
     base = dict(threads=None, device=cpu, commit=sha, command=result["command"])
     return [dict(figure="first retime of 256 paths, fresh process, empty cache, default backend", unit="s",
                  value=round(r["default, empty cache"]["wall_s"], 2), peer="the same with backend='highs'",
-                 peer_value=round(r["highs, empty cache"]["wall_s"], 2), ratio=round(result["ratio_default_to_highs"], 3),
+                 peer_value=round(r["highs, empty cache"]["wall_s"], 2), ratio=round(1 / result["ratio_default_to_highs"], 3),
                  **base),
             dict(figure="first retime of 256 paths, second process on the filled cache", unit="s",
                  value=round(r["default, second process"]["wall_s"], 2), peer=None, peer_value=None, ratio=None, **base),
@@ -179,6 +189,16 @@ def first_call_rows(result: dict, sha: str, cpu: str) -> list:
                  peer=None, peer_value=None, ratio=None, **base),
             dict(figure="later value_and_grad steps (16, varying waypoints), median", unit="s",
                  value=round(g["later_median_s"], 3), peer=None, peer_value=None, ratio=None, **base)]
+
+
+def gpu_results(files) -> list:
+    """bench_gpu.py's results among `files` (other JSON there, e.g. gpu_rows.json, is not a run)."""
+    out = []
+    for f in files:
+        data = json.loads(f.read_text())
+        if isinstance(data, dict) and "platform" in data and all("kind" in r for r in data.get("rows", [])):
+            out.append(data)
+    return out
 
 
 def committed(path: pathlib.Path) -> dict | None:
@@ -238,6 +258,7 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--gpu", action="store_true", help="also run the GPU cases here (needs a GPU)")
     ap.add_argument("--only", nargs="*", default=None, help="only these cases (names as in results/raw)")
+    ap.add_argument("--summary", action="store_true", help="run nothing: the summary of the raw results there")
     ap.add_argument("--first-call", action="store_true", help="also rerun the first calls (bench_first_call.py, "
                                                               "fresh processes on an empty cache: about 4 minutes)")
     args = ap.parse_args()
@@ -245,18 +266,17 @@ def main():
     sha, meta_machine = commit(), machine()
     cpu = meta_machine["cpu"]
     rows, results = [], {}
+    run = lambda name: not args.summary and (args.only is None or name in args.only)
     for name, argv in plan(args.quick):
-        if args.only is None or name in args.only:
-            results[name] = run_case(name, argv, args.quick)
-        else:  # an earlier run's result, if any
-            old = committed(RAW / f"{name}.json")
-            results[name] = old
+        # a case not run now: its raw result of an earlier run, which names its commit
+        results[name] = run_case(name, argv, sha) if run(name) else committed(RAW / f"{name}.json")
     for name, r in results.items():
         if r:
-            rows += rows_from(name, r, sha if args.only is None or name in args.only else r["_commit"], cpu)
-    if args.only is None or "copp" in args.only:
-        rows += copp_rows(args.quick, sha, cpu)
-    if args.first_call or (args.only is not None and "first_call" in args.only):
+            rows += rows_from(name, r, r.get("commit") or r["_commit"], cpu)
+    if run("copp"):
+        run_copp(args.quick, sha)
+    rows += copp_rows(cpu)
+    if not args.summary and (args.first_call or (args.only is not None and "first_call" in args.only)):
         subprocess.run([sys.executable, str(HERE / "bench_first_call.py"), "--out", str(RAW)], check=False)
     fc = committed(RAW / "first_call.json") or committed(RESULTS / "first_call.json")
     if fc:
@@ -269,9 +289,10 @@ def main():
     sys.path.insert(0, str(HERE))
     from gpu_rows import rows_of
 
-    for f in gpu_files:
-        rows += list(rows_of(json.loads(f.read_text())))
+    for result in gpu_results(gpu_files):
+        rows += list(rows_of(result))
     command = "python benchmarks/run.py" + (" --quick" if args.quick else "") + (" --gpu" if args.gpu else "") + \
+        (" --summary" if args.summary else "") + \
         (" --first-call" if args.first_call else "") + \
         (" --only " + " ".join(args.only) if args.only else "")
     meta = dict(command=command, commit=sha, machine=meta_machine)
