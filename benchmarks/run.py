@@ -240,8 +240,9 @@ def plot(results: dict) -> None:
 
 def markdown(rows: list, meta: dict) -> str:
     lines = ["# Benchmark summary", "",
-             f"Made by `{meta['command']}` at commit {meta['commit']}, {meta['machine']['date']}, on "
-             f"{meta['machine']['cpu']} ({meta['machine']['cores']} cores). Rows from other runs name their commit.",
+             f"Written by `{meta['command']}` at commit {meta['commit']}, {meta['machine']['date']}, on "
+             f"{meta['machine']['cpu']} ({meta['machine']['cores']} cores). Each row names the commit it was measured "
+             "at; its command is in summary.json.",
              "Ratios are the peer's time over jtotp's (above 1: jtotp faster), except 'backward pass alone' "
              "(backward over forward).", "",
              "| figure | value | unit | peer | peer value | ratio | threads | device | commit |",
