@@ -27,41 +27,12 @@ import numpy as np
 
 import jtotp
 from bench_ipm import candidate_paths  # the same candidate paths in both benchmarks
-from suite import chord_knots
+from suite import Toppra, chord_knots
 
 
-def toppra_time(robot, paths, limits, n_grid):
-    import mujoco
-    import toppra
-    import toppra.algorithm as ta
-    import toppra.constraint as tc
-
-    model, data = robot.mj_model, mujoco.MjData(robot.mj_model)
-    qi, vi = robot.qpos_index, robot.dof_index
-
-    def inv_dyn(q, qd, qdd):
-        data.qpos[qi], data.qvel[vi], data.qacc[vi] = q, qd, qdd
-        mujoco.mj_fwdPosition(model, data)
-        mujoco.mj_fwdVelocity(model, data)
-        out = np.zeros(model.nv)
-        mujoco.mj_rne(model, data, 1, out)
-        return out[vi]
-
-    v, a, t = (np.asarray(getattr(limits, k)) for k in ("velocity", "acceleration", "torque"))
-    s = np.linspace(0, 1, n_grid + 1)
-    durations = []
-    all_knots = chord_knots(paths)  # numpy, before the clock: toppra's timed work is its own
-    t0 = time.perf_counter()
-    for wp, knots in zip(paths, all_knots):
-        cons = [tc.JointVelocityConstraint(np.stack([-v, v], axis=1)),
-                tc.JointAccelerationConstraint(np.stack([-a, a], axis=1),
-                                               discretization_scheme=tc.DiscretizationType.Interpolation),
-                tc.JointTorqueConstraint(inv_dyn, np.stack([-t, t], axis=1), np.zeros(len(v)),
-                                         discretization_scheme=tc.DiscretizationType.Interpolation)]
-        algo = ta.TOPPRA(cons, toppra.SplineInterpolator(knots, wp), gridpoints=s, solver_wrapper="seidel")
-        traj = algo.compute_trajectory(0, 0)
-        durations.append(traj.duration if traj is not None else np.nan)
-    return time.perf_counter() - t0, np.array(durations)
+def toppra_time(peer, paths):
+    """(seconds, durations) of toppra (`suite.Toppra`: its own work only, the knots computed before its clock)."""
+    return peer(paths, chord_knots(paths))
 
 
 STAGES = {"LP solve (HiGHS run)": ("highspy._core.run",),
@@ -97,7 +68,8 @@ def case1(robot, sizes, workers):
     limits = robot.limits.replace(jerk=1000.0, torque_rate=None)
     free = limits.replace(jerk=None)
     rows = []
-    toppra_time(robot, candidate_paths(1), free, 100)  # imports and warms toppra outside the timings
+    sheet = {k: np.asarray(getattr(free, k), float) for k in ("velocity", "acceleration", "torque")}
+    peer = Toppra(sheet, True, 100)  # the bundled robot's torque rows; imported and warmed outside the timings
     for b in sizes:
         paths = candidate_paths(b)
         highs = dict(robot=robot, workers=workers, backend="highs")
@@ -114,7 +86,7 @@ def case1(robot, sizes, workers):
             t0 = time.perf_counter()
             res_ipm = jtotp.retime(paths, limits, robot=robot, backend="ipm")
             t_ipm.append(time.perf_counter() - t0)
-            t, d_toppra = toppra_time(robot, paths, free, 100)
+            t, d_toppra = toppra_time(peer, paths)
             t_toppra.append(t)
         t_ipm, t_toppra = float(np.median(t_ipm)), float(np.median(t_toppra))
         rows.append(dict(B=b, jtotp_ms=1e3 * t_jtotp / b, jtotp_jerk_free_ms=1e3 * t_free / b,

@@ -23,16 +23,10 @@ import numpy as np
 
 import jtotp
 from jtotp import ipm
-from jtotp.examples import example_paths
 from jtotp.limits import normalise
 
 from jtotp import constraints, samples  # noqa: E402
-
-
-def candidate_paths(b, seed=0):
-    rng = np.random.default_rng(seed)
-    base = example_paths()
-    return base[rng.integers(0, len(base), b)] + rng.normal(0.0, 0.05, (b,) + base.shape[1:])
+from suite import candidate_paths  # noqa: E402,F401  (the candidate paths of every benchmark; bench_* import it here)
 
 
 def problems(paths, limits, robot, n_grid=100):

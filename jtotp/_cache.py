@@ -107,10 +107,10 @@ class Program:
         key = self.key(static, tree, leaves)
         args, kwargs = jax.tree_util.tree_unflatten(tree, _placed(leaves))
         exe, tuned = self._executables.get(key, (None, False))
-        if exe is None or (not tuned and self._tunable() and self._path(key, True).is_file()):
+        if exe is None or (not tuned and self._tuned_on_disk(key)):
             with self._lock:
                 exe, tuned = self._executables.get(key, (None, False))
-                if exe is None or (not tuned and self._tunable() and self._path(key, True).is_file()):
+                if exe is None or (not tuned and self._tuned_on_disk(key)):
                     self._executables[key] = self._load_or_compile(key, args, kwargs, static)
                     exe = self._executables[key][0]
         return exe(*args, **kwargs)
@@ -119,6 +119,10 @@ class Program:
         """Whether the tuned form applies: its flags are the CPU runtime's (and a GPU is not shared with a
         background compilation)."""
         return self.tuned is not None and jax.default_backend() == "cpu"
+
+    def _tuned_on_disk(self, key: str) -> bool:
+        """Whether the tuned form for this key is in the disk cache (checked by a stat only where one can be)."""
+        return self._tunable() and directory() is not None and self._path(key, True).is_file()
 
     def _path(self, key: str, tuned: bool = False) -> pathlib.Path:
         """The executable's file in the disk cache (a file that never exists when the cache is off)."""
@@ -145,8 +149,8 @@ class Program:
         static, tree, leaves = self._split(args, kwargs)
         key = self.key(static, tree, leaves)
         if tuned:
-            return self._path(key, True).is_file()
-        return key in self._executables or self._path(key).is_file() or self._path(key, True).is_file()
+            return self._tuned_on_disk(key)
+        return key in self._executables or self._path(key).is_file() or self._tuned_on_disk(key)
 
     def compile_in_background(self, *args, **kwargs) -> bool:
         """Starts a detached, low-priority process that compiles this program's tuned form for these arguments'
@@ -158,7 +162,7 @@ class Program:
             return False
         static, tree, leaves = self._split(args, kwargs)
         key = self.key(static, tree, leaves)
-        if self._path(key, True).is_file():
+        if self._tuned_on_disk(key):
             return False
         folder.mkdir(parents=True, exist_ok=True)
         marker = folder / f"{self.name}-{key}.compiling"

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from . import path as path_mod
-from . import constraints, dense, result, samples, slp, trajectory
+from . import _cache, constraints, dense, result, samples, slp, trajectory
 from .backend import HighsBackend
 from .ipm import IpmBackend
 from .limits import TOOL_KINDS, Limits, normalise
@@ -54,9 +54,12 @@ def _backend(backend, n_paths: int, third_order: str = "slp"):
     CPU the IPM once it is compiled (`_WhenCompiled`), else HiGHS; HiGHS for the one-shot baselines, which need
     it."""
     if backend is None:
-        if third_order != "slp":
+        if jax.default_backend() != "cpu":
+            return HighsBackend() if third_order != "slp" else IpmBackend()
+        small = n_paths < IPM_MIN_BATCH
+        if third_order != "slp" or (small and _cache.directory() is None):  # a small batch needs the disk's form
             return HighsBackend()
-        return IpmBackend() if jax.default_backend() != "cpu" else _WhenCompiled(small=n_paths < IPM_MIN_BATCH)
+        return _WhenCompiled(small=small)
     if backend == "highs":
         return HighsBackend()
     if backend == "ipm":
