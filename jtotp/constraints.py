@@ -12,13 +12,16 @@ within its limit's signed (lower, upper):
     velocity             q'_k sdot_k, every node                                 exact cap on x_k
     tool_speed           |v_k| sdot_k, every node (the row |v_k|^2 x_k <= v^2)   exact cap on x_k
     acceleration, torque Q_k^+, every node                                       rows on (x_k, x_{k+1})
+    *_left (node rows)   Q_k^-, k = 1..N (the far end of segment k-1)            rows on (x_{k-1}, x_k)
     tool_acceleration    d_i . (a_k x_k + v_k u) / RHO, every node, 13 d_i      rows on (x_k, x_{k+1})
     jerk, torque_rate    (Q_{k+1}^+ - Q_k^+) / h_k, k = 0..N-2                   rows on (x_k, x_{k+1}, x_{k+2})
-    *_left               (Q_{k+2}^- - Q_{k+1}^-) / h_k, k = 0..N-2               within h_k (lower, upper)
+    *_left (step rows)   (Q_{k+2}^- - Q_{k+1}^-) / h_k, k = 0..N-2               within h_k (lower, upper)
     *_ramps              (Q_0^+ - rest_0) / (dt_0 / 2) from rest,                exact caps on x_1, x_{N-1}
                          (rest_k - Q_k^+) / (dt_{N-1} / 2), k = N-1, N, to rest
 
-with h_k = (dt_k + dt_{k+1}) / 2. Every ramp is (value after - value before) / its duration. `problem` builds the
+with h_k = (dt_k + dt_{k+1}) / 2. Every ramp is (value after - value before) / its duration. The `_left` node rows
+come with jerk_sides="both", as the `_left` step rows do: u is constant on a segment, so its acceleration runs
+from Q_k^+ to Q_{k+1}^-, and with them both ends of every segment are bounded. `problem` builds the
 rows of a set of families (`families` says which); HiGHS (`slp`) and the interior-point backend (`ipm.pack`)
 consume them, `values` gives the same quantities at a profile for the results, and `lagrangian` is the sum of
 multipliers times the same rows, whose derivative is the gradient (`sensitivity`).
@@ -42,11 +45,14 @@ FAMILIES = {
     "velocity": ("velocity", "path", "speed"),
     "tool_speed": ("tool_speed", "tool_speed", "square"),
     "acceleration": ("acceleration", "path", "node"),
+    "acceleration_left": ("acceleration", "path", "node_left"),
     "tool_acceleration": ("tool_acceleration", "tool_acceleration", "node"),
+    "tool_acceleration_left": ("tool_acceleration", "tool_acceleration", "node_left"),
     "jerk": ("jerk", "path", "step"),
     "jerk_left": ("jerk", "path", "step_left"),
     "jerk_ramps": ("jerk", "path", "ramps"),
     "torque": ("torque", "torque", "node"),
+    "torque_left": ("torque", "torque", "node_left"),
     "torque_rate": ("torque_rate", "torque", "step"),
     "torque_rate_left": ("torque_rate", "torque", "step_left"),
     "torque_rate_ramps": ("torque_rate", "torque", "ramps"),
@@ -58,15 +64,15 @@ def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> 
     """The family names (in FAMILIES order) for the limited `kinds`: `_left` with jerk_sides="both", the jerk
     ramps with `boundary_jerk` (the torque-rate ramps always: the torque leaves and returns to the holding torque)."""
     def wanted(name, kind, form):
-        return kind in kinds and (form != "step_left" or jerk_sides == "both") and (
+        return kind in kinds and (form not in ("step_left", "node_left") or jerk_sides == "both") and (
             name != "jerk_ramps" or boundary_jerk)
     return tuple(name for name, (kind, _, form) in FAMILIES.items() if wanted(name, kind, form))
 
 
 def multiplier_shapes(names, n1: int, dof: int) -> dict:
     """Shapes of the KKT multipliers per row family (an (upper, lower) pair first) and of the caps' ("cap")."""
-    rows = {"node": n1, "step": n1 - 2, "step_left": n1 - 2}
-    cols = lambda name: len(_directions()) if name == "tool_acceleration" else dof
+    rows = {"node": n1, "node_left": n1, "step": n1 - 2, "step_left": n1 - 2}
+    cols = lambda name: len(_directions()) if FAMILIES[name][0] == "tool_acceleration" else dof
     out = {"cap": (n1,)}
     out.update({name: (2, rows[FAMILIES[name][2]], cols(name)) for name in names if FAMILIES[name][2] in rows})
     return out
@@ -265,6 +271,12 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         elif form == "node":
             own, nxt = q.forward(delta)
             second.append(Second(pick(own), pick(nxt), pick(lo - q.rest), pick(hi - q.rest), jj, name))
+        elif form == "node_left":  # Q_k^- - rest_k = own_k x_k + prev_k x_{k-1} as segment k-1's row; row N empty
+            own, prev = q.backward(delta)
+            none = xp.zeros_like(own[..., :1, :])
+            pad = lambda v, fill: xp.concatenate([v[..., 1:, :], none + fill], axis=-2)
+            second.append(Second(pick(xp.concatenate([prev, none], axis=-2)), pick(xp.concatenate([own, none], axis=-2)),
+                                 pick(pad(lo - q.rest, -xp.inf)), pick(pad(hi - q.rest, xp.inf)), jj, name))
         else:  # bounds of the node where the step is centred (k + 1)
             coef, offset = step_terms(q, delta, form == "step_left")
             third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
@@ -298,6 +310,9 @@ def values(quantities: dict, delta, x, names) -> dict:
                                    over(q.rest[..., -1, :] - plus[..., -1, :], last)], axis=-2))
         elif form == "node":
             out[name] = forward_values(q, x, delta)
+        elif form == "node_left":
+            own, prev = q.backward(delta)
+            out[name] = own * x[..., 1:, None] + prev * x[..., :-1, None] + q.rest[..., 1:, :]
         else:
             coef, offset = step_terms(q, delta, form == "step_left")
             step = Third(coef, offset, None, None).values(x)

@@ -60,7 +60,11 @@ class Duals:
     third: tuple
 
 
-def _violation(lower, value, upper, scale):
+def _violation(lower, value, upper):
+    """The largest (value - bound) / |bound| over the rows; a row's scale is its largest finite |bound| (a side at
+    +-inf is no row)."""
+    finite = lambda b: np.where(np.isfinite(b), np.abs(b), 0.0)
+    scale = np.maximum(np.maximum(finite(lower), finite(upper)), 1e-300)
     return np.max(np.maximum(value - upper, lower - value) / scale, initial=-np.inf)
 
 
@@ -69,14 +73,13 @@ def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) 
     if np.any(x > p.x_cap * (1 + rtol)) or np.any(x < 0):
         return False
     for f in p.second:
-        scale = np.maximum(np.abs(f.lower), np.abs(f.upper))
-        if _violation(f.lower, f.values(x), f.upper, scale) > rtol:
+        if _violation(f.lower, f.values(x), f.upper) > rtol:
             return False
     if third and p.third:
         h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None]
         for f in p.third:
             lo, hi = f.lower * h, f.upper * h
-            if _violation(lo, f.values(x), hi, np.maximum(np.abs(lo), np.abs(hi))) > rtol:
+            if _violation(lo, f.values(x), hi) > rtol:
                 return False
     return True
 

@@ -41,7 +41,8 @@ def steps(x, s):
 
 
 def kinematics(dq, ddq, s, x):
-    """qd, qdd, jerk rows, boundary ramps (the issue's definitions), from x = sdot^2 on the grid s. The ramps are
+    """qd, qdd (and qdd_left at nodes 1..N, with the previous segment's u), jerk rows, boundary ramps (the issue's
+    definitions), from x = sdot^2 on the grid s. The ramps are
     signed, (value after - value before) / duration: qdd_0 / (dt_0 / 2) from rest, -qdd_{N-1} / (dt_{N-1} / 2) and
     -qdd_N / (dt_{N-1} / 2) to rest."""
     delta = np.diff(s)
@@ -55,7 +56,7 @@ def kinematics(dq, ddq, s, x):
     qdd_left = ddq[1:] * x[1:, None] + dq[1:] * u[:, None]
     jerk_left = np.diff(qdd_left, axis=0) / h
     ramps = np.stack([qdd[0] / (dt[0] / 2), -qdd[-2] / (dt[-1] / 2), -qdd[-1] / (dt[-1] / 2)])
-    return dict(qd=qd, qdd=qdd, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
+    return dict(qd=qd, qdd=qdd, qdd_left=qdd_left, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
 
 
 def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None):
@@ -187,7 +188,8 @@ def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, kno
 
 
 def torque_rows(model, waypoints, s, x, qpos_index, dof_index):
-    """Torques (N+1, dof) and the torque-rate rows from MuJoCo C, signed: steps (tau_{k+1} - tau_k) / h_k and from
+    """Torques (N+1, dof) (and tau_left at nodes 1..N, with the previous segment's u) and the torque-rate rows from
+    MuJoCo C, signed: steps (tau_{k+1} - tau_k) / h_k and from
     the left, and the ramps (tau_0 - g_0) / (dt_0 / 2) from rest, (g_k - tau_k) / (dt_{N-1} / 2), k = N-1, N, to
     rest, where g is the holding (gravity) torque."""
     kw = dict(qpos_index=qpos_index, dof_index=dof_index)
@@ -196,4 +198,5 @@ def torque_rows(model, waypoints, s, x, qpos_index, dof_index):
     g = joint_torques(model, waypoints, s, np.zeros_like(x), **kw)
     dt, h = steps(x, s)
     ramps = np.stack([(tau[0] - g[0]) / (dt[0] / 2), (g[-2] - tau[-2]) / (dt[-1] / 2), (g[-1] - tau[-1]) / (dt[-1] / 2)])
-    return dict(tau=tau, rate=np.diff(tau[:-1], axis=0) / h, rate_left=np.diff(left[1:], axis=0) / h, ramps=ramps)
+    return dict(tau=tau, tau_left=left[1:], rate=np.diff(tau[:-1], axis=0) / h, rate_left=np.diff(left[1:], axis=0) / h,
+                ramps=ramps)

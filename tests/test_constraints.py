@@ -33,10 +33,10 @@ def node_checks(wps, res, limits, jerk_sides="forward"):
         _, dq, ddq = spline_derivatives(wps[b], res.s)
         k = kinematics(dq, ddq, res.s, res.x[b])
         checks = [("velocity", k["qd"]), ("acceleration", k["qdd"]), ("jerk", k["jerk"]), ("ramps", k["ramps"])]
-        if jerk_sides == "both":
-            checks.append(("jerk_left", k["jerk_left"]))
+        if jerk_sides == "both":  # and each segment's acceleration at its far end
+            checks += [("jerk_left", k["jerk_left"]), ("acceleration_left", k["qdd_left"])]
         for name, value in checks:
-            limit = getattr(limits, "jerk" if name in ("ramps", "jerk_left") else name)
+            limit = getattr(limits, {"ramps": "jerk", "jerk_left": "jerk", "acceleration_left": "acceleration"}.get(name, name))
             worst[name] = max(worst.get(name, -np.inf), assert_within(value, limit, name))
         # the result reports the same signed values (jerk_end is (0 - qdd) / (dt / 2))
         np.testing.assert_allclose(np.concatenate([res.jerk_start[b][None], res.jerk_end[b]]), k["ramps"],
@@ -102,7 +102,7 @@ def torque_checks(panda, wps, res, limits, jerk_sides):
         checks = [("torque", r["tau"], limits.torque), ("torque_rate", r["rate"], limits.torque_rate),
                   ("ramps", r["ramps"], limits.torque_rate)]
         if jerk_sides == "both":
-            checks.append(("torque_rate_left", r["rate_left"], limits.torque_rate))
+            checks += [("torque_rate_left", r["rate_left"], limits.torque_rate), ("torque_left", r["tau_left"], limits.torque)]
         for name, value, limit in checks:
             worst[name] = max(worst.get(name, -np.inf), assert_within(value, limit, name))
     return worst

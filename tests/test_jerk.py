@@ -70,7 +70,7 @@ def test_matches_slsqp_from_two_starts(scale, jerk):
 
 
 def test_both_sides_limit_the_jerk_of_the_accelerations_from_the_left():
-    """jerk_sides="both" adds the rows of qdd_k^- = q''_k x_k + q'_k u_{k-1}: checked at every node from scipy's
+    """jerk_sides="both" adds the rows of qdd_k^- = q''_k x_k + q'_k u_{k-1} (itself and its jerk): checked at every node from scipy's
     spline; the paper's rows alone leave that jerk free (so the check can fail), and the extra rows cost time."""
     from reference import kinematics, spline_derivatives
 
@@ -85,6 +85,7 @@ def test_both_sides_limit_the_jerk_of_the_accelerations_from_the_left():
         k = kinematics(dq, ddq, both.s, both.x[b])
         assert np.max(np.abs(k["jerk"])) / 50.0 <= 1 + 1e-6 and np.max(np.abs(k["jerk_left"])) / 50.0 <= 1 + 1e-6
         assert np.max(np.abs(k["qdd"])) / 5.0 <= 1 + 1e-6 and np.max(np.abs(k["qd"])) <= 1 + 1e-6
+        assert np.max(np.abs(k["qdd_left"])) / 5.0 <= 1 + 1e-6  # each segment's far end too
         worst_fwd = max(worst_fwd, np.max(np.abs(kinematics(dq, ddq, fwd.s, fwd.x[b])["jerk_left"])) / 50.0)
     assert worst_fwd > 1.05
     assert np.all(both.duration >= fwd.duration * (1 - 1e-9))
