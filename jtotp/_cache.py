@@ -16,6 +16,11 @@ With several local devices (GPUs; on a CPU, devices made with `--xla_force_host_
 program's inputs are laid out over all of them along the batch axis (`batch_layout`): XLA then partitions the
 vmapped stages (spline, MJX) by paths, each device computing its own. The layout is part of the key.
 
+`in_chunks` runs a vmapped program in calls of one fixed batch size: XLA rounds some programs differently for
+different batch sizes (the spline's chord lengths: by 1e-16, which the SLP amplified to 5e-11 s in a motion time),
+so a path's numbers must come from one executable whatever batch it came in (`jtotp.distributed`'s shards equal a
+local call); it also compiles one shape instead of one per batch size.
+
 Directory: $JTOTP_CACHE_DIR, else $XDG_CACHE_HOME/jtotp, else ~/.cache/jtotp. JTOTP_CACHE_DIR=off turns the
 disk cache off (each process then compiles once, the plain form only). Called with tracers (inside a user's jit or vmap), a program
 is traced like any nested jitted function (with the caller's compiler options) and nothing is cached.
@@ -23,6 +28,7 @@ is traced like any nested jitted function (with the caller's compiler options) a
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import hashlib
 import importlib.metadata
@@ -238,6 +244,29 @@ def wait_compiled(timeout: float | None = None) -> bool:
         except subprocess.TimeoutExpired:
             return False
     return True
+
+
+def in_chunks(program, size: int, batched, *shared, **static):
+    """program(*chunk, *shared, **static) for the arrays `batched` (n, ...) in calls of exactly `size` rows, the
+    last chunk padded with copies of the first row: a row's outputs depend on neither n nor its place in a chunk
+    (each output row of a vmapped program comes from its own input row). The chunks run on threads on a CPU (XLA
+    releases the GIL; one call keeps one core busy), else are all dispatched before the first is fetched. Returns
+    the outputs' pytree as numpy arrays of n rows."""
+    n = len(batched[0])
+    pad = -n % size
+    batched = [np.concatenate([a, np.repeat(a[:1], pad, 0)]) for a in batched]
+
+    def part(i):
+        with jax.enable_x64(True):  # a thread-local setting
+            return program(*(a[i:i + size] for a in batched), *shared, **static)
+
+    starts = range(0, n + pad, size)
+    if jax.default_backend() == "cpu" and len(starts) > 1:
+        with concurrent.futures.ThreadPoolExecutor(min(len(starts), os.cpu_count() or 1)) as pool:
+            parts = list(pool.map(lambda i: jax.device_get(part(i)), starts))
+    else:
+        parts = jax.device_get([part(i) for i in starts])
+    return jax.tree_util.tree_map(lambda *p: np.concatenate(p)[:n], *parts)
 
 
 def batch_layout(leaves):

@@ -7,7 +7,6 @@ passive forces, no constraint forces), so they equal MuJoCo C's mj_rne + mj_mulM
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import dataclasses
 import functools
@@ -321,30 +320,14 @@ class Robot:
         return self._chunked(self._coefficients, q, dq, ddq)
 
     def _chunked(self, program, q, dq, ddq):
-        """program's outputs (..., width) for numpy states (..., dof), in fixed-size chunks on every core."""
+        """program's outputs (..., width) for numpy states (..., dof), in chunks of `chunk` states (`_cache.in_chunks`:
+        one compilation for every batch shape, and a state's terms whatever batch it came in)."""
         q, dq, ddq = (np.asarray(a, np.float64) for a in (q, dq, ddq))  # numpy: no conversion to compile
         if q.shape[-1] != self.dof:
             raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the path has "
                              f"{q.shape[-1]} columns; pass waypoints with one column per retimed joint")
-        flat = [a.reshape(-1, self.dof) for a in (q, dq, ddq)]
-        n = flat[0].shape[0]
-        # fixed-size chunks: one compilation serves every batch shape
-        size = self.chunk
-        pad = -n % size
-        flat = [np.concatenate([a, np.zeros((pad, self.dof))]) for a in flat]
-
-        def part(i):
-            with jax.enable_x64(True):  # a thread-local setting
-                return program(*(a[i:i + size] for a in flat))
-
-        starts = range(0, n + pad, size)
-        if jax.default_backend() == "cpu":  # the chunks on all cores (XLA releases the GIL; one call keeps one busy)
-            with concurrent.futures.ThreadPoolExecutor(min(len(starts), os.cpu_count() or 1)) as pool:
-                parts = list(pool.map(lambda i: jax.device_get(part(i)), starts))
-        else:  # every chunk dispatched before the first is fetched
-            parts = jax.device_get([part(i) for i in starts])
-        return tuple(np.concatenate([p[j] for p in parts])[:n].reshape(q.shape[:-1] + parts[0][j].shape[-1:])
-                     for j in range(len(parts[0])))
+        out = _cache.in_chunks(program, self.chunk, [a.reshape(-1, self.dof) for a in (q, dq, ddq)])
+        return tuple(a.reshape(q.shape[:-1] + a.shape[-1:]) for a in out)
 
     @property
     def chunk(self) -> int:

@@ -50,6 +50,13 @@ def _spline_samples(waypoints, s, knots, bc_type):
 _sample_batch = _cache.Program(_spline_samples, "spline", static_argnames=("bc_type",))
 
 
+def spline_chunk() -> int:
+    """Paths per compiled spline call, one size for every batch, a single path's too (`_cache.in_chunks`): XLA
+    rounds the chord lengths of 1-4, 8-16, 32-64 and 128 or more paths differently. On a CPU a call of 32 paths
+    (N = 100) takes 0.6 ms against 0.3 for one path (64: 1.3 ms); an accelerator's size is a guess, not measured."""
+    return 32 if jax.default_backend() == "cpu" else 1024
+
+
 @dataclasses.dataclass(frozen=True)
 class Samples:
     """The sampled batch in seconds: path derivatives (B, N+1, dof) and, with a robot, m, c, g (B, N+1, dof) and,
@@ -126,11 +133,9 @@ def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = F
         q, dq, ddq = (np.zeros((len(w), len(s), w.shape[2])) for _ in range(3))
         splines = [None] * len(w)
         for idx, group in groups.values():
-            # padded to a power of two with copies of its first path: few compiled shapes across batch sizes
-            padded = np.concatenate([group, np.repeat(group[:1], (1 << (len(group) - 1).bit_length()) - len(group), 0)])
-            kn, co, p = _sample_batch(padded, s, k, bc_type=bc_type)  # numpy in: no conversion to compile
-            q[idx], dq[idx], ddq[idx] = (np.asarray(a)[:len(group)] for a in (p.q, p.dq, p.ddq))
-            kn, co = np.asarray(kn)[:len(group)], np.asarray(co)[:len(group)]  # one transfer, not one per path
+            # numpy in: no conversion to compile; numpy out: one transfer, not one per path
+            kn, co, p = _cache.in_chunks(_sample_batch, spline_chunk(), [group], s, k, bc_type=bc_type)
+            q[idx], dq[idx], ddq[idx] = p.q, p.dq, p.ddq
             for j, i in enumerate(idx):
                 splines[i] = (kn[j], co[j])
     if robot is not None and q.shape[-1] != robot.dof:
