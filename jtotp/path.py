@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._array import xp_of
+
 BC_TYPES = ("not-a-knot", "natural", "clamped")
 
 
@@ -90,9 +92,11 @@ def spline_coefficients(knots: jax.Array, waypoints: jax.Array, bc_type: str = "
     return jnp.stack([waypoints[:-1], m[:-1], c2, c3], axis=1)
 
 
-def evaluate_spline(knots: jax.Array, coeffs: jax.Array, s: jax.Array) -> SampledPath:
-    """q, q', q'', q''' of the spline at the points `s` (N+1,)."""
-    seg = jnp.clip(jnp.searchsorted(knots, s, side="right") - 1, 0, knots.shape[0] - 2)
+def evaluate_spline(knots, coeffs, s) -> SampledPath:
+    """q, q', q'', q''' of the spline at the points `s` (N+1,): numpy in, numpy out (the dense samples on the
+    host, no dispatch per operation); jax arrays in, jax out (traced in the batched stages)."""
+    xp = xp_of(knots, coeffs, s)
+    seg = xp.clip(xp.searchsorted(knots, s, side="right") - 1, 0, knots.shape[0] - 2)
     c = coeffs[seg]  # (N+1, 4, dof)
     d = (s - knots[seg])[:, None]
     q = c[:, 0] + d * (c[:, 1] + d * (c[:, 2] + d * c[:, 3]))

@@ -21,8 +21,6 @@ import csv
 import dataclasses
 import json
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import path as path_mod
@@ -130,10 +128,8 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
     T = float(res.duration)
     t = np.append(np.arange(0.0, T, 1.0 / rate_hz), T) if T > 0 else np.zeros(1)
     s, sd, sdd, sddd = time_law(res, t) if T > 0 else (np.zeros(1),) * 4
-    with jax.enable_x64(True):
-        padded = np.pad(s, (0, -len(s) % 1024), mode="edge")  # a few sample counts: few compiled shapes
-        p = path_mod.evaluate_spline(jnp.asarray(res.knots), jnp.asarray(res.coeffs), jnp.asarray(padded))
-        q, d1, d2, d3 = (np.asarray(a)[:len(s)] for a in (p.q, p.dq, p.ddq, p.dddq))
+    p = path_mod.evaluate_spline(np.asarray(res.knots, np.float64), np.asarray(res.coeffs, np.float64), s)
+    q, d1, d2, d3 = p.q, p.dq, p.ddq, p.dddq
     col = lambda a: a[:, None]
     qd = d1 * col(sd)
     qdd = d2 * col(sd**2) + d1 * col(sdd)
