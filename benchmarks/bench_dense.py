@@ -39,14 +39,15 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
     paper = jtotp.retime(paths, limits, jerk_sides="forward", **kw)
     both = jtotp.retime(paths, limits, jerk_sides="both", **kw)
     checked = jtotp.retime(paths, limits, dense_check=1000.0, **kw)
-    plain_s, paper_s, dense_s = [], [], []
+    jtotp.wait_compiled(600)  # the tuned programs of the 'both' rows and of the re-solves' batch shapes too
+    both_s, paper_s, dense_s = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
         jtotp.retime(paths, limits, **kw)  # the same call without the dense check (the paper's rows)
         paper_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         jtotp.retime(paths, limits, jerk_sides="both", **kw)  # the rows the dense check starts from
-        plain_s.append(time.perf_counter() - t0)
+        both_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         checked = jtotp.retime(paths, limits, dense_check=1000.0, **kw)
         dense_s.append(time.perf_counter() - t0)
@@ -55,11 +56,11 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
     pct = lambda q: float(np.percentile(extra, q))
     return {"backend": backend, "paths": len(paths), "ok": int(ok.sum()),
             "paper_ms_per_path": 1e3 * float(np.median(paper_s)) / len(paths),
-            "both_ms_per_path": 1e3 * float(np.median(plain_s)) / len(paths),
+            "both_ms_per_path": 1e3 * float(np.median(both_s)) / len(paths),
             "dense_ms_per_path": 1e3 * float(np.median(dense_s)) / len(paths),
             "ratio": float(np.median(dense_s) / np.median(paper_s)),
-            "ratio_to_both": float(np.median(dense_s) / np.median(plain_s)),
-            "spread_s": {"paper": [min(paper_s), max(paper_s)], "both": [min(plain_s), max(plain_s)],
+            "ratio_to_both": float(np.median(dense_s) / np.median(both_s)),
+            "spread_s": {"paper": [min(paper_s), max(paper_s)], "both": [min(both_s), max(both_s)],
                          "dense": [min(dense_s), max(dense_s)]},
             "T_over_paper_forward_pct": {"median": pct(50), "min": pct(0), "p90": pct(90), "max": pct(100)},
             "worst_dense_ratio_before": worst_dense(both), "worst_dense_ratio_after": float(np.nanmax(checked.dense_ratio)),

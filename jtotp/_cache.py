@@ -248,7 +248,7 @@ def wait_compiled(timeout: float | None = None) -> bool:
 
 def in_chunks(program, size: int, batched, *shared, **static):
     """program(*chunk, *shared, **static) for the arrays `batched` (n, ...) in calls of exactly `size` rows, the
-    last chunk padded with copies of the first row: a row's outputs then depend on neither n nor (measured for the
+    last chunk padded with copies of the input's first row: a row's outputs then depend on neither n nor (measured for the
     spline and MJX, tests/test_shards.py) its place in a chunk or the other rows. The chunks run on threads on a
     CPU (XLA releases the GIL; one call keeps one core busy), else are all dispatched before the first is fetched.
     Returns the outputs' pytree as numpy arrays of n rows."""

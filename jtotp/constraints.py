@@ -72,7 +72,7 @@ def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> 
 def multiplier_shapes(names, n1: int, dof: int) -> dict:
     """Shapes of the KKT multipliers per row family (an (upper, lower) pair first) and of the caps' ("cap")."""
     rows = {"node": n1, "node_left": n1, "step": n1 - 2, "step_left": n1 - 2}
-    cols = lambda name: len(_directions()) if FAMILIES[name][0] == "tool_acceleration" else dof
+    cols = lambda name: len(_directions()[0]) if FAMILIES[name][0] == "tool_acceleration" else dof
     out = {"cap": (n1,)}
     out.update({name: (2, rows[FAMILIES[name][2]], cols(name)) for name in names if FAMILIES[name][2] in rows})
     return out
@@ -271,10 +271,10 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         elif form == "node":
             own, nxt = q.forward(delta)
             second.append(Second(pick(own), pick(nxt), pick(lo - q.rest), pick(hi - q.rest), jj, name))
-        elif form == "node_left":  # Q_k^- - rest_k = own_k x_k + prev_k x_{k-1} as segment k-1's row; row N empty
-            own, prev = q.backward(delta)
+        elif form == "node_left":  # Q_k^- - rest_k = own_k x_k + prev_k x_{k-1} as segment k-1's row, k < N
+            own, prev = q.backward(delta)  # (Q_N^- is the node row N's Q_N^+: its row N-1 has no bounds; row N empty)
             none = xp.zeros_like(own[..., :1, :])
-            pad = lambda v, fill: xp.concatenate([v[..., 1:, :], none + fill], axis=-2)
+            pad = lambda v, fill: xp.concatenate([v[..., 1:-1, :], none + fill, none + fill], axis=-2)
             second.append(Second(pick(xp.concatenate([prev, none], axis=-2)), pick(xp.concatenate([own, none], axis=-2)),
                                  pick(pad(lo - q.rest, -xp.inf)), pick(pad(hi - q.rest, xp.inf)), jj, name))
         else:  # bounds of the node where the step is centred (k + 1)
@@ -287,7 +287,8 @@ def values(quantities: dict, delta, x, names) -> dict:
     """The families' values at profiles x (..., N+1) as the physical quantities they bound (not the rows' forms):
     {"velocity": q' sdot (..., N+1, dof), "tool_speed": |v| sdot (..., N+1, 1), "acceleration"/"torque"/
     "tool_acceleration": Q^+ (..., N+1, dof or 13), "jerk"/"torque_rate" and
-    "_left": the step divided by h (..., N-1, dof), "_ramps": (start (..., dof), end (..., 2, dof))}. Where dt is
+    "_left" step families: the step divided by h (..., N-1, dof), "_left" node families: Q_k^-, k = 1..N
+    (..., N, dof), "_ramps": (start (..., dof), end (..., 2, dof))}. Where dt is
     undefined (a path at rest) the steps and ramps are 0."""
     xp = xp_of(x)
     dt = timing.segment_times(x, delta)

@@ -28,7 +28,7 @@ from scipy.optimize import brentq
 
 from . import timing
 from .backend import CSR, LPStatus
-from .constraints import Problem, Second, Third
+from .constraints import FAMILIES, Problem, Second, Third
 
 # Interior nodes never rest: x_k >= X_MIN (nondimensional units, where x is of order one). At x_k = 0 the tangents
 # of dt and h are vertical, so an iterate at rest inside the path could not be linearised conservatively.
@@ -60,12 +60,15 @@ class Duals:
     third: tuple
 
 
-def _violation(lower, value, upper):
-    """The largest (value - bound) / |bound| over the rows; a row's scale is its largest finite |bound| (a side at
-    +-inf is no row)."""
+def _scale(lower, upper):
+    """Each row's scale: its largest finite |bound| (a side at +-inf is no row)."""
     finite = lambda b: np.where(np.isfinite(b), np.abs(b), 0.0)
-    scale = np.maximum(np.maximum(finite(lower), finite(upper)), 1e-300)
-    return np.max(np.maximum(value - upper, lower - value) / scale, initial=-np.inf)
+    return np.maximum(np.maximum(finite(lower), finite(upper)), 1e-300)
+
+
+def _violation(lower, value, upper):
+    """The largest (value - bound) / |bound| over the rows (`_scale`)."""
+    return np.max(np.maximum(value - upper, lower - value) / _scale(lower, upper), initial=-np.inf)
 
 
 def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) -> bool:
@@ -92,11 +95,13 @@ def worst_row(p: Problem, x: np.ndarray):
     worst = float(np.max(over))
     where = ("cap", int(np.argmax(over)), None) if worst > -np.inf else None
     h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None] if p.third else None
-    for f, shift in [(f, 0) for f in p.second] + [(f, 1) for f in p.third]:
-        lo, hi = (f.lower, f.upper) if shift == 0 else (f.lower * h, f.upper * h)
+    # node k's row at row k - shift: a step row k is centred at k + 1, a far-end row k is Q_{k+1}^-
+    shifts = [1 if FAMILIES.get(f.name, (None,) * 3)[2] == "node_left" else 0 for f in p.second] + [1] * len(p.third)
+    for f, shift in zip(p.second + p.third, shifts):
+        lo, hi = (f.lower, f.upper) if isinstance(f, Second) else (f.lower * h, f.upper * h)
         value = f.values(x)
         with np.errstate(invalid="ignore", divide="ignore"):
-            v = np.maximum(value - hi, lo - value) / np.maximum(np.maximum(np.abs(lo), np.abs(hi)), 1e-300)
+            v = np.maximum(value - hi, lo - value) / _scale(lo, hi)
         v = np.where(np.isnan(v) | (np.abs(v) == np.inf), -np.inf, v)
         if v.size and np.max(v) > worst:
             k, j = np.unravel_index(np.argmax(v), v.shape)

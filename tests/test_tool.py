@@ -136,6 +136,25 @@ def test_gradient_matches_central_differences(panda):
     np.testing.assert_allclose(g, fd_v, rtol=1e-4)
 
 
+@pytest.mark.parametrize("jerk_sides", ["forward", "both"])
+def test_tool_acceleration_gradient_matches_central_differences(panda, jerk_sides):
+    """The tool-acceleration families' 13 direction rows (and, with "both", their far-end rows) reach the gradient:
+    their multipliers have one column per direction."""
+    robot, _, paths = panda
+    wps = jnp.asarray(paths[:1])
+    lim = robot.limits.replace(jerk=None, torque_rate=None, tool_acceleration=jnp.asarray(2.0))
+    kw = dict(robot=robot, jerk_sides=jerk_sides)
+    T, status = jtotp.motion_time(wps, lim, has_aux=True, **kw)
+    assert np.all(status == jtotp.Status.OK)
+    free = jtotp.motion_time(wps, lim.replace(tool_acceleration=None), **kw)
+    assert np.all(T > free * (1 + 1e-3))  # the limit binds
+    grad = jax.grad(lambda w: jtotp.motion_time(w, lim, **kw).sum())(wps)
+    d = jnp.asarray(np.random.default_rng(1).normal(size=wps.shape)) * 0.1
+    f = lambda w: jtotp.motion_time(w, lim, tol=FD_TOL, **kw)
+    fd = (f(wps + EPS * d) - f(wps - EPS * d)) / (2 * EPS)
+    np.testing.assert_allclose(jnp.sum(grad * d, axis=(1, 2)), fd, rtol=1e-4)
+
+
 def test_command_line_tool_speed(panda, tmp_path, capsys):
     from jtotp.cli import main
 
