@@ -58,6 +58,8 @@ FAMILIES = {
     "torque_rate_ramps": ("torque_rate", "torque", "ramps"),
 }
 JERK_SIDES = ("forward", "both")
+# the node a form's row k belongs to is k + ROW_NODE[form]: a step row is centred at k + 1, a far-end row is Q_{k+1}^-
+ROW_NODE = {"node": 0, "node_left": 1, "step": 1, "step_left": 1}
 
 
 def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> tuple:
@@ -287,8 +289,8 @@ def values(quantities: dict, delta, x, names) -> dict:
     """The families' values at profiles x (..., N+1) as the physical quantities they bound (not the rows' forms):
     {"velocity": q' sdot (..., N+1, dof), "tool_speed": |v| sdot (..., N+1, 1), "acceleration"/"torque"/
     "tool_acceleration": Q^+ (..., N+1, dof or 13), "jerk"/"torque_rate" and
-    "_left" step families: the step divided by h (..., N-1, dof), "_left" node families: Q_k^-, k = 1..N
-    (..., N, dof), "_ramps": (start (..., dof), end (..., 2, dof))}. Where dt is
+    "_left" step families: the step divided by h (..., N-1, dof), "_ramps": (start (..., dof), end (..., 2,
+    dof))}; not the "_left" node families (no result reports them). Where dt is
     undefined (a path at rest) the steps and ramps are 0."""
     xp = xp_of(x)
     dt = timing.segment_times(x, delta)
@@ -311,9 +313,6 @@ def values(quantities: dict, delta, x, names) -> dict:
                                    over(q.rest[..., -1, :] - plus[..., -1, :], last)], axis=-2))
         elif form == "node":
             out[name] = forward_values(q, x, delta)
-        elif form == "node_left":
-            own, prev = q.backward(delta)
-            out[name] = own * x[..., 1:, None] + prev * x[..., :-1, None] + q.rest[..., 1:, :]
         else:
             coef, offset = step_terms(q, delta, form == "step_left")
             step = Third(coef, offset, None, None).values(x)

@@ -28,7 +28,7 @@ from scipy.optimize import brentq
 
 from . import timing
 from .backend import CSR, LPStatus
-from .constraints import FAMILIES, Problem, Second, Third
+from .constraints import FAMILIES, ROW_NODE, Problem, Second, Third
 
 # Interior nodes never rest: x_k >= X_MIN (nondimensional units, where x is of order one). At x_k = 0 the tangents
 # of dt and h are vertical, so an iterate at rest inside the path could not be linearised conservatively.
@@ -95,9 +95,8 @@ def worst_row(p: Problem, x: np.ndarray):
     worst = float(np.max(over))
     where = ("cap", int(np.argmax(over)), None) if worst > -np.inf else None
     h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None] if p.third else None
-    # node k's row at row k - shift: a step row k is centred at k + 1, a far-end row k is Q_{k+1}^-
-    shifts = [1 if FAMILIES.get(f.name, (None,) * 3)[2] == "node_left" else 0 for f in p.second] + [1] * len(p.third)
-    for f, shift in zip(p.second + p.third, shifts):
+    for f in p.second + p.third:
+        shift = ROW_NODE[FAMILIES[f.name][2]]
         lo, hi = (f.lower, f.upper) if isinstance(f, Second) else (f.lower * h, f.upper * h)
         value = f.values(x)
         with np.errstate(invalid="ignore", divide="ignore"):
