@@ -17,6 +17,11 @@ def _jax_version() -> tuple:
 
 MJX = {"xla_cpu_use_fusion_emitters": False} if _jax_version() < (0, 11) else None
 
+# The gradient's program (reverse mode through MJX) at LLVM's optimisation level 0: a path optimiser meets its
+# compilation at its first step. Measured on one bundled path (2 cores, benchmarks/README.md): about half the
+# compile time; the run 1.45x the default's (85 against 123 ms median)
+GRADIENT = {**(MJX or {}), "xla_backend_optimization_level": 0}
+
 
 def whole_loops() -> str:
     """XLA flags for a process of jtotp's own that compiles the interior-point solver (never the user's): XLA's CPU
