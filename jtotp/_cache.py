@@ -184,8 +184,10 @@ class Program:
                                     for leaf in leaves]), f)
         env = dict(os.environ, XLA_FLAGS=" ".join([os.environ.get("XLA_FLAGS", ""), self.tuned[1]()]).strip(),
                    JTOTP_CACHE_DIR=str(folder))
-        # the child lowers its own priority: a preexec_fn would run Python in a fork of this multithreaded process
-        code = "import os, sys; os.nice(19); from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])"
+        # the child lowers its own priority (a preexec_fn would run Python in a fork of this multithreaded process):
+        # Linux's SCHED_IDLE runs it only on a core that nothing else wants, where there is one; else nice 19
+        code = ("import os, sys; os.nice(19); hasattr(os, 'SCHED_IDLE') and os.sched_setscheduler(0, os.SCHED_IDLE, "
+                "os.sched_param(0)); from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])")
         _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
                                             start_new_session=True, stdin=subprocess.DEVNULL,
                                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
@@ -289,11 +291,20 @@ def in_chunks(program, size: int, batched, *shared, **static):
 
     starts = range(0, n + pad, size)
     if jax.default_backend() == "cpu" and len(starts) > 1:
-        with concurrent.futures.ThreadPoolExecutor(min(len(starts), os.cpu_count() or 1)) as pool:
+        with concurrent.futures.ThreadPoolExecutor(min(len(starts), cpu_cores())) as pool:
             parts = list(pool.map(lambda i: jax.device_get(part(i)), starts))
     else:
         parts = jax.device_get([part(i) for i in starts])
     return jax.tree_util.tree_map(lambda *p: np.concatenate(p)[:n], *parts)
+
+
+def cpu_cores() -> int:
+    """The cores this process may run on (its affinity: a single-thread Ray actor or a pinned benchmark has one),
+    not the machine's."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def batch_layout(leaves):

@@ -38,7 +38,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
-import os
 
 import jax
 import jax.numpy as jnp
@@ -117,7 +116,7 @@ class IpmBackend:
         retry = self.rows_per_node and not rows_per_node  # `solve_packed`'s second call, with every row
         # on a GPU the retries (few paths, a count that varies) come padded to a power of two: few compiled shapes
         chunk = (self.chunk or 1) if cpu else min(self.chunk or GPU_CHUNK, 1 << (b - 1).bit_length() if retry else b)
-        workers = (self.workers or os.cpu_count() or 1) if cpu else 1
+        workers = (self.workers or _cache.cpu_cores()) if cpu else 1
         unroll = self.unroll or (1 if cpu else GPU_UNROLL)
         share = self.share if self.share is not None else (None if cpu else GPU_SHARE)
         opts = dict(newton=self.newton, outer=self.outer, tol=self.tol, rows_per_node=rows_per_node, chunk=chunk,
@@ -779,9 +778,10 @@ def _true_feasible(x, a, rtol=1e-9):
     h = jnp.concatenate([one, timing.mean_steps(timing.segment_times(x, a["delta"])), one])
     v = _apply(a["c3"], x) + a["o3"]
     lo, hi = a["lo3"] * h, a["hi3"] * h
-    scale = jnp.maximum(jnp.abs(lo), jnp.abs(hi))
-    bad = (v - hi > rtol * scale) | (lo - v > rtol * scale)
-    return ~jnp.any(jnp.where(jnp.isfinite(scale), bad, False))
+    # each side against its own bound: a one-sided row (jerk=(-inf, j)) is checked on its finite side
+    over = jnp.where(jnp.isfinite(hi), v - hi > rtol * jnp.abs(hi), False)
+    under = jnp.where(jnp.isfinite(lo), lo - v > rtol * jnp.abs(lo), False)
+    return ~jnp.any(over | under)
 
 
 @dataclasses.dataclass(frozen=True)

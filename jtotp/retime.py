@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import os
 import time
 
 import jax
@@ -353,7 +352,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order, deadline=deadline))
 
-    workers = workers or os.cpu_count() or 1
+    workers = workers or _cache.cpu_cores()
     pool = None
     try:
         def solve_all(items, desc="retime"):

@@ -154,9 +154,13 @@ def _third_rows(f: Third, col: np.ndarray, w0: int) -> CSR:
                            np.broadcast_to((w0 + k)[:, None, None], (m, J, 1))], axis=2).reshape(-1, 4)
     blocks = []
     for bound, upper_side in ((f.upper, True), (f.lower, False)):
-        vals = np.concatenate([np.moveaxis(f.coef, 2, 1), np.broadcast_to(-bound, (m, J))[:, :, None]], axis=2)
+        # a side without a limit (+-inf) is a free row: an infinite coefficient of w would reach HiGHS, which then
+        # ignored the row's other side too (a one-sided jerk limit (-inf, j) was exceeded up to 4.6x)
+        bound = np.broadcast_to(bound, (m, J))
+        finite = np.isfinite(bound)
+        vals = np.concatenate([np.moveaxis(f.coef, 2, 1), np.where(finite, -bound, 0.0)[:, :, None]], axis=2)
         vals = np.where(cols.reshape(m, J, 4) >= 0, vals, 0.0).reshape(-1, 4)
-        rhs = -f.offset.reshape(-1)
+        rhs = np.where(finite.reshape(-1), -f.offset.reshape(-1), np.inf if upper_side else -np.inf)
         lo, hi = (np.full_like(rhs, -np.inf), rhs) if upper_side else (rhs, np.full_like(rhs, np.inf))
         blocks.append((lo, hi, np.where(vals != 0, cols, -1), vals))
     return CSR.from_dense_band(*(np.concatenate([b[i] for b in blocks]) for i in range(4)))

@@ -349,3 +349,20 @@ def test_the_accelerator_options_give_the_per_path_results(chunk_case):
         got = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(chunk=5, **opts))
         np.testing.assert_array_equal(got.status, one.status)
         np.testing.assert_allclose(got.duration, one.duration, rtol=1e-10)
+
+
+def test_one_sided_jerk_limits_hold_in_both_backends():
+    """A jerk limit on one side only, (-inf, 40), bounds that side at every node, recomputed from scipy's spline,
+    where it binds, with HiGHS and the IPM alike. Both once exceeded it up to 4.6x: HiGHS got the free side's row
+    with an infinite coefficient and dropped the row, the IPM's test of the true rows scaled each row by
+    max(|lower|, |upper|) = inf and skipped it."""
+    wps = np.random.default_rng(31).uniform(-2, 2, (8, 5, 7))
+    limits = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=(np.full(7, -np.inf), np.full(7, 40.0)))
+    results = {b: jtotp.retime(wps, limits, n_grid=60, backend=b) for b in ("highs", "ipm")}
+    for res in results.values():
+        assert np.all(res.ok), res.message
+        for b in range(len(wps)):
+            worst, k = worst_ratios(wps[b], res.s, res.x[b], j=limits.jerk)
+            assert 1 - 1e-3 <= worst["jerk"] <= 1 + 1e-6 and worst["ramps"] <= 1 + 1e-6, (b, worst)
+            assert np.min(k["jerk"]) < -40.0  # the other side is free
+    np.testing.assert_allclose(results["ipm"].duration, results["highs"].duration, rtol=1e-7)
