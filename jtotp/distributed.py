@@ -44,8 +44,8 @@ class _Recorded(_WhenCompiled):
 
     chosen: list = dataclasses.field(default_factory=list)
 
-    def choose(self, problems):
-        self.chosen.append(super().choose(problems))
+    def choose(self, problems, deferred=None):
+        self.chosen.append(super().choose(problems, deferred))
         return self.chosen[-1]
 
 

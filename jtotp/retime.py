@@ -41,10 +41,14 @@ class _WhenCompiled:
     small: bool = False
     ipm: IpmBackend = IpmBackend()
 
-    def choose(self, problems: constraints.Problem):
+    def choose(self, problems: constraints.Problem, deferred: list | None = None):
+        """The IPM where ready, else HiGHS; then the tuned form's background compilation is appended to
+        `deferred` (started at once without it), for the caller to start once its own solve is done: on two
+        cores it slowed a first call by 1.3x while HiGHS solved."""
         if self.ipm.ready(problems, tuned=self.small):
             return self.ipm
-        self.ipm.compile_in_background(problems)
+        start = lambda: self.ipm.compile_in_background(problems)
+        deferred.append(start) if deferred is not None else start()
         return HighsBackend()
 
 
@@ -353,13 +357,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                                           third_order=third_order, deadline=deadline))
 
     workers = workers or _cache.cpu_cores()
-    pool = None
+    pool, deferred = None, []  # deferred: started once the solve is done (`_WhenCompiled.choose`)
     try:
         def solve_all(items, desc="retime"):
             nonlocal backend, pool
             if isinstance(backend, _WhenCompiled):  # chosen once per call, on the first items (all paths)
                 todo = [item for item in items if screen(item[0]) is None]
-                backend = backend.choose(build(todo)) if todo else HighsBackend()
+                backend = backend.choose(build(todo), deferred) if todo else HighsBackend()
             bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
@@ -386,6 +390,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         bar.close()
         if pool:
             pool.shutdown()
+    for start in deferred:
+        start()
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     multipliers = result.multipliers(batch, outs, tau, names) if duals else None
     return res, multipliers
