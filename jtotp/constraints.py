@@ -53,9 +53,9 @@ FAMILIES = {
     "jerk_ramps": ("jerk", "path", "ramps"),
     "torque": ("torque", "torque", "node"),
     "torque_left": ("torque", "torque", "node_left"),
-    "torque_rate": ("torque_rate", "torque", "step"),
-    "torque_rate_left": ("torque_rate", "torque", "step_left"),
-    "torque_rate_ramps": ("torque_rate", "torque", "ramps"),
+    "torque_rate": ("torque_rate", "rigid_torque", "step"),
+    "torque_rate_left": ("torque_rate", "rigid_torque", "step_left"),
+    "torque_rate_ramps": ("torque_rate", "rigid_torque", "ramps"),
 }
 JERK_SIDES = ("forward", "both")
 # the node a form's row k belongs to is k + ROW_NODE[form]: a step row is centred at k + 1, a far-end row is Q_{k+1}^-
@@ -111,13 +111,48 @@ def tool_quantities(v, a) -> dict:
             "tool_acceleration": Affine(along(v), along(a), xp.zeros_like(along(v)))}
 
 
+def torque_quantity(m, c, g, dq, friction=None) -> "Affine":
+    """The torque the motor gives, tau = m u + c x + g + b q' sqrt(x) + f_c sign(q') (`Affine` with a root term),
+    from the rigid-body coefficients (..., N+1, dof) and the joints' friction (damping b, frictionloss f_c), each
+    (dof,), or None. qd = q' sdot with sdot >= 0, so sign(qd) = sign(q'): the Coulomb term is known from the path.
+    At q' = 0 it is 0: a joint at rest along the path is held by its static friction (any motor torque within
+    f_c of the rigid-body one holds it, that one included); where q' changes sign the true torque jumps by 2 f_c
+    between the nodes, where only the dense samples see it (as they see everything between nodes)."""
+    if friction is None:
+        return Affine(m, c, g)
+    xp = xp_of(m, dq)
+    damping, coulomb = (np.asarray(v, np.float64) for v in friction)
+    rest = g + coulomb * xp.sign(dq) if np.any(coulomb != 0) else g
+    return Affine(m, c, rest, damping * dq if np.any(damping != 0) else None)
+
+
+def dynamic_quantities(m, c, g, dq, friction=None) -> dict:
+    """{"torque": the motor's torque with friction (`torque_quantity`), "rigid_torque": m u + c x + g}: the
+    torque-rate families bound the rigid-body torque's rate (friction's Coulomb term jumps at a reversal: its
+    rate is unbounded under any timing)."""
+    return {"torque": torque_quantity(m, c, g, dq, friction), "rigid_torque": Affine(m, c, g)}
+
+
 @dataclasses.dataclass(frozen=True)
 class Affine:
-    """A quantity at the nodes, affine in (x, u): Q_k = second_k x_k + first_k u + rest_k; each (..., N+1, dof)."""
+    """A quantity at the nodes, affine in (x, u) but for a term in the speed: Q_k = second_k x_k + first_k u +
+    rest_k + root_k sqrt(x_k); each (..., N+1, dof); root None: no such term (joint damping makes one)."""
 
     first: object
     second: object
     rest: object
+    root: object = None
+
+    def scaled(self, tau):
+        """The quantity (of time order 2) times tau^2, in a time unit of tau seconds (tau broadcast against the
+        arrays): x and u scale by tau^2, so the rest scales by tau^2 and the root term's coefficient by tau."""
+        return Affine(self.first, self.second, self.rest * tau ** 2, None if self.root is None else self.root * tau)
+
+    def at(self, x, u):
+        """Q at states x = sdot^2 and u = sddot (M,): (M, dof)."""
+        xp = xp_of(x, self.first)
+        out = self.first * u[..., None] + self.second * x[..., None] + self.rest
+        return out if self.root is None else out + self.root * xp.sqrt(x)[..., None]
 
     def forward(self, delta):
         """Q_k^+ - rest_k = own_k x_k + next_k x_{k+1} (k < N) and, at node N, own_N x_N + next_N x_{N-1}:
@@ -135,10 +170,22 @@ class Affine:
         return self.second[..., 1:, :] + half, -half
 
 
+def _next(x):
+    """x_{k+1} for every row k, node N's being x_{N-1} (as `Second.other` multiplies it): (..., N+1)."""
+    xp = xp_of(x)
+    return xp.concatenate([x[..., 1:], x[..., -2:-1]], axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Second:
     """Rows lower_k <= self_k x_k + other_k x_{k+1} <= upper_k (node N: other_N multiplies x_{N-1}): (..., N+1, J);
-    the quantity's rest value is moved into the bounds."""
+    the quantity's rest value is moved into the bounds.
+
+    root: None, or the coefficients (upper, lower) of sqrt(x_r) in the upper and the lower row, each like self_,
+    at the row's node r (x_k, or with at=1 x_{k+1}): the torque's damping b q' and the limit's slope +-k |q'|.
+    Such a side is a row of its own (`sides`); a term concave where it is bounded (a >= 0 in an upper row, a <= 0
+    in a lower one) is the true term, linearised by its tangent (`linear`); one convex there is its chord over
+    [0, cap_r] (cap: the problem's x_cap, set by `problem`): a linear term on the safe side of it."""
 
     self_: object
     other: object
@@ -146,15 +193,63 @@ class Second:
     upper: object
     joints: object = None  # the path's joint index of each column (J,)
     name: str = ""
+    root: tuple | None = None
+    at: int = 0
+    cap: object = None
 
     def values(self, x):
-        """The row values (..., N+1, J) at x (..., N+1)."""
+        """The linear part of the row values (..., N+1, J) at x (..., N+1) (all of it without a root term)."""
+        return self.self_ * x[..., None] + self.other * _next(x)[..., None]
+
+    def _node(self, v):
+        """v (..., N+1) at each row's root node, (..., N+1, 1)."""
+        return (v if self.at == 0 else _next(v))[..., None]
+
+    def _chord(self, a):
+        """The chord's slope of a sqrt(x) over [0, cap] at each row's node (0 where cap is infinite: no term)."""
+        xp = xp_of(a)
+        cap = self._node(self.cap)
+        finite = xp.isfinite(cap) & (cap > 0)
+        return xp.where(finite, a / xp.sqrt(xp.where(finite, cap, 1.0)), 0.0)
+
+    def sides(self, x):
+        """The (upper, lower) rows' values at x (..., N+1), each (..., N+1, J): the linear part plus each side's
+        root term (the true a sqrt(x_r) where it is concave on its bounded side, else its chord)."""
+        value = self.values(x)
+        if self.root is None:
+            return value, value
         xp = xp_of(x, self.self_)
-        nxt = xp.concatenate([x[..., 1:], x[..., -2:-1]], axis=-1)
-        return self.self_ * x[..., None] + self.other * nxt[..., None]
+        xr = self._node(x)
+        term = lambda a, sign: xp.where(sign * a >= 0, a * xp.sqrt(xr), self._chord(a) * xr)
+        return value + term(self.root[0], 1.0), value + term(self.root[1], -1.0)
+
+    def linear(self, xbar, floor) -> tuple:
+        """The rows linearised at the profile xbar (..., N+1), as two one-sided root-free families (upper, lower),
+        each at least as tight as `sides` on 0 <= x <= cap: a concave term by its tangent at max(xbar_r,
+        floor_r), which lies above a concave function everywhere (floor > 0 keeps its slope finite near rest; at
+        xbar_r >= floor_r it is exact there), a convex one by its chord (as in `sides`). A node with floor 0
+        is fixed (an end): its term is its value at xbar, exactly."""
+        xp = xp_of(xbar, self.self_)
+        xr, fixed = self._node(xbar), self._node(floor) <= 0
+        pt = xp.maximum(xr, self._node(floor))
+        root_pt = xp.sqrt(xp.where(pt > 0, pt, 1.0))
+        out = []
+        for a, sign in zip(self.root, (1.0, -1.0)):
+            concave = sign * a >= 0
+            slope = xp.where(concave, a / (2 * root_pt), self._chord(a))
+            const = xp.where(concave, a * root_pt / 2, 0.0)
+            slope, const = xp.where(fixed, 0.0, slope), xp.where(fixed, (self.sides(xbar)[0 if sign > 0 else 1]
+                                                                          - self.values(xbar)), const)
+            own, nxt = (self.self_ + slope, self.other) if self.at == 0 else (self.self_, self.other + slope)
+            none = xp.full_like(own, xp.inf)
+            bounds = ((-none, self.upper - const) if sign > 0 else (self.lower - const, none))
+            out.append(Second(own, nxt, *(xp.broadcast_to(b, own.shape) for b in bounds), self.joints, self.name))
+        return tuple(out)
 
     def take(self, k: int) -> "Second":
-        return Second(self.self_[k], self.other[k], self.lower[k], self.upper[k], self.joints, self.name)
+        root = None if self.root is None else tuple(r[k] for r in self.root)
+        return Second(self.self_[k], self.other[k], self.lower[k], self.upper[k], self.joints, self.name, root,
+                      self.at, None if self.cap is None else self.cap[k])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,9 +333,11 @@ def _limited(lo, hi):
     return np.flatnonzero(np.any(np.isfinite(lo) | np.isfinite(hi), axis=tuple(range(np.ndim(lo) - 1))))
 
 
-def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True) -> Problem:
-    """The rows of the families `names` (see `families`) for quantities {"path": Affine, "torque": Affine} and
-    bounds {kind: (..., N+1, dof)} (per node, broadcastable), in one unit of time throughout.
+def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True, slope=None) -> Problem:
+    """The rows of the families `names` (see `families`) for quantities {"path": Affine, "torque": Affine, ...}
+    and bounds {kind: (..., N+1, dof)} (per node, broadcastable), in one unit of time throughout. `slope`
+    (optional, (..., 1 or N+1, dof)): the torque limit's speed slope k, which adds +-k |q'| sqrt(x) to the upper
+    and lower torque rows (tau + k |qd| <= upper, tau - k |qd| >= lower), as `Second.root` with the torque's own.
 
     select=True (numpy bounds) keeps only the joints limited somewhere (the others would be rows with infinite
     bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known)."""
@@ -270,18 +367,30 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
             node = np.arange(shape[-2])  # x_1 and x_{N-1} (one node when N = 2)
             cap = xp.minimum(cap, xp.where(node == 1, first[..., None], xp.inf))
             cap = xp.minimum(cap, xp.where(node == shape[-2] - 2, last[..., None], xp.inf))
-        elif form == "node":
-            own, nxt = q.forward(delta)
-            second.append(Second(pick(own), pick(nxt), pick(lo - q.rest), pick(hi - q.rest), jj, name))
-        elif form == "node_left":  # Q_k^- - rest_k = own_k x_k + prev_k x_{k-1} as segment k-1's row, k < N
+        elif form in ("node", "node_left"):
+            root = None
+            k = None if slope is None or kind != "torque" else slope
+            if q.root is not None or k is not None:  # (upper, lower) coefficients of sqrt(x_k) at node k
+                r = xp.zeros_like(q.first) if q.root is None else q.root
+                spread = 0.0 if k is None else k * xp.abs(path.first)  # k |q'| sqrt(x) = k |qd|
+                root = (r + spread, r - spread)
+            if form == "node":
+                own, nxt = q.forward(delta)
+                second.append(Second(pick(own), pick(nxt), pick(lo - q.rest), pick(hi - q.rest), jj, name,
+                                     None if root is None else tuple(pick(v) for v in root)))
+                continue
+            # Q_k^- - rest_k = own_k x_k + prev_k x_{k-1} as segment k-1's row, k < N (its root term on x_k: at=1)
             own, prev = q.backward(delta)  # (Q_N^- is the node row N's Q_N^+: its row N-1 has no bounds; row N empty)
             none = xp.zeros_like(own[..., :1, :])
             pad = lambda v, fill: xp.concatenate([v[..., 1:-1, :], none + fill, none + fill], axis=-2)
+            later = lambda v: pick(xp.concatenate([xp.broadcast_to(v, shape)[..., 1:, :], none], axis=-2))
             second.append(Second(pick(xp.concatenate([prev, none], axis=-2)), pick(xp.concatenate([own, none], axis=-2)),
-                                 pick(pad(lo - q.rest, -xp.inf)), pick(pad(hi - q.rest, xp.inf)), jj, name))
+                                 pick(pad(lo - q.rest, -xp.inf)), pick(pad(hi - q.rest, xp.inf)), jj, name,
+                                 None if root is None else tuple(later(v) for v in root), at=1))
         else:  # bounds of the node where the step is centred (k + 1)
             coef, offset = step_terms(q, delta, form == "step_left")
             third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
+    second = [f if f.root is None else dataclasses.replace(f, cap=cap) for f in second]  # the chords' caps
     return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
 
 
@@ -323,7 +432,8 @@ def values(quantities: dict, delta, x, names) -> dict:
 def forward_values(q: Affine, x, delta):
     """Q^+ at profiles x (..., N+1): (..., N+1, dof)."""
     own, nxt = q.forward(delta)
-    return Second(own, nxt, None, None).values(x) + q.rest
+    value = Second(own, nxt, None, None).values(x) + q.rest
+    return value if q.root is None else value + q.root * xp_of(x).sqrt(x)[..., None]
 
 
 def lagrangian(p: Problem, x, mu: dict):
@@ -332,14 +442,15 @@ def lagrangian(p: Problem, x, mu: dict):
     infinite bound (with its zero multiplier) contributes nothing."""
     xp = xp_of(x, p.x_cap)
     finite = lambda v: xp.where(xp.isfinite(v), v, 0.0)
-    pair = lambda m, value, lo, hi: xp.sum(m[0] * (value - finite(hi))) + xp.sum(m[1] * (finite(lo) - value))
+    pair = lambda m, value, lo, hi: xp.sum(m[0] * (value[0] - finite(hi))) + xp.sum(m[1] * (finite(lo) - value[1]))
     total = xp.sum(mu["cap"] * (x - finite(p.x_cap)))
     for f in p.second:
-        total = total + pair(mu[f.name], f.values(x), f.lower, f.upper)
+        total = total + pair(mu[f.name], f.sides(x), f.lower, f.upper)
     if p.third:
         h = timing.mean_steps(timing.segment_times(x, p.delta))[..., None]
         for f in p.third:
-            total = total + pair(mu[f.name], f.values(x), f.lower * h, f.upper * h)
+            value = f.values(x)
+            total = total + pair(mu[f.name], (value, value), f.lower * h, f.upper * h)
     return total
 
 
@@ -353,12 +464,12 @@ def active(p: Problem, x, rtol: float = 1e-4):
     xp = xp_of(x, p.x_cap)
     near = lambda slack, bound: slack <= rtol * xp.abs(bound)
     cap = xp.isfinite(p.x_cap) & near(p.x_cap - x, p.x_cap)
-    sides = lambda value, lo, hi: (xp.isfinite(hi) & near(hi - value, hi), xp.isfinite(lo) & near(value - lo, lo))
-    second = tuple(sides(f.values(x), f.lower, f.upper) for f in p.second)
+    sides = lambda value, lo, hi: (xp.isfinite(hi) & near(hi - value[0], hi), xp.isfinite(lo) & near(value[1] - lo, lo))
+    second = tuple(sides(f.sides(x), f.lower, f.upper) for f in p.second)
     third = ()
     if p.third:
         h = timing.mean_steps(timing.segment_times(x, p.delta))[..., None]
-        third = tuple(sides(f.values(x), f.lower * h, f.upper * h) for f in p.third)
+        third = tuple(sides((f.values(x),) * 2, f.lower * h, f.upper * h) for f in p.third)
     return cap, second, third
 
 
@@ -399,8 +510,9 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
     quantities = {"path": Affine(dq, b.ddq[idx], np.zeros_like(dq))}
     kinds = KINDS
     if b.dyn is not None:  # tau - g = (c x + m u) / tau^2 in seconds: g is scaled by tau^2 with the rest
-        m, c, g = (d[idx] for d in b.dyn)
-        quantities["torque"] = Affine(m, c, g * (tau[idx] ** 2)[:, None, None])
+        unit = tau[idx][:, None, None]
+        quantities.update({k: q.scaled(unit) for k, q in
+                           dynamic_quantities(*(d[idx] for d in b.dyn), dq, b.friction).items()})
     else:
         kinds = tuple(k for k in KINDS if k not in ("torque", "torque_rate"))
     if b.tool is not None:
@@ -408,7 +520,8 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
     else:
         kinds = tuple(k for k in kinds if k not in TOOL_KINDS)
     names = families(kinds, jerk_sides, boundary_jerk)
-    p = problem(quantities, np.diff(b.s), lower, upper, names)
+    slope = None if sb.slope is None else sb.slope[:, None]
+    p = problem(quantities, np.diff(b.s), lower, upper, names, slope=slope)
     return p if ends is None else dataclasses.replace(p, ends=np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None])
 
 

@@ -111,6 +111,9 @@ class Robot:
     data sheet defines (`Limits`); torque_source: where each joint's torque limit came from;
     position_lower/upper: joint ranges (+-inf where unlimited); tool_site: the model's site whose speed and
     acceleration `Limits.tool_speed` and `tool_acceleration` bound (None: no tool point).
+    damping, frictionloss (dof,): each retimed joint's viscous damping b and Coulomb friction f_c (the model's
+    dof_damping, dof_frictionloss, unless `from_file(friction=False)`; `with_friction` overrides them), which the
+    motor overcomes: its torque is the rigid-body one plus b qd + f_c sign(qd).
     """
 
     mj_model: object
@@ -123,10 +126,29 @@ class Robot:
     position_lower: np.ndarray
     position_upper: np.ndarray
     tool_site: str | None = None
+    damping: np.ndarray | None = None  # (dof,); None: zeros
+    frictionloss: np.ndarray | None = None
+
+    def __post_init__(self):
+        for name in ("damping", "frictionloss"):
+            object.__setattr__(self, name, _friction_values(getattr(self, name), self.dof, name))
 
     @property
     def dof(self) -> int:
         return len(self.joint_names)
+
+    @property
+    def friction(self):
+        """(damping, frictionloss), each (dof,), or None where both are zero (the rigid-body torque alone)."""
+        if not (np.any(self.damping) or np.any(self.frictionloss)):
+            return None
+        return self.damping, self.frictionloss
+
+    def with_friction(self, damping=None, frictionloss=None) -> "Robot":
+        """This robot with other joint friction: damping b and frictionloss f_c, each a scalar or (dof,), >= 0
+        (None: as it is; 0: none). The dynamics model and its compiled functions are shared."""
+        return dataclasses.replace(self, damping=self.damping if damping is None else damping,
+                                   frictionloss=self.frictionloss if frictionloss is None else frictionloss)
 
     def __getstate__(self):
         # pickled (to Ray workers, other processes) as its fields, the MjModel as MJB bytes (MuJoCo's own pickling),
@@ -140,12 +162,14 @@ class Robot:
         return cls.from_file(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")), tool_site="flange")
 
     @classmethod
-    def from_file(cls, path, joints=None, locked=None, tool_site=None) -> "Robot":
+    def from_file(cls, path, joints=None, locked=None, tool_site=None, friction: bool = True) -> "Robot":
         """Loads an MJCF or URDF file (hinge and slide joints).
 
         `joints`: names of the retimed joints (default: every hinge/slide joint); the others are locked at
         `locked` (a dict name -> position, default 0). Torque limits come from the model where it defines them.
         `tool_site`: the name of a site of the model, the tool point of `Limits.tool_speed`/`tool_acceleration`.
+        `friction`: take the joints' damping and frictionloss from the model (MJCF joint `damping`,
+        `frictionloss`) into the torque (True), or leave them out (False; `with_friction` sets other values).
         """
         import mujoco
 
@@ -186,10 +210,13 @@ class Robot:
             limits = limits.replace(torque=torque)
         rng = m.jnt_range[jid]
         limited = m.jnt_limited[jid].astype(bool)
+        dofs = m.jnt_dofadr[jid]
         return cls(mj_model=m, joint_names=tuple(joints), qpos_index=m.jnt_qposadr[jid].copy(),
-                   dof_index=m.jnt_dofadr[jid].copy(), qpos_template=template, limits=limits, torque_source=src,
+                   dof_index=dofs.copy(), qpos_template=template, limits=limits, torque_source=src,
                    position_lower=np.where(limited, rng[:, 0], -np.inf), position_upper=np.where(limited, rng[:, 1], np.inf),
-                   tool_site=None if tool_site is None else str(tool_site))
+                   tool_site=None if tool_site is None else str(tool_site),
+                   damping=m.dof_damping[dofs] if friction else None,
+                   frictionloss=m.dof_frictionloss[dofs] if friction else None)
 
     @functools.cached_property
     def _mjx_model(self):
@@ -333,6 +360,16 @@ class Robot:
     def chunk(self) -> int:
         """States per compiled MJX call (a larger chunk suits an accelerator)."""
         return 1024 if jax.default_backend() == "cpu" else 65536
+
+
+def _friction_values(value, dof: int, name: str) -> np.ndarray:
+    """A joint friction coefficient as (dof,) float64 >= 0 (None: zeros); a ValueError names a bad one."""
+    v = np.zeros(dof) if value is None else np.asarray(value, np.float64)
+    v = np.full(dof, float(v)) if v.ndim == 0 else v
+    if v.shape != (dof,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+        raise ValueError(f"robot {name}: expected a finite value >= 0 or one per retimed joint ({dof},), got "
+                         f"{np.asarray(value).tolist()}")
+    return v.copy()
 
 
 def _sheet_limits(m, dof: int) -> Limits:

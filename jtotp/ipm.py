@@ -59,6 +59,8 @@ VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
 FIT_MIN = 0.3  # see `_interior_start`
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
+ROOT_BACKEND = ("joint damping (Robot.damping) and limits.torque_speed_slope add a term in sdot to the torque rows, "
+                "which the batched IPM does not take: use backend='highs' (or None, which picks it)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,7 +184,10 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     and joint, stored coefficient-major, (B, 3, sets, N+1), so that the node axis is the contiguous one.
     Second-order rows at node k are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are
     padding, with no bounds). On an accelerator (device None: not a CPU; or device=True) the arrays are moved
-    there as they are and rearranged there (`_pack_on_device`: the same values, jax arrays); on a CPU in numpy."""
+    there as they are and rearranged there (`_pack_on_device`: the same values, jax arrays); on a CPU in numpy.
+    Rows with sqrt terms (`constraints.Second.root`) are not taken (a ValueError)."""
+    if any(f.root is not None for f in problems.second):
+        raise ValueError(ROOT_BACKEND)
     if device if device is not None else jax.default_backend() != "cpu":
         return _pack_on_device(problems)
     b, n1 = problems.x_cap.shape

@@ -11,6 +11,7 @@ import numpy as np
 JOINT_KINDS = ("velocity", "acceleration", "jerk", "torque", "torque_rate")
 TOOL_KINDS = ("tool_speed", "tool_acceleration")  # of the robot's tool site: one norm, not one value per joint
 KINDS = JOINT_KINDS + TOOL_KINDS
+FIELDS = KINDS + ("torque_speed_slope",)  # the fields of `Limits`: the bounded kinds and the torque limit's slope
 # time order p of each kind: in a time unit of tau seconds a bound scales by tau**p (torque counts as order 2,
 # torque rate as 3: they are compared with m sddot + c sdot^2, whose units carry 1/s^2)
 ORDER = {"velocity": 1, "acceleration": 2, "jerk": 3, "torque": 2, "torque_rate": 3, "tool_speed": 1,
@@ -38,6 +39,10 @@ class Limits:
     tool_speed (m/s) and tool_acceleration (m/s^2) bound the norm of the velocity and of the acceleration of the
     robot's tool site (`Robot.tool_site`; the bundled robot's is its flange): a positive scalar, or a (B,) array
     of one value per path.
+
+    torque_speed_slope (N m s/rad, or N s/m for a slide joint) makes the torque limit fall with the joint's speed:
+    |tau| may reach torque - k |qd| (upper tau <= upper - k |qd|, lower tau >= lower + k |qd|); k >= 0, a scalar,
+    (dof,) or (B, dof). It needs a torque limit; 0 is no slope.
     """
 
     velocity: Any = None
@@ -47,6 +52,7 @@ class Limits:
     torque_rate: Any = None
     tool_speed: Any = None
     tool_acceleration: Any = None
+    torque_speed_slope: Any = None
 
     def replace(self, **changes) -> "Limits":
         return dataclasses.replace(self, **changes)
@@ -57,7 +63,7 @@ class Limits:
             return v[i] if np.ndim(v) == (1 if kind in TOOL_KINDS else 2) else v
 
         return Limits(**{k: (None if v is None else tuple(pick(k, a) for a in v) if isinstance(v, tuple) else
-                             pick(k, v)) for k, v in ((k, getattr(self, k)) for k in KINDS)})
+                             pick(k, v)) for k, v in ((k, getattr(self, k)) for k in FIELDS)})
 
     def take(self, idx) -> "Limits":
         """Paths idx's limits (a shard of a batch): rows idx of the per-path arrays ((B, dof), or (B,) for a tool
@@ -66,23 +72,25 @@ class Limits:
             pick = lambda a: np.asarray(a)[idx] if np.ndim(a) == (1 if kind in TOOL_KINDS else 2) else a
             return None if v is None else tuple(pick(a) for a in v) if isinstance(v, tuple) else pick(v)
 
-        return Limits(**{k: field(k, getattr(self, k)) for k in KINDS})
+        return Limits(**{k: field(k, getattr(self, k)) for k in FIELDS})
 
     @property
     def per_path(self) -> bool:
         """Whether some field holds per-path arrays ((B, dof), or (B,) for a tool kind)."""
         per = lambda kind, a: np.ndim(a) == (1 if kind in TOOL_KINDS else 2)
-        return any(per(k, a) for k in KINDS if getattr(self, k) is not None
+        return any(per(k, a) for k in FIELDS if getattr(self, k) is not None
                    for a in (getattr(self, k) if isinstance(getattr(self, k), tuple) else (getattr(self, k),)))
 
 
 @dataclasses.dataclass(frozen=True)
 class Bounds:
     """Numeric (lower, upper) bounds per kind, each `(dof,)` float64 (or `(B, dof)`: per path; tool kinds (1,) or
-    (B, 1)), +-inf where there is no limit."""
+    (B, 1)), +-inf where there is no limit; slope: the torque limit's speed slope k (dof,) or (B, dof), or None
+    (no slope: none given, or all zero)."""
 
     lower: dict
     upper: dict
+    slope: Any = None
 
     def has(self, kind: str) -> bool:
         return bool(np.any(np.isfinite(self.lower[kind])) or np.any(np.isfinite(self.upper[kind])))
@@ -90,12 +98,15 @@ class Bounds:
     def scaled(self, tau: float) -> "Bounds":
         """The bounds in a time unit of `tau` seconds: a bound of time order p scales by tau**p (`ORDER`)."""
         f = {k: tau ** ORDER[k] for k in KINDS}
-        return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()})
+        # k |q'| sqrt(x) is compared with the torque (order 2) but carries one 1/s of its own: order 1
+        return Bounds({k: v * f[k] for k, v in self.lower.items()}, {k: v * f[k] for k, v in self.upper.items()},
+                      None if self.slope is None else self.slope * tau)
 
     def take(self, idx) -> "Bounds":
         """Paths idx's bounds, (len(idx), dof) each."""
         pick = lambda v: v[idx] if v.ndim == 2 else np.broadcast_to(v, (len(idx),) + v.shape)  # (n, dof or 1)
-        return Bounds({k: pick(v) for k, v in self.lower.items()}, {k: pick(v) for k, v in self.upper.items()})
+        return Bounds({k: pick(v) for k, v in self.lower.items()}, {k: pick(v) for k, v in self.upper.items()},
+                      None if self.slope is None else pick(self.slope))
 
 
 def _side(value, dof: int, name: str, side: str, n_paths: int | None) -> np.ndarray:
@@ -154,10 +165,22 @@ def normalise(limits: Limits, dof: int, n_paths: int | None = None) -> Bounds:
                 )
             lo = -hi
         lower[kind], upper[kind] = lo, hi
-    if any(v.ndim == 2 for v in list(lower.values()) + list(upper.values())):
+    slope = None
+    if limits.torque_speed_slope is not None:
+        if isinstance(limits.torque_speed_slope, tuple):
+            raise ValueError("limits.torque_speed_slope: one slope k >= 0 per joint (the limit falls by k |qd| on "
+                             "both sides), not a (lower, upper) pair")
+        slope = _side(limits.torque_speed_slope, dof, "torque_speed_slope", "", n_paths)
+        if np.any(slope < 0) or not np.all(np.isfinite(slope)):
+            raise ValueError(f"limits.torque_speed_slope must be finite and >= 0, got {slope.tolist()}")
+        if np.any(slope > 0) and not np.any(np.isfinite(lower["torque"]) | np.isfinite(upper["torque"])):
+            raise ValueError("limits.torque_speed_slope needs a torque limit (limits.torque, or the robot's own)")
+        slope = slope if np.any(slope > 0) else None  # zero: the plain torque rows, bit for bit
+    if any(v.ndim == 2 for v in list(lower.values()) + list(upper.values()) + ([slope] if slope is not None else [])):
         full = lambda k, v: np.broadcast_to(v, (n_paths, width(k, dof)))
         lower, upper = {k: full(k, v) for k, v in lower.items()}, {k: full(k, v) for k, v in upper.items()}
-    return Bounds(lower, upper)
+        slope = None if slope is None else full("torque", slope)
+    return Bounds(lower, upper, slope)
 
 
 def concatenate(parts: list, sizes: list, dof: int) -> Limits:
@@ -165,7 +188,7 @@ def concatenate(parts: list, sizes: list, dof: int) -> Limits:
     field equal in every part stays as it is; any other becomes per-path (B, dof) rows, as (lower, upper) where
     some part gives a pair or no limit."""
     out = {}
-    for kind in KINDS:
+    for kind in FIELDS:
         per = 1 if kind in TOOL_KINDS else 2  # the rank of a per-path field
 
         def same(a, b):
@@ -176,6 +199,8 @@ def concatenate(parts: list, sizes: list, dof: int) -> Limits:
 
         rows = lambda v, n: np.broadcast_to(np.asarray(v, np.float64), (n, dof)[:per])
         values = [getattr(p, kind) for p in parts]
+        if kind == "torque_speed_slope" and not all(same(values[0], v) for v in values):
+            values = [0.0 if v is None else v for v in values]  # no slope is slope 0 (never a pair)
         if all(same(values[0], v) for v in values):
             out[kind] = values[0]
         elif all(v is not None and not isinstance(v, tuple) for v in values):

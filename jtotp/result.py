@@ -34,7 +34,8 @@ class RetimeResult:
     jerk (N-1, dof): row k is the paper's jerk at node k, (qdd_{k+1} - qdd_k) / ((dt_k + dt_{k+1}) / 2).
     jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and
     qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`).
-    tau (N+1, dof), with a robot: m_k u_k + c_k x_k + g_k at the nodes (u as for qdd); None without one.
+    tau (N+1, dof), with a robot: m_k u_k + c_k x_k + g_k at the nodes (u as for qdd), plus the joints' friction
+    b q'_k sdot_k + f_c sign(q'_k) (`Robot.friction`); None without one.
     position_ok, with a robot that has joint ranges: whether the spline q(s), s in [0, 1], stays inside them,
     from each cubic segment's exact extrema (`jtotp.trajectory.position_fields`; a path given as samples: at its
     samples); position_violation says where it leaves them by the most (the message says it too). The status
@@ -174,8 +175,8 @@ def assemble(batch: Samples, outs, tau, single) -> RetimeResult:
     quantities = {"path": constraints.Affine(batch.dq, batch.ddq, np.zeros_like(batch.dq))}
     names = ("acceleration", "jerk", "jerk_ramps")
     if batch.dyn is not None:
-        m, c, g = batch.dyn
-        quantities["torque"], names = constraints.Affine(m, c, g), names + ("torque",)
+        quantities["torque"] = constraints.torque_quantity(*batch.dyn, batch.dq, batch.friction)
+        names = names + ("torque",)
     vals = constraints.values(quantities, delta, x, names)
     qdd, jerk, torque = vals["acceleration"], vals["jerk"], vals.get("torque")
     jerk_start, jerk_end = vals["jerk_ramps"]

@@ -71,6 +71,7 @@ class Samples:
     knots: np.ndarray | None = None  # (B, W', dof) per path spline, when given as waypoints (padded: see coeffs)
     coeffs: list | None = None
     tool: tuple | None = None
+    friction: tuple | None = None  # the robot's (damping, frictionloss) (dof,) each, or None (`Robot.friction`)
 
 
 def _merge_repeated(w: np.ndarray, valid: np.ndarray):
@@ -143,4 +144,5 @@ def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = F
                          f"{list(robot.joint_names)}")
     dyn = None if robot is None else robot.coefficients(q, dq, ddq)
     tool_terms = robot.tool_coefficients(q, dq, ddq) if tool else None
-    return Samples(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn, coeffs=splines, tool=tool_terms), single
+    return Samples(s=s, q=q, dq=dq, ddq=ddq, valid=valid, dyn=dyn, coeffs=splines, tool=tool_terms,
+                   friction=None if robot is None else robot.friction), single

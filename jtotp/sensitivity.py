@@ -20,14 +20,14 @@ from . import _cache, _xla, constraints
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
-from .retime import solve_batch
+from .retime import ROOT_BACKEND, robot_terms, solve_batch
 from .samples import check_knots
 from .samples import grid_points
 
 
 def _bounds(limits: Limits, dof: int):
-    """(lower, upper): {kind: (1, dof or 1)} jax arrays, +-inf where there is no limit; differentiable in the
-    limits."""
+    """(lower, upper): {kind: (1, dof or 1)} jax arrays, +-inf where there is no limit, and the torque limit's
+    slope (1, dof) or None; differentiable in the limits."""
     lower, upper = {}, {}
     for kind in KINDS:
         v, cols = getattr(limits, kind), width(kind, dof)
@@ -39,7 +39,8 @@ def _bounds(limits: Limits, dof: int):
             hi = jnp.broadcast_to(jnp.asarray(v, jnp.float64), (cols,))
             lo = -hi
         lower[kind], upper[kind] = lo[None], hi[None]
-    return lower, upper
+    k = limits.torque_speed_slope
+    return lower, upper, None if k is None else jnp.broadcast_to(jnp.asarray(k, jnp.float64), (dof,))[None]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +53,8 @@ class _Static:
     names: tuple  # the constraint families (`constraints.families`)
     treedef: object
     robot_key: str | None  # `Robot.key`: robots of one model share the compilation
-    robot: object = dataclasses.field(compare=False, repr=False)  # its key stands for it
+    friction: tuple | None  # the robot's (damping, frictionloss) as tuples (`Robot.friction`), part of the key
+    robot: object = dataclasses.field(compare=False, repr=False)  # its key and friction stand for it
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
@@ -92,17 +94,20 @@ def _batch_lagrangian(waypoints, leaves, x, mu, ok, static: _Static):
     q, dq, ddq = jax.vmap(lambda w: _samples(w, s, knots, static.bc_type))(safe)
     terms = {"path": (dq, ddq, jnp.zeros_like(dq))}
     if static.robot is not None:
-        terms["torque"] = static.robot.inverse_coefficients(q, dq, ddq)  # (m, c, g)
+        terms["dynamics"] = static.robot.inverse_coefficients(q, dq, ddq)  # (m, c, g)
     if any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names):
         terms["tool"] = static.robot.tool_terms(q, dq, ddq)  # (v, a)
     dof = waypoints.shape[-1]
 
     def one(terms, lv, xb, mb):
-        lower, upper = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
-        quantities = {k: constraints.Affine(*v) for k, v in terms.items() if k != "tool"}
+        lower, upper, slope = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
+        quantities = {"path": constraints.Affine(*terms["path"])}
+        if "dynamics" in terms:
+            quantities.update(constraints.dynamic_quantities(*terms["dynamics"], terms["path"][0], static.friction))
         if "tool" in terms:
             quantities.update(constraints.tool_quantities(*terms["tool"]))
-        p = constraints.problem(quantities, jnp.asarray(np.diff(s)), lower, upper, static.names, select=False)
+        p = constraints.problem(quantities, jnp.asarray(np.diff(s)), lower, upper, static.names, select=False,
+                                slope=slope)
         return constraints.lagrangian(p, xb, mb)
 
     return jax.vmap(one)(terms, leaves, x, mu) * ok
@@ -150,6 +155,9 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
                          "or Robot.from_file(..., tool_site=name))")
     if robot is not None and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
+    _check_slope(limits, wp.shape[-1])
+    if robot_terms(limits, robot) and (backend == "ipm" or getattr(backend, "batched", False)):
+        raise ValueError(ROOT_BACKEND)
     leaves, treedef = jax.tree_util.tree_flatten(limits)
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
@@ -164,8 +172,9 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
                                          *[jax.lax.stop_gradient(leaf) for leaf in leaves], vmap_method="expand_dims")
     ok = status == int(Status.OK)
+    friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
-                     None if robot is None else robot.key, robot)
+                     None if robot is None else robot.key, friction, robot)
 
     @jax.custom_jvp
     def envelope(theta, t_star):
@@ -220,10 +229,26 @@ class _Host:
         return tuple(jax.tree_util.tree_map(lambda a: a.reshape(lead + per_path + a.shape[2:]), out))
 
 
+def _check_slope(limits: Limits, dof: int):
+    """The torque limit's slope, checked where it is concrete (a traced one: its shape only), before any
+    compilation: a scalar or (dof,), >= 0, with a torque limit."""
+    k = limits.torque_speed_slope
+    if k is None:
+        return
+    if isinstance(k, tuple) or np.shape(k) not in ((), (dof,)):
+        raise ValueError(f"limits.torque_speed_slope: expected a scalar or ({dof},) (motion_time takes one set of "
+                         f"limits for every path), got {k if isinstance(k, tuple) else np.shape(k)}")
+    if limits.torque is None:
+        raise ValueError("limits.torque_speed_slope needs a torque limit (limits.torque, or the robot's own)")
+    if not isinstance(k, jax.core.Tracer) and not np.all(np.asarray(k) >= 0):
+        raise ValueError(f"limits.torque_speed_slope must be finite and >= 0, got {np.asarray(k).tolist()}")
+
+
 def _hashable(v):
-    """A hashable stand-in for a setting: a robot's model key, an array's values, an unhashable object itself."""
+    """A hashable stand-in for a setting: a robot's model key and friction, an array's values, an unhashable
+    object itself."""
     if hasattr(v, "mj_model"):
-        return "robot", v.key
+        return "robot", v.key, tuple(v.damping.tolist()), tuple(v.frictionloss.tolist())
     if isinstance(v, (list, np.ndarray)):
         return np.shape(v), tuple(np.ravel(v).tolist())
     try:

@@ -8,9 +8,15 @@ the linearised mean steps w_0..w_{N-2}. The model is
                            x_k <= velocity / boundary-ramp caps                     (exact)
                            w_k = tangent of h_k at the current iterate xbar        (re-linearised each step)
                            lower w_k <= coef_k . x + offset_k <= upper w_k          (jerk, torque rate; fixed)
+                           torque rows with a term a sqrt(x_k) (damping, a torque-speed slope): each side a
+                           row of its own, linearised at xbar (`Second.linear`)    (re-linearised each step)
 
 Because h_k is convex its tangent lies below it, so every LP solution satisfies the true third-order rows, and
-so does every point between it and xbar (both lie in the same polytope). Each step does an exact line search on
+so does every point between it and xbar (both lie in the same polytope). The same holds for the torque rows' sqrt
+terms: a concave one is replaced by its tangent at xbar, above it and exact at xbar, a convex one by a fixed chord
+(`constraints.Second`), so the linearised rows are a polytope inside the true rows that holds xbar. The first
+LP's tangents are taken at min(cap, 1) (x is of order one), and where that LP is empty at points 64 times lower
+in turn, down to X_MIN, where they are exact at the slowest profile. Each step does an exact line search on
 the true time from the feasible iterate; the first step from the jerk-free optimum is taken whole when that
 optimum violates the third-order rows. When that LP is empty (third-order rows with offsets, e.g. torque rate
 under gravity), the loop restarts from the jerk-free optimum scaled down until it satisfies the true rows.
@@ -67,8 +73,8 @@ def _scale(lower, upper):
 
 
 def _violation(lower, value, upper):
-    """The largest (value - bound) / |bound| over the rows (`_scale`)."""
-    return np.max(np.maximum(value - upper, lower - value) / _scale(lower, upper), initial=-np.inf)
+    """The largest (value - bound) / |bound| over the rows (`_scale`); value: the rows' (upper, lower) values."""
+    return np.max(np.maximum(value[0] - upper, lower - value[1]) / _scale(lower, upper), initial=-np.inf)
 
 
 def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) -> bool:
@@ -76,13 +82,13 @@ def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) 
     if np.any(x > p.x_cap * (1 + rtol)) or np.any(x < 0):
         return False
     for f in p.second:
-        if _violation(f.lower, f.values(x), f.upper) > rtol:
+        if _violation(f.lower, f.sides(x), f.upper) > rtol:
             return False
     if third and p.third:
         h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None]
         for f in p.third:
             lo, hi = f.lower * h, f.upper * h
-            if _violation(lo, f.values(x), hi) > rtol:
+            if _violation(lo, (f.values(x),) * 2, hi) > rtol:
                 return False
     return True
 
@@ -98,9 +104,9 @@ def worst_row(p: Problem, x: np.ndarray):
     for f in p.second + p.third:
         shift = ROW_NODE[FAMILIES[f.name][2]]
         lo, hi = (f.lower, f.upper) if isinstance(f, Second) else (f.lower * h, f.upper * h)
-        value = f.values(x)
+        up, down = f.sides(x) if isinstance(f, Second) else (f.values(x),) * 2
         with np.errstate(invalid="ignore", divide="ignore"):
-            v = np.maximum(value - hi, lo - value) / _scale(lo, hi)
+            v = np.maximum(up - hi, lo - down) / _scale(lo, hi)
         v = np.where(np.isnan(v) | (np.abs(v) == np.inf), -np.inf, v)
         if v.size and np.max(v) > worst:
             k, j = np.unravel_index(np.argmax(v), v.shape)
@@ -126,10 +132,9 @@ def _col(n: int) -> np.ndarray:
     return c
 
 
-def _second_rows(f: Second, col: np.ndarray, ends=None) -> tuple[CSR, np.ndarray]:
-    """The family's rows (rows with no free variable or no finite bound are left out) and, for each LP row, its
-    position in the flattened (N+1, J) array of the family. Fixed end states `ends` (x_0, x_N) move their terms
-    into the bounds."""
+def _second_band(f: Second, col: np.ndarray, ends=None):
+    """A root-free family's rows, flattened (N+1, J): lower, upper, columns and values (M, 2) (0 at a fixed
+    node). Fixed end states `ends` (x_0, x_N) move their terms into the bounds."""
     n = len(col) - 1
     if ends is not None:
         fixed = f.values(np.concatenate([[ends[0]], np.zeros(n - 1), [ends[1]]]))
@@ -138,11 +143,44 @@ def _second_rows(f: Second, col: np.ndarray, ends=None) -> tuple[CSR, np.ndarray
     other = np.concatenate([nodes[1:], [n - 1]])
     cols = np.broadcast_to(np.stack([col, col[other]], axis=-1)[:, None, :], f.self_.shape + (2,)).reshape(-1, 2)
     vals = np.stack([f.self_, f.other], axis=-1).reshape(-1, 2)
-    vals = np.where(cols >= 0, vals, 0.0)
-    lower, upper = f.lower.reshape(-1), f.upper.reshape(-1)
-    keep = np.any(vals != 0, axis=1) & (np.isfinite(lower) | np.isfinite(upper))
-    return (CSR.from_dense_band(lower[keep], upper[keep], np.where(vals != 0, cols, -1)[keep], vals[keep]),
+    return f.lower.reshape(-1), f.upper.reshape(-1), cols, np.where(cols >= 0, vals, 0.0)
+
+
+def _second_rows(f: Second, col: np.ndarray, ends=None, structural: bool = False) -> tuple[CSR, np.ndarray]:
+    """The family's rows (rows with no free variable or no finite bound are left out: with `structural`, rows
+    whose free variables all have zero coefficients stay, for rows re-linearised in place) and, for each LP row,
+    its position in the flattened (N+1, J) array of the family."""
+    lower, upper, cols, vals = _second_band(f, col, ends)
+    entries = cols >= 0 if structural else vals != 0
+    keep = np.any(entries, axis=1) & (np.isfinite(lower) | np.isfinite(upper))
+    return (CSR.from_dense_band(lower[keep], upper[keep], np.where(entries, cols, -1)[keep], vals[keep]),
             np.flatnonzero(keep))
+
+
+class _Roots:
+    """The second-order families with sqrt terms (`Second.root`), each side (upper, lower) as LP rows of its own,
+    linearised at an iterate by `Second.linear` and re-linearised in place. floor (N+1,): the smallest x of each
+    node (X_MIN or half the cap inside, 0 at the fixed ends)."""
+
+    def __init__(self, p: Problem, col: np.ndarray, floor: np.ndarray):
+        self.p, self.col, self.floor = p, col, floor
+        self.families = [i for i, f in enumerate(p.second) if f.root is not None]
+        self.rows = {}  # family index -> (LP rows, positions) of each side, once added
+
+    def __bool__(self):
+        return bool(self.families)
+
+    def halves(self, i: int, xbar: np.ndarray):
+        return self.p.second[i].linear(xbar, self.floor)
+
+    def update(self, lp, xbar: np.ndarray) -> None:
+        for i in self.families:
+            for half, (rows, pos) in zip(self.halves(i, xbar), self.rows[i]):
+                lower, upper, cols, vals = (v[pos] for v in _second_band(half, self.col, self.p.ends))
+                entries = cols >= 0
+                lp.change_coefficients(np.broadcast_to(rows[:, None], cols.shape)[entries], cols[entries],
+                                       vals[entries])
+                lp.change_row_bounds(rows, lower, upper)
 
 
 def _third_rows(f: Third, col: np.ndarray, w0: int) -> CSR:
@@ -247,30 +285,42 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     n = p.n
     col = _col(n)
     ny = n - 1
-    built = [_second_rows(f, col, p.ends) for f in p.second]
-    rows = CSR.concat([b[0] for b in built]) if built else CSR.empty()
+    x_min = np.minimum(X_MIN, 0.5 * p.x_cap[1:-1])
+    roots = _Roots(p, col, np.concatenate([[0.0], x_min, [0.0]]))
+    x_lin = _with_ends(p, np.maximum(np.minimum(p.x_cap[1:-1], 1.0), x_min))  # the first LP's tangent points
+    parts = [[_second_rows(h, col, p.ends, structural=True) for h in roots.halves(i, x_lin)] if f.root is not None
+             else [_second_rows(f, col, p.ends)] for i, f in enumerate(p.second)]
+    flat = [part for family in parts for part in family]
+    rows = CSR.concat([b[0] for b in flat]) if flat else CSR.empty()
+    second_map = _second_map(parts)
+    roots.rows = {i: second_map[i] for i in roots.families}
     # The largest profile (a lattice maximum when the rows allow one) is the first linearisation point.
     weight = 0.5 * (p.delta[:-1] + p.delta[1:])
-    x_min = np.minimum(X_MIN, 0.5 * p.x_cap[1:-1])
     lp = backend.model(np.concatenate([-weight, np.zeros(n)]), np.concatenate([x_min, np.zeros(n)]),
                        np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), rows)
     status = lp.solve()
+    while roots and status == LPStatus.INFEASIBLE and np.any(x_lin[1:-1] > x_min):
+        # the tangents' intercepts may leave no room at all: take them lower (at x_min they hold x = x_min)
+        x_lin = _with_ends(p, np.maximum(x_lin[1:-1] / 64, x_min))
+        roots.update(lp, x_lin)
+        status = lp.solve()
     if status != LPStatus.OPTIMAL:
         culprit = worst_row(p, slowest(p)) if status == LPStatus.INFEASIBLE else None
         return Solution(np.zeros(n + 1), status, False, 1, np.inf, False, culprit=culprit)
     xbar = _with_ends(p, np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]))
     if np.any(xbar[1:-1] <= 2 * x_min):
-        # a vertex at rest inside the path has no finite tangent of dt there: move into the interior
+        # a vertex at rest inside the path has no finite tangent of dt there: move into the interior (sqrt terms
+        # make the true rows' set non-convex: the midpoint only where it satisfies them)
         inner = _uniform_point(p)
         if inner is not None:
-            xbar = 0.5 * (xbar + inner)
+            mid = 0.5 * (xbar + inner)
+            xbar = mid if not roots or feasible(p, mid, 0.0, third=False) else inner
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
-    loop = _Loop(p, lp, col, tol, max_iter, x_min, deadline)
+    loop = _Loop(p, lp, col, tol, max_iter, x_min, deadline, roots)
     loop.add_cut(xbar)
     xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
-    second_map = _second_map(built)
     if not (ok and p.third and n >= 2):
-        mult = _duals(lp, p, xbar, second_map, None, None) if (duals and ok) else None
+        mult = _duals(lp, p, xbar, second_map, None, None, roots) if (duals and ok) else None
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
             scaled = _scaled_feasible(p, xbar)
             xbar = scaled if scaled is not None else np.zeros(n + 1)
@@ -294,23 +344,26 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
         fallback = _scaled_feasible(p, x_third)
         x_third = fallback if fallback is not None else np.zeros(n + 1)
-    mult = _duals(lp, p, x_third, second_map, link, third_rows) if (duals and ok) else None
+    mult = _duals(lp, p, x_third, second_map, link, third_rows, roots) if (duals and ok) else None
     # an empty LP linearised at a feasible profile: the row that binds there is what keeps it from moving on
     culprit = worst_row(p, x_third) if loop.status == LPStatus.INFEASIBLE else None
     return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult,
                     timed_out=loop.timed_out, culprit=culprit)
 
 
-def _second_map(built):
-    """(LP row indices, positions in the family's flattened array) per second-order family."""
+def _second_map(parts):
+    """Per second-order family, its LP rows: [(LP row indices, positions in the family's flattened array)], one
+    pair for both sides, or (upper, lower) for a family with sqrt terms (`_Roots`)."""
     out, start = [], 0
-    for rows, pos in built:
-        out.append((np.arange(start, start + rows.n_rows), pos))
-        start += rows.n_rows
+    for family in parts:
+        out.append([])
+        for rows, pos in family:
+            out[-1].append((np.arange(start, start + rows.n_rows), pos))
+            start += rows.n_rows
     return out
 
 
-def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows) -> Duals | None:
+def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows, roots) -> Duals | None:
     """Multipliers at x from one more (warm) LP: min grad T(x) . y over the rows, third-order rows linearised at
     x. At a KKT point x solves it, and its duals are multipliers of the original problem (the cut model's duals
     would not refer to T). HiGHS: row_dual = d objective / d active bound (< 0 at an upper bound)."""
@@ -320,15 +373,18 @@ def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows) -> Duals
     lp.change_costs(np.arange(ny + n), np.concatenate([grad, np.zeros(n)]))
     if link is not None:
         _relinearise(lp, p, x, link)
+    if roots:
+        roots.update(lp, x)  # the tangents at x: the true rows' values and gradients there
     if lp.solve() != LPStatus.OPTIMAL:
         return None
     rd, cd = lp.row_duals(), lp.col_duals()
     cap = np.zeros(n + 1)
     cap[1:-1] = np.maximum(-cd[:ny], 0.0)
     second = []
-    for f, (rows, pos) in zip(p.second, second_map):
+    for f, family in zip(p.second, second_map):
+        (up_rows, up_pos), (lo_rows, lo_pos) = family * 2 if len(family) == 1 else family
         up, lo = np.zeros(f.self_.size), np.zeros(f.self_.size)
-        up[pos], lo[pos] = np.maximum(-rd[rows], 0.0), np.maximum(rd[rows], 0.0)
+        up[up_pos], lo[lo_pos] = np.maximum(-rd[up_rows], 0.0), np.maximum(rd[lo_rows], 0.0)
         second.append((up.reshape(f.self_.shape), lo.reshape(f.self_.shape)))
     third = []
     for f, rows in zip(p.third, third_rows or ()):
@@ -341,8 +397,9 @@ def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows) -> Duals
 class _Loop:
     """LP step + line search + cuts, until the model gap closes or the iteration budget is spent."""
 
-    def __init__(self, p, lp, col, tol, max_iter, x_min, deadline=None):
+    def __init__(self, p, lp, col, tol, max_iter, x_min, deadline=None, roots=None):
         self.p, self.lp, self.col, self.tol, self.max_iter, self.x_min = p, lp, col, tol, max_iter, x_min
+        self.roots = roots
         self.iterations, self.status, self.gap, self.feasible = 1, LPStatus.OPTIMAL, np.inf, True
         self.deadline, self.timed_out = deadline, False
         self.cuts = []
@@ -366,6 +423,8 @@ class _Loop:
                 return xbar, False
             if link is not None:
                 _relinearise(lp, p, xbar, link)
+            if self.roots:
+                self.roots.update(lp, xbar)
             self.iterations += 1
             self.status = lp.solve()
             if self.status != LPStatus.OPTIMAL:

@@ -23,6 +23,7 @@ import json
 
 import numpy as np
 
+from . import constraints
 from . import path as path_mod
 from .limits import TOOL_KINDS, normalise
 from .result import Status
@@ -31,8 +32,9 @@ from .result import Status
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
     """Samples on a uniform time grid (M,): s, sdot, sddot and q, qd, qdd, jerk (M, dof) (sddot and jerk are
-    None for the grid points themselves, whose sddot is two-valued); tau (M, dof) with a robot; torque_rate
-    (M-1, dof) by differences of tau. position_ok: None without a robot's joint range, else whether every sample
+    None for the grid points themselves, whose sddot is two-valued); tau (M, dof) with a robot, the motor's torque
+    with the joints' friction (`Robot.friction`: b qd + f_c sign(q')); torque_rate (M-1, dof) by differences of
+    the rigid-body torque (tau without friction, whose Coulomb term jumps where a joint reverses). position_ok: None without a robot's joint range, else whether every sample
     lies inside it (the spline may overshoot between waypoints). A batch's samples (`sample_batch`) carry a
     leading B on every array, padded to the longest path: path b has `lengths[b]` samples and then holds its
     last one (at rest, at t = T_b; torque rate 0); position_ok is then (B,). `lengths` is None for one path.
@@ -137,9 +139,10 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
     tau = rate = position_ok = tool_speed = tool_acceleration = None
     names = tuple(f"q{j}" for j in range(q.shape[1]))
     if res.robot is not None:
-        m, c, g = res.robot.coefficients(q, d1, d2)
-        tau = m * col(sdd) + c * col(sd**2) + g
-        rate = np.diff(tau, axis=0) / col(np.diff(t)) if len(t) > 1 else np.zeros((0, q.shape[1]))
+        torques = constraints.dynamic_quantities(*res.robot.coefficients(q, d1, d2), d1, res.robot.friction)
+        tau = torques["torque"].at(sd**2, sdd)
+        rigid = torques["rigid_torque"].at(sd**2, sdd)
+        rate = np.diff(rigid, axis=0) / col(np.diff(t)) if len(t) > 1 else np.zeros((0, q.shape[1]))
         names = res.robot.joint_names
         position_ok = bool(np.all(q >= res.robot.position_lower - 1e-12) and np.all(q <= res.robot.position_upper + 1e-12))
         if res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS):
@@ -153,7 +156,8 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
 
 def _ratios(res, traj: Trajectory) -> dict:
     """{kind: (value / limit (M', dof), sample times (M',))} for each limited kind; torque rate, a difference of
-    samples, is placed at the first sample of each pair."""
+    samples, is placed at the first sample of each pair. The torque's limit falls with the joint's speed by
+    `torque_speed_slope` k: its ratio is the larger of (tau + k |qd|) / upper and (tau - k |qd|) / lower."""
     bounds = normalise(res.limits, traj.q.shape[1])
     norm = lambda v: None if v is None else v[:, None]  # one column: the tool point's
     values = {"velocity": traj.qd, "acceleration": traj.qdd, "jerk": traj.jerk, "torque": traj.tau,
@@ -164,7 +168,11 @@ def _ratios(res, traj: Trajectory) -> dict:
         if v is None or not bounds.has(kind) or not len(v):
             continue
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(v >= 0, v / bounds.upper[kind], v / bounds.lower[kind])
+            if kind == "torque" and bounds.slope is not None:
+                w = bounds.slope * np.abs(traj.qd)
+                ratio = np.maximum((v + w) / bounds.upper[kind], (v - w) / bounds.lower[kind])
+            else:
+                ratio = np.where(v >= 0, v / bounds.upper[kind], v / bounds.lower[kind])
         out[kind] = np.where(np.isfinite(ratio), ratio, 0.0), traj.t[:len(v)]
     return out
 
