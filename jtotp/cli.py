@@ -93,7 +93,7 @@ def _load_waypoints(path: str) -> np.ndarray:
     return np.asarray(data, dtype=np.float64)
 
 
-def _load_robot(arg: str, tool_site: str | None = None):
+def _load_robot(arg: str, tool_site: str | None = None, friction: bool = True):
     import xml.etree.ElementTree as ET
 
     import jtotp
@@ -110,7 +110,7 @@ def _load_robot(arg: str, tool_site: str | None = None):
     if root not in ("mujoco", "robot"):
         raise InputError(f"--robot {arg}: not an MJCF or URDF model (its root element is <{root}>, expected "
                          "<mujoco> or <robot>)")
-    return jtotp.Robot.from_file(arg, tool_site=tool_site)
+    return jtotp.Robot.from_file(arg, tool_site=tool_site, friction=friction)
 
 
 def _output_format(out: str, fmt: str | None) -> str:
@@ -185,7 +185,8 @@ def _limits(args, robot):
     import jtotp
 
     base = robot.limits if robot is not None else jtotp.Limits()
-    given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate")}
+    given = {k: _vector(getattr(args, k)) for k in ("velocity", "acceleration", "jerk", "torque", "torque_rate",
+                                                    "torque_speed_slope")}
     for k in ("tool_speed", "tool_acceleration"):
         value = _vector(getattr(args, k))
         if np.ndim(value):
@@ -220,7 +221,7 @@ def _retime_parquet(args) -> int:
         raise InputError(f"--out {out}: Parquet inputs give Parquet files in a folder; name a folder (no --format)")
     if out.is_dir() and any(out.iterdir()):
         raise InputError(f"--out {out}: the folder is not empty; name a new or empty one")
-    robot = _load_robot(args.robot, args.tool_site) if args.robot else None
+    robot = _load_robot(args.robot, args.tool_site, args.friction) if args.robot else None
     limits = _limits(args, robot)
     distributed = _distributed(args.ray)
     import pyarrow.parquet as pq
@@ -259,7 +260,7 @@ def _retime(args) -> int:
                          "give at least one path")
     if args.tool_site and not args.robot:
         raise InputError("--tool-site needs --robot")
-    robot = _load_robot(args.robot, args.tool_site) if args.robot else None
+    robot = _load_robot(args.robot, args.tool_site, args.friction) if args.robot else None
     limits = _limits(args, robot)
     dense = (args.rate or 1000.0) if args.dense_check else None
     if args.ray is not None:  # one path goes as a batch of one
@@ -444,6 +445,10 @@ def main(argv=None) -> int:
     rt.add_argument("--robot", help="MJCF/URDF file, or 'default' for the bundled Panda (enables torque limits)")
     for name in ("velocity", "acceleration", "jerk", "torque", "torque-rate"):
         rt.add_argument(f"--{name}", help=f"{name} limit: one number or one per joint, comma-separated")
+    rt.add_argument("--torque-speed-slope", help="the torque limit falls by this times |qd| [N m s/rad]: one number "
+                    "or one per joint, comma-separated (needs --robot)")
+    rt.add_argument("--friction", action=argparse.BooleanOptionalAction, default=True,
+                    help="add the model's joint damping and frictionloss to the torque (default: on)")
     rt.add_argument("--tool-speed", help="limit on the speed of the robot's tool site [m/s] (needs --robot)")
     rt.add_argument("--tool-acceleration", help="limit on the acceleration of the robot's tool site [m/s^2]")
     rt.add_argument("--tool-site", help="the model's site that --tool-speed/--tool-acceleration bound (default: "

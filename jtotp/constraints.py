@@ -5,7 +5,10 @@ u_k = (x_{k+1} - x_k) / (2 Delta_k) and dt_k = 2 Delta_k / (sqrt x_k + sqrt x_{k
 affine in (x, u) at each node (`Affine`): Q_k = second_k x_k + first_k u + rest_k, two-valued at a node: Q_k^+ with
 the next segment's u_k (the end node: u_{N-1}), Q_k^- with the previous one's u_{k-1}. Two quantities are bounded:
 the joint acceleration qdd = q'' x + q' u (rest 0) and, with a robot, the torque tau = c x + m u + g (m = M q',
-c = M q'' + C(q, q') q', g gravity), and, with the robot's tool site, the tool point's velocity v sdot and
+c = M q'' + C(q, q') q', g gravity) plus the joints' friction b q' sqrt(x) + f_c sign(q') (`torque_quantity`; the
+torque-rate families bound the rigid-body part, "rigid_torque"), its limit lowered by the slope k |q'| sqrt(x)
+(`Second.root`: the sqrt terms, exact where concave on their bounded side, else a chord), and, with the robot's
+tool site, the tool point's velocity v sdot and
 acceleration a x + v u (v = J q', a = J q'' + (dJ/dq q') q'; `tool_quantities`). The families, each a value
 within its limit's signed (lower, upper):
 

@@ -21,7 +21,7 @@ import os
 import numpy as np
 
 from .backend import HighsBackend
-from .limits import KINDS, Limits, normalise
+from .limits import FIELDS, Limits, normalise
 from .result import RetimeResult, Status, concatenate
 from .retime import _WhenCompiled, _backend, retime
 
@@ -235,7 +235,7 @@ def _limit_columns(batch: dict, limits: Limits, n: int) -> Limits:
     `lower_<kind>`, `upper_<kind>` replace that kind of `limits` with per-path rows."""
     rows = lambda col: np.array([np.asarray(v, np.float64) for v in batch[col]]).reshape(n, -1)
     given = {}
-    for kind in KINDS:
+    for kind in FIELDS:
         if kind in batch:
             given[kind] = rows(kind)
         elif f"lower_{kind}" in batch and f"upper_{kind}" in batch:

@@ -253,3 +253,20 @@ def test_bad_values_and_backends_at_the_boundary(frictional):
     one = jtotp.retime(w, lim.replace(torque_speed_slope=SLOPE), robot=robot, backend="highs")
     np.testing.assert_allclose(res.duration[0], one.duration, rtol=1e-12)
     assert res.duration[1] < res.duration[0]
+
+
+def test_command_line_slope_and_friction(frictional, tmp_path):
+    from jtotp.cli import main
+
+    robot, _, path = frictional
+    paths = example_paths()[:2]
+    np.savez(tmp_path / "p.npz", waypoints=paths)
+    out = tmp_path / "r.npz"
+    args = ["retime", str(tmp_path / "p.npz"), "--robot", path, "--torque-speed-slope", ",".join(map(str, SLOPE)),
+            "--out", str(out), "--no-dense-check"]
+    lim = robot.limits.replace(torque_speed_slope=SLOPE)
+    assert main(args) == 0
+    np.testing.assert_allclose(np.load(out)["duration"], jtotp.retime(paths, lim, robot=robot).duration, rtol=1e-12)
+    assert main(args + ["--no-friction"]) == 0
+    plain = jtotp.Robot.from_file(path, friction=False)
+    np.testing.assert_allclose(np.load(out)["duration"], jtotp.retime(paths, lim, robot=plain).duration, rtol=1e-12)
