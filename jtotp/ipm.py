@@ -11,6 +11,9 @@ Its Newton system in x, Hessian of T (tridiagonal) plus G^T diag(z/s) G, is pent
 banded Cholesky in a `lax.scan` over the nodes, never as a dense N x N matrix. A fixed iteration budget with a
 per-path mask keeps shapes static: nothing recompiles as paths finish.
 
+Torque rows with sqrt terms (joint damping, a torque-speed slope: `constraints.Second.root`) are linearised by
+`Second.linear`, at xmin in the jerk-free subproblem (exact at the slowest profile) and at xbar in the outer loop,
+which then runs without third-order rows too.
 Third-order rows use the globalised loop of `slp`: the jerk-free optimum x0 first (third-order rows off), then
 the rows are linearised at the iterate xbar (the tangent of the convex mean step h: conservative), the
 subproblem is solved from a strictly interior start, and an exact line search on the true time along [xbar, x]
@@ -59,8 +62,12 @@ VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
 FIT_MIN = 0.3  # see `_interior_start`
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
-ROOT_BACKEND = ("joint damping (Robot.damping) and limits.torque_speed_slope add a term in sdot to the torque rows, "
-                "which the batched IPM does not take: use backend='highs' (or None, which picks it)")
+ROOT_FIELDS = ("self", "other", "lower", "upper", "up", "lo")  # a family with sqrt terms: its Second's arrays
+
+
+def _root_sets(a) -> int:
+    """Row sets per side of the families with sqrt terms in packed arrays (`pack`)."""
+    return sum(a[f"root{at}_self"].shape[-1] for at in (0, 1) if f"root{at}_self" in a)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,18 +192,27 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     Second-order rows at node k are centred at k; third-order row k (nodes k..k+2) at k + 1 (c = 0 and N are
     padding, with no bounds). On an accelerator (device None: not a CPU; or device=True) the arrays are moved
     there as they are and rearranged there (`_pack_on_device`: the same values, jax arrays); on a CPU in numpy.
-    Rows with sqrt terms (`constraints.Second.root`) are not taken (a ValueError)."""
-    if any(f.root is not None for f in problems.second):
-        raise ValueError(ROOT_BACKEND)
-    if device if device is not None else jax.default_backend() != "cpu":
+    A family with sqrt terms (`constraints.Second.root`) is kept as its Second's arrays (B, N+1, J), grouped by
+    its root node (`Second.at`), for `_rows` to linearise (`Second.linear`) at each subproblem's point; such
+    batches are packed in numpy."""
+    roots = any(f.root is not None for f in problems.second)
+    if (device if device is not None else jax.default_backend() != "cpu") and not roots:
         return _pack_on_device(problems)
     b, n1 = problems.x_cap.shape
     nodes_last = lambda v: np.moveaxis(v, 1, -1)  # (B, N+1, ...) -> (B, ..., N+1)
     pad = lambda v, fill: np.pad(v, [(0, 0), (1, 1)] + [(0, 0)] * (v.ndim - 2), constant_values=fill)
     layout, sets = [], 0
     a2, lo2, hi2, c3, o3, lo3, hi3 = ([] for _ in range(7))
+    root = {at: {k: [] for k in ROOT_FIELDS} for at in (0, 1)}
+    root_sets = 0
     for f in problems.second:
         J = f.self_.shape[-1]
+        if f.root is not None:  # its sets follow the third-order ones (see `_rows`); at 0 first, then at 1
+            group = root[f.at]
+            for k, v in zip(ROOT_FIELDS, (f.self_, f.other, f.lower, f.upper) + tuple(f.root)):
+                group[k].append(np.broadcast_to(v, f.self_.shape))
+            layout.append(("root", f.at, J))
+            continue
         layout.append(("second", slice(sets, sets + J), J))
         sets += J
         coef = np.zeros((b, 3, J, n1))
@@ -221,6 +237,19 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
                   a2=cat(a2, 2, (3, 0, n1)), lo2=cat(lo2, 1, (0, n1)), hi2=cat(hi2, 1, (0, n1)),
                   c3=cat(c3, 2, (3, 0, n1)), o3=cat(o3, 1, (0, n1)), lo3=cat(lo3, 1, (0, n1)),
                   hi3=cat(hi3, 1, (0, n1)))
+    for at, group in root.items():
+        if group["self"]:
+            arrays.update({f"root{at}_{k}": np.concatenate(v, axis=-1) for k, v in group.items()})
+    # the root families' sets, in `_rows`' order: at 0 then at 1, each family's J columns in turn
+    offset, order = 0, []
+    for at in (0, 1):
+        for i, entry in enumerate(layout):
+            if entry[0] == "root" and entry[1] == at:
+                order.append((i, slice(offset, offset + entry[2])))
+                offset += entry[2]
+    layout = list(layout)
+    for i, sl in order:
+        layout[i] = ("root", sl, layout[i][2])
     return Packed(arrays, tuple(layout))
 
 
@@ -281,8 +310,9 @@ def unpack(packed: Packed, out: dict, problems: constraints.Problem, duals: bool
             cap[1:-1] = out["mu_cap"][i][1:-1]
             second, third = [], []
             for kind, sets, _ in packed.layout:
-                if kind == "second":
-                    up, lo = out["mu2"][i][0][sets], out["mu2"][i][1][sets]  # (J, N+1)
+                if kind in ("second", "root"):
+                    mu = out["mu2" if kind == "second" else "mu_root"][i]
+                    up, lo = mu[0][sets], mu[1][sets]  # (J, N+1)
                     second.append((up.T.copy(), lo.T.copy()))
                 else:
                     up, lo = out["mu3"][i][0][sets], out["mu3"][i][1][sets]
@@ -368,11 +398,40 @@ def _mean_step_tangent(xbar, delta):
     return jnp.concatenate([one, h, one]), jnp.concatenate([three, grad, three], axis=1)
 
 
+def _second_sets(self_, other):
+    """A Second's coefficients (N+1, J) as row sets (3, J, N+1) centred at the nodes (node N: `other` on x_{N-1})."""
+    self_, other = self_.T, other.T
+    zero = jnp.zeros_like(other[:, :1])
+    return jnp.stack([jnp.concatenate([jnp.zeros_like(other[:, :-1]), other[:, -1:]], axis=-1), self_,
+                      jnp.concatenate([other[:, :-1], zero], axis=-1)])
+
+
+def _root_rows(a, xbar, xmin):
+    """The families with sqrt terms linearised at xbar (`constraints.Second.linear`; None: at xmin, where the
+    tangents are exact at the slowest profile), as one-sided row sets: the upper sides' (3, Sr, N+1), then the
+    lower sides'; each with (lo, hi) (Sr, N+1)."""
+    point = xmin if xbar is None else xbar
+    halves = []
+    for at in (0, 1):
+        if f"root{at}_self" in a:
+            f = constraints.Second(*(a[f"root{at}_{k}"] for k in ROOT_FIELDS[:4]), root=(a[f"root{at}_up"],
+                                   a[f"root{at}_lo"]), at=at, cap=a["cap"])
+            halves.append(f.linear(point, xmin))
+    out = []
+    for side in (0, 1):
+        G = jnp.concatenate([_second_sets(h[side].self_, h[side].other) for h in halves], axis=1)
+        lo = jnp.concatenate([h[side].lower.T for h in halves])
+        hi = jnp.concatenate([h[side].upper.T for h in halves])
+        out.append((G, lo, hi))
+    return out
+
+
 def _rows(a, xbar, third_on, xmin):
     """All rows lo <= G x <= hi at the linearisation point xbar as row sets, G (3, S, N+1), lo and hi (S, N+1)
     (an infinite side is no row): the second-order rows (two-sided), the linearised third-order rows (an upper
-    and a lower set per joint, whose coefficients differ through the tangent of h), and last the bounds
-    xmin <= x <= cap of the interior nodes."""
+    and a lower set per joint, whose coefficients differ through the tangent of h), the families with sqrt
+    terms (an upper and a lower set per joint, linearised at xbar, or at xmin in the jerk-free subproblem:
+    `_root_rows`), and last the bounds xmin <= x <= cap of the interior nodes."""
     n1 = a["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     unit = jnp.zeros((3, 1, n1)).at[1].set(1.0)
@@ -387,6 +446,9 @@ def _rows(a, xbar, third_on, xmin):
         G += [a["c3"] - hi3[None] * dh[:, None], a["c3"] - lo3[None] * dh[:, None]]
         lo += [-none, jnp.where(fl, lo3 * const - a["o3"], -jnp.inf)]
         hi += [jnp.where(fu, hi3 * const - a["o3"], jnp.inf), none]
+    if _root_sets(a):
+        for g, l, h in _root_rows(a, xbar, xmin):
+            G.append(g), lo.append(l), hi.append(h)
     G.append(unit)
     lo.append(jnp.where(inner, xmin, -jnp.inf)[None])
     hi.append(jnp.where(inner & jnp.isfinite(a["cap"]), a["cap"], jnp.inf)[None])
@@ -797,6 +859,7 @@ class _Plan:
 
     s2: int
     s3: int
+    sr: int
     full: int
     first: int
     rows: int
@@ -804,11 +867,16 @@ class _Plan:
 
     @classmethod
     def of(cls, a, rows_per_node):
-        s2, s3 = a["a2"].shape[-2], a["c3"].shape[-2]
-        full = s2 + 2 * s3 + 1
+        s2, s3, sr = a["a2"].shape[-2], a["c3"].shape[-2], _root_sets(a)
+        full = s2 + 2 * s3 + 2 * sr + 1
         first = min(rows_per_node, JERK_FREE_ROWS) if rows_per_node and 2 * JERK_FREE_ROWS <= s2 else 0
-        rows = rows_per_node if s3 and rows_per_node and rows_per_node < full - 1 else 0
-        return cls(s2, s3, full, first, rows, min(rows, LATER_ROWS))
+        rows = rows_per_node if (s3 or sr) and rows_per_node and rows_per_node < full - 1 else 0
+        return cls(s2, s3, sr, full, first, rows, min(rows, LATER_ROWS))
+
+    @property
+    def outer(self) -> bool:
+        """Whether rows are re-linearised at the iterates (third-order rows, sqrt terms): the outer loop runs."""
+        return bool(self.s3 or self.sr)
 
 
 def _xmin(a):
@@ -827,7 +895,7 @@ def _initial(a, plan):
         y = jnp.where(jnp.all(jnp.isfinite(y)), y, jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
     return dict(phase=zero, xbar=jnp.zeros(n1), y=y, feas=no, it=zero, steps=zero, ok=no,
                 infeasible=no, again=no, t_old=jnp.asarray(jnp.inf), rnd=zero, mu2=jnp.zeros((2, plan.s2, n1)),
-                mu3=jnp.zeros((2, plan.s3, n1)), mu_cap=jnp.zeros(n1))
+                mu3=jnp.zeros((2, plan.s3, n1)), mu_root=jnp.zeros((2, plan.sr, n1)), mu_cap=jnp.zeros(n1))
 
 
 def _open(a, st, plan, stage, k):
@@ -864,7 +932,9 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
     delta = a["delta"]
     y, z = c["x"], c["z"]
     done = _centre_converged(sub, c, delta, tol) & found
-    s2, s3 = plan.s2, plan.s3
+    s2, s3, sr = plan.s2, plan.s3, plan.sr
+    r0 = s2 + (2 * s3 if stage else 0)  # the sqrt families' sets follow the third-order ones (none in stage 0)
+    roots = lambda z: jnp.stack([z[0, r0:r0 + sr], z[1, r0 + sr:r0 + 2 * sr]])
     st = {**st, "y": y, "steps": st["steps"] + c["k"]}
     again = jnp.asarray(False)
     if plan.first if stage == 0 else plan.rows:
@@ -875,9 +945,9 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
         done = done & clean
     retry = {**st, "again": jnp.asarray(True), "rnd": st["rnd"] + 1}
     if stage == 0:
-        st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_cap=z[0, -1], again=jnp.asarray(False),
-                  rnd=jnp.asarray(0))
-        if not s3:  # the jerk-free optimum is the answer
+        st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_root=roots(z), mu_cap=z[0, -1],
+                  again=jnp.asarray(False), rnd=jnp.asarray(0))
+        if not plan.outer:  # the jerk-free optimum is the answer
             return _where(again, retry, {**st, "phase": jnp.asarray(2), "ok": done})
         final = ~done | (outer == 0)
         return _where(again, retry, {**st, "phase": jnp.where(final, 2, 1), "feas": _true_feasible(y, a),
@@ -892,7 +962,8 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
     moved = {**st, "xbar": jnp.where(found, x_next, xbar), "feas": feas | found, "it": it, "ok": ok,
              "infeasible": st["infeasible"] | (~found & ~feas), "t_old": t_new, "rnd": jnp.asarray(0),
              "again": jnp.asarray(False), "phase": jnp.where(final, 2, 1)}
-    moved.update(mu2=z[:, :s2], mu_cap=z[0, -1], mu3=jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]))
+    moved.update(mu2=z[:, :s2], mu_cap=z[0, -1], mu3=jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]),
+                 mu_root=roots(z))
     return _where(again, retry, moved)
 
 
@@ -959,7 +1030,7 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
     run=False: the outputs of the initial state, whose shapes the stages keep (cheap to trace, for sizing)."""
     plan = _Plan.of(arrays, rows_per_node)
     st = _over_paths(lambda a: _initial(a, plan), arrays["delta"].shape[0])(arrays)
-    stages = ((0, 1, 2) if plan.rows else (0, 2)) if plan.s3 else (0,)
+    stages = ((0, 1, 2) if plan.rows else (0, 2)) if plan.outer else (0,)
     trips = rounds = jnp.asarray(0, jnp.int32)
     for stage in stages if run else ():
         st, t, r = _stage(arrays, st, plan, stage, newton, outer, tol, unroll, share, solver)
@@ -968,7 +1039,7 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     return dict(x=jnp.where(inner, st["xbar"], 0.0), ok=st["ok"], infeasible=st["infeasible"],
                 newton=st["steps"], outer=st["it"], gap=jnp.where(st["ok"], tol, jnp.inf), mu2=st["mu2"],
-                mu3=st["mu3"], mu_cap=st["mu_cap"], chunk_steps=jnp.full(b, trips), chunk_rounds=jnp.full(b, rounds))
+                mu3=st["mu3"], mu_root=st["mu_root"], mu_cap=st["mu_cap"], chunk_steps=jnp.full(b, trips), chunk_rounds=jnp.full(b, rounds))
 
 
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator

@@ -22,7 +22,7 @@ import numpy as np
 from . import path as path_mod
 from . import _cache, constraints, dense, result, samples, slp, trajectory
 from .backend import HighsBackend
-from .ipm import ROOT_BACKEND, IpmBackend
+from .ipm import IpmBackend
 from .limits import TOOL_KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
@@ -67,15 +67,6 @@ def _backend(backend, n_paths: int, third_order: str = "slp"):
     if isinstance(backend, str):
         raise ValueError(f"backend: expected 'highs', 'ipm' or a backend object, got {backend!r}")
     return backend
-
-
-def robot_terms(limits, robot) -> bool:
-    """Whether the torque rows get a term in sdot (`constraints.Second.root`): a robot with joint damping and a
-    torque limit, or a torque-speed slope (a traced one counts); such rows need HiGHS."""
-    k = getattr(limits, "torque_speed_slope", None)
-    slope = k is not None and (isinstance(k, (tuple, jax.core.Tracer)) or bool(np.any(np.asarray(k) != 0)))
-    damped = robot is not None and bool(np.any(robot.damping > 0)) and getattr(limits, "torque", None) is not None
-    return slope or damped
 
 
 def _progress(show: bool, total: int):
@@ -251,10 +242,6 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     if moving_ends:
         if getattr(backend, "batched", False) or backend == "ipm":
             raise ValueError("start_velocity / end_velocity need backend='highs' (or None)")
-        backend = HighsBackend() if backend is None else backend
-    if robot_terms(limits, robot):
-        if getattr(backend, "batched", False) or backend == "ipm":
-            raise ValueError(ROOT_BACKEND)
         backend = HighsBackend() if backend is None else backend
     bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
     bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +

@@ -20,7 +20,7 @@ from . import _cache, _xla, constraints
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
-from .retime import ROOT_BACKEND, robot_terms, solve_batch
+from .retime import solve_batch
 from .samples import check_knots
 from .samples import grid_points
 
@@ -156,8 +156,6 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     if robot is not None and limits.torque is None:
         limits = limits.replace(torque=robot.limits.torque)
     _check_slope(limits, wp.shape[-1])
-    if robot_terms(limits, robot) and (backend == "ipm" or getattr(backend, "batched", False)):
-        raise ValueError(ROOT_BACKEND)
     leaves, treedef = jax.tree_util.tree_flatten(limits)
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]

@@ -146,7 +146,7 @@ def test_dense_samples_with_friction_within_the_falling_limit(frictional):
 
 def test_coulomb_friction_is_a_shift_of_the_limits():
     """f_c sign(q') on a path whose joints each move one way: the motor's limits (-F, F) on tau_rb + f_c s are
-    the rigid-body limits (-F - f_c s, F - f_c s); both backends take the Coulomb term."""
+    the rigid-body limits (-F - f_c s, F - f_c s), on both backends."""
     robot = jtotp.Robot.default()
     w = np.linspace([0.0, 0.0, 0.0, -2.0, 0.0, 1.0, 0.0], [1.0, -0.5, 0.4, -1.2, 0.6, 1.8, -0.8], 4)
     fc = np.array([8.0, 8.0, 6.0, 6.0, 2.0, 2.0, 2.0])
@@ -223,7 +223,7 @@ def test_gradient_with_friction_and_slope_matches_central_differences(frictional
     np.testing.assert_allclose(jnp.sum(g * lim.torque_speed_slope * e), fd_k, rtol=1e-4)
 
 
-def test_bad_values_and_backends_at_the_boundary(frictional):
+def test_bad_values_at_the_boundary(frictional):
     robot, _, _ = frictional
     w = example_paths()[0]
     lim = fast(robot)
@@ -235,12 +235,6 @@ def test_bad_values_and_backends_at_the_boundary(frictional):
         jtotp.retime(np.stack([w, w]), lim.replace(torque_speed_slope=np.ones((3, 7))), robot=robot)
     with pytest.raises(ValueError, match="needs a torque limit"):
         jtotp.retime(w[:, :2], jtotp.Limits(velocity=1.0, torque_speed_slope=1.0))
-    with pytest.raises(ValueError, match="backend='highs'"):
-        jtotp.retime(w, lim, robot=robot, backend="ipm")  # damping
-    with pytest.raises(ValueError, match="backend='highs'"):
-        jtotp.retime(w, lim.replace(torque_speed_slope=1.0), robot=jtotp.Robot.default(), backend="ipm")
-    with pytest.raises(ValueError, match="backend='highs'"):
-        jtotp.motion_time(jnp.asarray(w), lim, robot=robot, backend="ipm")
     with pytest.raises(ValueError, match=">= 0"):
         jtotp.motion_time(jnp.asarray(w), lim.replace(torque_speed_slope=-1.0), robot=robot)
     with pytest.raises(ValueError, match=r"scalar or \(7,\)"):
@@ -253,6 +247,23 @@ def test_bad_values_and_backends_at_the_boundary(frictional):
     one = jtotp.retime(w, lim.replace(torque_speed_slope=SLOPE), robot=robot, backend="highs")
     np.testing.assert_allclose(res.duration[0], one.duration, rtol=1e-12)
     assert res.duration[1] < res.duration[0]
+
+
+@pytest.mark.parametrize("jerk", [False, True])
+def test_the_ipm_agrees_with_highs(frictional, jerk):
+    """Consistency, not a reference: the batched IPM linearises the same rows (`Second.linear`) at its iterates."""
+    robot, _, _ = frictional
+    paths = example_paths()[:3]
+    lim = fast(robot).replace(torque_speed_slope=SLOPE, jerk=4 * np.asarray(robot.limits.jerk) if jerk else None)
+    highs = jtotp.retime(paths, lim, robot=robot, backend="highs")
+    ipm = jtotp.retime(paths, lim, robot=robot, backend="ipm")
+    assert np.all(ipm.status == jtotp.Status.OK), ipm.message
+    np.testing.assert_allclose(ipm.duration, highs.duration, rtol=1e-8)
+    if not jerk:  # the IPM's multipliers give the same gradient
+        wps = jnp.asarray(paths[:1])
+        g = {b: jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot, backend=b).sum())(wps)
+             for b in ("highs", "ipm")}
+        np.testing.assert_allclose(g["ipm"], g["highs"], rtol=1e-5, atol=1e-7 * float(jnp.abs(g["highs"]).max()))
 
 
 def test_command_line_slope_and_friction(frictional, tmp_path):
