@@ -204,7 +204,6 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     layout, sets = [], 0
     a2, lo2, hi2, c3, o3, lo3, hi3 = ([] for _ in range(7))
     root = {at: {k: [] for k in ROOT_FIELDS} for at in (0, 1)}
-    root_sets = 0
     for f in problems.second:
         J = f.self_.shape[-1]
         if f.root is not None:  # its sets follow the third-order ones (see `_rows`); at 0 first, then at 1

@@ -175,11 +175,11 @@ class _Roots:
 
     def update(self, lp, xbar: np.ndarray) -> None:
         for i in self.families:
+            at = self.p.second[i].at  # only the root node's coefficient changes
             for half, (rows, pos) in zip(self.halves(i, xbar), self.rows[i]):
                 lower, upper, cols, vals = (v[pos] for v in _second_band(half, self.col, self.p.ends))
-                entries = cols >= 0
-                lp.change_coefficients(np.broadcast_to(rows[:, None], cols.shape)[entries], cols[entries],
-                                       vals[entries])
+                free = cols[:, at] >= 0
+                lp.change_coefficients(rows[free], cols[free, at], vals[free, at])
                 lp.change_row_bounds(rows, lower, upper)
 
 
