@@ -33,14 +33,12 @@ def gradient_arguments(robot, limits, waypoints):
         captured.update(args=args, static=static)
         return original(key, args, kwargs, static, tuned_process)
 
-    program._load_or_compile, eager = grab, sensitivity._differentiated_eagerly
-    sensitivity._differentiated_eagerly = lambda values: False  # compiled by the call itself, not on a thread
+    program._load_or_compile = grab
     try:
         program.clear_cache()
         jax.value_and_grad(lambda w: jtotp.motion_time(w, limits, robot=robot))(waypoints)
     finally:
         del program._load_or_compile
-        sensitivity._differentiated_eagerly = eager
     return captured["args"], captured["static"]
 
 

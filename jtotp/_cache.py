@@ -193,18 +193,6 @@ class Program:
                                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         return True
 
-    def prepare(self, *args, **kwargs) -> None:
-        """Loads or compiles the executable for arguments of these shapes and dtypes (leaves may be
-        `jax.ShapeDtypeStruct`s) unless it is in memory: on a thread (`in_background`), so that it is ready when
-        the call comes (`motion_time` prepares its gradient while its forward pass solves). A call meanwhile waits
-        for it (the program's lock) instead of compiling again."""
-        static, tree, leaves = self._split(args, kwargs)
-        key = self.key(static, tree, leaves)
-        with self._lock, jax.enable_x64(True):  # x64 is a thread-local setting
-            if key not in self._executables:
-                args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
-                self._executables[key] = self._load_or_compile(key, args, kwargs, static)
-
     def lower(self, *args, **kwargs):
         """`jax.jit(...).lower` of the program (with its compiler options), e.g. for memory analysis."""
         return self.jitted.lower(*args, **kwargs)
@@ -245,21 +233,6 @@ class Program:
             if not tuned_process:
                 self.compile_in_background(*args, **kwargs, **static)
         return exe, tuned_process
-
-
-def in_background(*tasks) -> threading.Thread:
-    """Runs the callables `tasks` one after another on a daemon thread. A task that fails is skipped: the call it
-    prepared for compiles again and reports the error."""
-    def run():
-        for task in tasks:
-            try:
-                task()
-            except Exception:
-                pass
-
-    thread = threading.Thread(target=run, name="jtotp-prepare", daemon=True)
-    thread.start()
-    return thread
 
 
 def wait_compiled(timeout: float | None = None) -> bool:
@@ -331,7 +304,7 @@ def _canonical(leaf):
     """An input as the executable takes it: arrays as they are (numpy ones are transferred by the call itself: no
     conversion program to compile, which jax 0.12 compiled again after a host callback), Python numbers as the
     weakly typed scalars that jit makes of them."""
-    return leaf if isinstance(leaf, (jax.Array, np.ndarray, jax.ShapeDtypeStruct)) else jnp.asarray(leaf)
+    return leaf if isinstance(leaf, (jax.Array, np.ndarray)) else jnp.asarray(leaf)
 
 
 @functools.lru_cache(maxsize=1)

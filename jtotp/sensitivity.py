@@ -171,13 +171,6 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
                      None if robot is None else robot.key, friction, robot)
-    if _differentiated_eagerly([wp, *leaves]):  # the gradient's program compiles while the forward pass solves
-        lead = batch or (1,)  # `_lagrangian_tangent` gives a single path a leading axis
-        f64 = lambda shape: jax.ShapeDtypeStruct(lead + shape[len(batch):], jnp.float64)
-        structs = (f64(wp.shape), [jax.ShapeDtypeStruct(leaf.shape, jnp.float64) for leaf in leaves],
-                   f64(shapes[2].shape), {k: f64(v.shape) for k, v in shapes[3].items()},
-                   jax.ShapeDtypeStruct(lead, jnp.bool_))
-        _cache.in_background(lambda: _gradients.prepare(*structs, static=static))
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
                                          *[jax.lax.stop_gradient(leaf) for leaf in leaves], vmap_method="expand_dims")
     ok = status == int(Status.OK)
@@ -193,19 +186,6 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
 
     T = envelope((wp, leaves), T)
     return (T, status) if has_aux else T
-
-
-def _differentiated_eagerly(values) -> bool:
-    """Whether some value is being differentiated outside any jit or vmap (`jax.grad` etc. called eagerly): a tracer
-    whose primals lead to a concrete array. Then the gradient is one of jtotp's cached programs; inside a user's
-    trace it is part of the user's program."""
-    found = False
-    for v in values:
-        while isinstance(v, jax.core.Tracer):
-            if not hasattr(v, "primal"):  # a jit or vmap trace
-                return False
-            v, found = v.primal, True
-    return found
 
 
 class _Host:

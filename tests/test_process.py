@@ -73,8 +73,6 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
     assert first["retime_0"] > 0 and first["gradient_0"] > 0
     assert first["retime_1"] == 0 and first["gradient_1"] == 0, first
     assert {"spline", "gradient"} <= set(first["programs"]) and any(p.startswith("mjx") for p in first["programs"])
-    # the gradient's program, prepared on a thread while the forward pass solved, was compiled once, not again
-    assert first["programs"].count("gradient") == 1, first["programs"]
     assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == sorted(n.split("-")[0] for n in first["programs"])
     # a second process compiles none of jtotp's programs: it loads them, and computes the same numbers
     second = run(code, tmp_path)
