@@ -245,6 +245,29 @@ def _retime_parquet(args) -> int:
     return 1 if failed else 0
 
 
+def _end_velocities(args, wps) -> dict:
+    """retime's start_velocity / end_velocity from --start-speed / --end-speed: the joint speed |qd| [rad/s]
+    along each path's tangent q' at s = 0 / s = 1 (the spline through its waypoints, as retime fits it)."""
+    import jax
+
+    import jtotp
+
+    out = {}
+    for flag, key, end in (("start_speed", "start_velocity", 0), ("end_speed", "end_velocity", 1)):
+        speed = getattr(args, flag)
+        if speed is None:
+            continue
+        if not (np.isfinite(speed) and speed >= 0):
+            raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}")
+        paths = wps if wps.ndim == 3 else wps[None]
+        with jax.enable_x64(True):
+            dq = np.stack([np.asarray(jtotp.sample_spline(w, np.array([float(end)])).dq[0]) for w in paths])
+        norm = np.linalg.norm(dq, axis=1, keepdims=True)
+        v = np.where(norm > 0, speed * dq / np.where(norm > 0, norm, 1.0), 0.0)
+        out[key] = v if wps.ndim == 3 else v[0]
+    return out
+
+
 def _retime(args) -> int:
     import jtotp
     from jtotp import trajectory
@@ -263,13 +286,16 @@ def _retime(args) -> int:
     robot = _load_robot(args.robot, args.tool_site, args.friction) if args.robot else None
     limits = _limits(args, robot)
     dense = (args.rate or 1000.0) if args.dense_check else None
+    if args.ray is not None and (args.start_speed is not None or args.end_speed is not None):
+        raise InputError("--start-speed / --end-speed: not with --ray (its shards take no per-path end states yet)")
+    ends = _end_velocities(args, wps)
     if args.ray is not None:  # one path goes as a batch of one
         res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
                                                 n_grid=args.n_grid, dense_check=dense, backend=args.backend)
         res = res if wps.ndim == 3 else res[0]
     else:
         res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense, backend=args.backend,
-                           progress=np.ndim(wps) == 3 and len(wps) >= 32)
+                           progress=np.ndim(wps) == 3 and len(wps) >= 32, **ends)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     trajectory.write_result(res, str(out), fmt, rate_hz=args.rate)
@@ -453,6 +479,11 @@ def main(argv=None) -> int:
     rt.add_argument("--tool-acceleration", help="limit on the acceleration of the robot's tool site [m/s^2]")
     rt.add_argument("--tool-site", help="the model's site that --tool-speed/--tool-acceleration bound (default: "
                                         "the bundled robot's flange)")
+    rt.add_argument("--start-speed", type=float, help="start moving: joint speed |qd| [rad/s] along the path's "
+                    "tangent at its start (default: at rest; with jerk limits its acceleration is the path's at "
+                    "that constant speed)")
+    rt.add_argument("--end-speed", type=float, help="end moving: joint speed |qd| [rad/s] along the tangent at "
+                    "the path's end (default: at rest)")
     rt.add_argument("--n-grid", type=int, default=100, help="grid segments in s (default 100)")
     rt.add_argument("--rate", type=float, help="sample the trajectories at this rate [Hz]; default: the grid")
     rt.add_argument("--dense-check", action=argparse.BooleanOptionalAction, default=True,

@@ -19,10 +19,13 @@ within its limit's signed (lower, upper):
     tool_acceleration    d_i . (a_k x_k + v_k u) / RHO, every node, 13 d_i      rows on (x_k, x_{k+1})
     jerk, torque_rate    (Q_{k+1}^+ - Q_k^+) / h_k, k = 0..N-2                   rows on (x_k, x_{k+1}, x_{k+2})
     *_left (step rows)   (Q_{k+2}^- - Q_{k+1}^-) / h_k, k = 0..N-2               within h_k (lower, upper)
-    *_ramps              (Q_0^+ - rest_0) / (dt_0 / 2) from rest,                exact caps on x_1, x_{N-1}
-                         (rest_k - Q_k^+) / (dt_{N-1} / 2), k = N-1, N, to rest
+    *_ramps              (Q_0^+ - E_0) / (dt_0 / 2) from the start,             exact bounds on x_1, x_{N-1}
+                         (E_k - Q_k^+) / (dt_{N-1} / 2), k = N-1, N, to the end
 
-with h_k = (dt_k + dt_{k+1}) / 2. Every ramp is (value after - value before) / its duration. The `_left` node rows
+with h_k = (dt_k + dt_{k+1}) / 2 and E_k the quantity at the end's state, its x fixed and u = 0 (at rest: rest_k;
+a moving end's acceleration is the path's at constant speed, q'' x). Every ramp is (value after - value before)
+/ its duration. At rest a ramp caps its node's x; next to a moving end it also bounds it from below (the speed
+cannot leave the end's faster than the jerk allows: `ramp_interval`, `Problem.x_floor`). The `_left` node rows
 come with jerk_sides="both", as the `_left` step rows do: u is constant on a segment, so its acceleration runs
 from Q_k^+ to Q_{k+1}^-, and with them both ends of every segment are bounded. `problem` builds the
 rows of a set of families (`families` says which); HiGHS (`slp`) and the interior-point backend (`ipm.pack`)
@@ -282,13 +285,15 @@ class Problem:
     """One path's rows (or a batch's: arrays lead with the path axis, except the shared delta; `take(k)` is path k's):
     grid steps delta (N,), exact caps on x (..., N+1) (velocity and ramps), node rows `second` and step rows `third`
     (only the joints that have limits, unless built with select=False); ends (..., 2): the fixed x_0, x_N of a
-    path that starts or ends moving (None: both at rest)."""
+    path that starts or ends moving (None: both at rest); x_floor (..., N+1): exact lower bounds on x (the ramps
+    next to a moving end: the speed cannot fall faster than the jerk allows), or None (0)."""
 
     delta: object
     x_cap: object
     second: tuple
     third: tuple
     ends: object = None
+    x_floor: object = None
 
     @property
     def n(self) -> int:
@@ -296,7 +301,8 @@ class Problem:
 
     def take(self, k: int) -> "Problem":
         return Problem(delta=self.delta, x_cap=self.x_cap[k], second=tuple(f.take(k) for f in self.second),
-                       third=tuple(f.take(k) for f in self.third), ends=None if self.ends is None else self.ends[k])
+                       third=tuple(f.take(k) for f in self.third), ends=None if self.ends is None else self.ends[k],
+                       x_floor=None if self.x_floor is None else self.x_floor[k])
 
 
 def power_cap(coef, lower, upper, power):
@@ -318,6 +324,39 @@ def ramp_terms(q: Affine, delta):
     return start, end
 
 
+def _ramp_root(fixed, target, iterations: int = 60):
+    """The y >= 0 with (y - y0)(y + y0)^2 = target next to y0 = sqrt(fixed): above y0 for target >= 0, in
+    [y0 / 3, y0] for target <= 0 (where the cubic rises). Convex and rising there, so Newton's steps from the
+    right (y0 + cbrt(target), or y0) fall monotonically onto the root; a fixed count keeps it traceable."""
+    xp = xp_of(fixed, target)
+    y0 = xp.sqrt(fixed)
+    y = xp.where(target >= 0, y0 + xp.cbrt(xp.maximum(target, 0.0)), y0)
+    for _ in range(iterations):
+        f = (y - y0) * (y + y0) ** 2 - target
+        slope = (y + y0) * (3 * y - y0)
+        y = xp.where(slope > 0, y - f / xp.where(slope > 0, slope, 1.0), y)
+    return y
+
+
+def ramp_interval(coef, lower, upper, fixed):
+    """The x of the node next to an end with lower <= coef (x - e)(sqrt x + sqrt e) <= upper (lower < 0 < upper)
+    for every joint (last axis), e = `fixed` (...,) the end's x: (floor, cap), the interval around e (the ramp
+    from the end's acceleration at constant speed to the first segment's, over dt/2). At rest (e = 0) it is
+    [0, power_cap(coef, lower, upper, 1.5)]. Moving, the cubic in y = sqrt x, (y - y0)(y + y0)^2, falls to
+    -32/27 y0^3 at y0 / 3: where the deceleration's bound lies below that, every x down to 0 holds."""
+    xp = xp_of(coef, lower, upper, fixed)
+    e = fixed[..., None]
+    pos, neg = coef > 0, coef < 0
+    safe_coef = xp.where(pos | neg, coef, 1.0)
+    rise = xp.where(pos, upper / safe_coef, xp.where(neg, lower / safe_coef, xp.inf))  # bound of the cubic, >= 0
+    fall = xp.where(pos, lower / safe_coef, xp.where(neg, upper / safe_coef, -xp.inf))  # <= 0
+    finite = xp.isfinite(rise)
+    hi = xp.where(finite, _ramp_root(e, xp.where(finite, rise, 0.0)) ** 2, xp.inf)
+    deep = fall <= -32.0 / 27.0 * e ** 1.5
+    lo = xp.where(deep, 0.0, _ramp_root(e, xp.where(deep, 0.0, fall)) ** 2)
+    return xp.max(lo, axis=-1), xp.min(hi, axis=-1)
+
+
 def step_terms(q: Affine, delta, left: bool):
     """A step family's rows Q_b - Q_a on (x_k, x_{k+1}, x_{k+2}), k = 0..N-2: coefficients (..., N-1, 3, dof) and
     offsets (..., N-1, dof). Forward: Q_{k+1}^+ - Q_k^+; left: Q_{k+2}^- - Q_{k+1}^-."""
@@ -336,17 +375,20 @@ def _limited(lo, hi):
     return np.flatnonzero(np.any(np.isfinite(lo) | np.isfinite(hi), axis=tuple(range(np.ndim(lo) - 1))))
 
 
-def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True, slope=None) -> Problem:
+def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True, slope=None,
+            ends=None) -> Problem:
     """The rows of the families `names` (see `families`) for quantities {"path": Affine, "torque": Affine, ...}
     and bounds {kind: (..., N+1, dof)} (per node, broadcastable), in one unit of time throughout. `slope`
     (optional, (..., 1 or N+1, dof)): the torque limit's speed slope k, which adds +-k |q'| sqrt(x) to the upper
     and lower torque rows (tau + k |qd| <= upper, tau - k |qd| >= lower), as `Second.root` with the torque's own.
 
     select=True (numpy bounds) keeps only the joints limited somewhere (the others would be rows with infinite
-    bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known)."""
+    bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known). `ends` (..., 2),
+    optional: the fixed x_0, x_N of moving ends (`Problem.ends`), from which the ramps run (see `ramp_interval`)."""
     path = quantities["path"]
     xp = xp_of(path.first, path.second)
     cap = xp.full(path.first.shape[:-1], xp.inf)
+    floor = None
     second, third = [], []
     for name in names:
         kind, which, form = FAMILIES[name]
@@ -364,10 +406,18 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         elif form == "ramps":
             start, end = (pick(v) for v in ramp_terms(q, delta))
             lo, hi = pick(lo), pick(hi)
-            first = power_cap(start, lo[..., 0, :], hi[..., 0, :], 1.5)
-            last = xp.minimum(power_cap(end[..., 0, :], lo[..., -2, :], hi[..., -2, :], 1.5),
-                              power_cap(end[..., 1, :], lo[..., -1, :], hi[..., -1, :], 1.5))
             node = np.arange(shape[-2])  # x_1 and x_{N-1} (one node when N = 2)
+            if ends is None:
+                first = power_cap(start, lo[..., 0, :], hi[..., 0, :], 1.5)
+                last = xp.minimum(power_cap(end[..., 0, :], lo[..., -2, :], hi[..., -2, :], 1.5),
+                                  power_cap(end[..., 1, :], lo[..., -1, :], hi[..., -1, :], 1.5))
+            else:
+                (f_lo, first), *tail = (ramp_interval(c, lo[..., k, :], hi[..., k, :], ends[..., e])
+                                        for c, k, e in ((start, 0, 0), (end[..., 0, :], -2, 1), (end[..., 1, :], -1, 1)))
+                l_lo, last = xp.maximum(tail[0][0], tail[1][0]), xp.minimum(tail[0][1], tail[1][1])
+                floor = xp.zeros(shape[:-1]) if floor is None else floor
+                floor = xp.maximum(floor, xp.where(node == 1, f_lo[..., None], 0.0))
+                floor = xp.maximum(floor, xp.where(node == shape[-2] - 2, l_lo[..., None], 0.0))
             cap = xp.minimum(cap, xp.where(node == 1, first[..., None], xp.inf))
             cap = xp.minimum(cap, xp.where(node == shape[-2] - 2, last[..., None], xp.inf))
         elif form in ("node", "node_left"):
@@ -394,7 +444,7 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
             coef, offset = step_terms(q, delta, form == "step_left")
             third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
     second = [f if f.root is None else dataclasses.replace(f, cap=cap) for f in second]  # the chords' caps
-    return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third))
+    return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third), ends=ends, x_floor=floor)
 
 
 def values(quantities: dict, delta, x, names) -> dict:
@@ -416,13 +466,15 @@ def values(quantities: dict, delta, x, names) -> dict:
             out[name] = q.first * xp.sqrt(x)[..., None]
         elif form == "square":
             out[name] = xp.sqrt(q.first * x[..., None])
-        elif form == "ramps":
+        elif form == "ramps":  # from and to the ends' states at constant speed (at rest: the rest values)
             plus = forward_values(q, x, delta)
+            held = lambda k, e: Affine(*(None if v is None else v[..., k, :] for v in
+                                         (q.first, q.second, q.rest, q.root))).at(x[..., e], xp.zeros_like(x[..., e]))
             over = lambda v, d: xp.where(d > 0, v / safe(xp, d / 2), 0.0)
             first, last = dt[..., :1], dt[..., -1:]
-            out[name] = (over(plus[..., 0, :] - q.rest[..., 0, :], first),
-                         xp.stack([over(q.rest[..., -2, :] - plus[..., -2, :], last),
-                                   over(q.rest[..., -1, :] - plus[..., -1, :], last)], axis=-2))
+            out[name] = (over(plus[..., 0, :] - held(0, 0), first),
+                         xp.stack([over(held(-2, -1) - plus[..., -2, :], last),
+                                   over(held(-1, -1) - plus[..., -1, :], last)], axis=-2))
         elif form == "node":
             out[name] = forward_values(q, x, delta)
         else:
@@ -524,8 +576,8 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
         kinds = tuple(k for k in kinds if k not in TOOL_KINDS)
     names = families(kinds, jerk_sides, boundary_jerk)
     slope = None if sb.slope is None else sb.slope[:, None]
-    p = problem(quantities, np.diff(b.s), lower, upper, names, slope=slope)
-    return p if ends is None else dataclasses.replace(p, ends=np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None])
+    return problem(quantities, np.diff(b.s), lower, upper, names, slope=slope,
+                   ends=None if ends is None else np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None])
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:

@@ -194,6 +194,9 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     A family with sqrt terms (`constraints.Second.root`) is kept as its Second's arrays (B, N+1, J), grouped by
     its root node (`Second.at`), for `_rows` to linearise (`Second.linear`) at each subproblem's point; such
     batches are packed in numpy."""
+    if problems.ends is not None or problems.x_floor is not None:
+        raise ValueError("the interior-point backend solves paths from rest to rest; a moving start or end "
+                         "(start_velocity / end_velocity) needs backend='highs'")
     roots = any(f.root is not None for f in problems.second)
     if (device if device is not None else jax.default_backend() != "cpu") and not roots:
         return _pack_on_device(problems)

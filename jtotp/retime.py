@@ -185,9 +185,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     fixed budget in one compiled program), and the dense check then repairs only the paths that converged.
     `start_velocity`, `end_velocity`: joint velocities (dof,) or (B, dof) at s = 0 and s = 1 (default: rest),
     each parallel to the path's tangent q' there and pointing forward (a ValueError names the angle otherwise);
-    a moving end is x_0 (x_N) = |v|^2 / |q'|^2, held fixed, with no ramp there (the ramps belong to the ends at
-    rest). Supported with HiGHS (backend None picks it) and limits of second order (velocity, acceleration,
-    torque, tool speed and acceleration); a jerk or torque-rate limit with a moving end is a ValueError.
+    a moving end is x_0 (x_N) = |v|^2 / |q'|^2, held fixed. Its acceleration is the path's at that constant speed
+    (sddot = 0: q'' sdot^2, zero on a straight line): with jerk or torque-rate limits the acceleration ramps from
+    and to it within them, as at rest (the ramp rows bound x_1 and x_{N-1} from both sides); without them the
+    first and last segments' acceleration starts at once. Supported with HiGHS (backend None picks it).
     """
     deadline = None
     if time_limit is not None:
@@ -238,10 +239,6 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if tool and (robot is None or robot.tool_site is None):
             raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
                              "(Robot.default(), or Robot.from_file(..., tool_site=name))")
-        if moving_ends and (bounds.has("jerk") or bounds.has("torque_rate")):
-            raise ValueError("start_velocity / end_velocity: a moving start or end works with limits of second "
-                             "order only (velocity, acceleration, torque, tool); jerk and torque-rate limits need a "
-                             "state of acceleration there too, which retime does not take yet")
     if moving_ends:
         if getattr(backend, "batched", False) or backend == "ipm":
             raise ValueError("start_velocity / end_velocity need backend='highs' (or None)")
@@ -319,6 +316,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         name, k, j = where
         if name == "cap":
             what = "the velocity caps (joint, tool-speed and boundary-ramp limits)"
+        elif name == "floor":
+            what = (f"the {'jerk' if bounds.has('jerk') else 'torque-rate'} limit of the ramp from the moving "
+                    f"{'start' if k == 1 else 'end'} (the speed cannot leave the {'start' if k == 1 else 'end'}'s "
+                    "faster than it allows) against the velocity caps")
         else:
             kind = constraints.FAMILIES[name][0]
             side = "" if name == kind else f" ({name.replace('_', ' ')} rows)"

@@ -79,7 +79,7 @@ def _violation(lower, value, upper):
 
 def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) -> bool:
     """Do the true (nonlinear) rows hold at x, to `rtol` relative to each row's bound?"""
-    if np.any(x > p.x_cap * (1 + rtol)) or np.any(x < 0):
+    if np.any(x > p.x_cap * (1 + rtol)) or np.any(x < _floor(p) * (1 - rtol)):
         return False
     for f in p.second:
         if _violation(f.lower, f.sides(x), f.upper) > rtol:
@@ -95,11 +95,15 @@ def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) 
 
 def worst_row(p: Problem, x: np.ndarray):
     """(family name, node, column) of the row of p most violated at the profile x (N+1,), or where none is, the
-    tightest, by (value - bound) / |bound| (a step row k: its centre, node k + 1; a cap: ("cap", node, None))."""
+    tightest, by (value - bound) / |bound| (a step row k: its centre, node k + 1; a cap: ("cap", node, None); a
+    floor next to a moving end: ("floor", node, None))."""
     with np.errstate(invalid="ignore", divide="ignore"):
         over = np.where(np.isfinite(p.x_cap), (x - p.x_cap) / np.maximum(p.x_cap, 1e-300), -np.inf)
+        under = np.where(_floor(p) > 0, (_floor(p) - x) / np.maximum(_floor(p), 1e-300), -np.inf)
     worst = float(np.max(over))
     where = ("cap", int(np.argmax(over)), None) if worst > -np.inf else None
+    if np.max(under) > worst:
+        worst, where = float(np.max(under)), ("floor", int(np.argmax(under)), None)
     h = timing.mean_steps(timing.segment_times(x, p.delta))[:, None] if p.third else None
     for f in p.second + p.third:
         shift = ROW_NODE[FAMILIES[f.name][2]]
@@ -115,8 +119,20 @@ def worst_row(p: Problem, x: np.ndarray):
 
 
 def slowest(p: Problem) -> np.ndarray:
-    """The slowest profile the solver allows: x_k = min(X_MIN, cap_k / 2) inside, the ends' states at the ends."""
-    return _with_ends(p, np.minimum(X_MIN, 0.5 * p.x_cap[1:-1]))
+    """The slowest profile the solver allows: x_k = min(X_MIN, cap_k / 2) inside (at least the floor), the ends'
+    states at the ends."""
+    return _with_ends(p, _x_min(p))
+
+
+def _floor(p: Problem) -> np.ndarray:
+    """The lower bounds of x (N+1,): 0, or next to a moving end the ramp's (`Problem.x_floor`)."""
+    return np.zeros_like(p.x_cap) if p.x_floor is None else p.x_floor
+
+
+def _x_min(p: Problem) -> np.ndarray:
+    """The interior's smallest x in the LPs (N-1,): min(X_MIN, cap / 2) (a profile at rest inside the path has no
+    finite time), raised to the floor."""
+    return np.maximum(np.minimum(X_MIN, 0.5 * p.x_cap[1:-1]), _floor(p)[1:-1])
 
 
 def _with_ends(p: Problem, inner: np.ndarray) -> np.ndarray:
@@ -183,9 +199,11 @@ class _Roots:
                 lp.change_row_bounds(rows, lower, upper)
 
 
-def _third_rows(f: Third, col: np.ndarray, w0: int) -> CSR:
-    """coef . x - upper w_k <= -offset_k and coef . x - lower w_k >= -offset_k."""
+def _third_rows(f: Third, col: np.ndarray, w0: int, fixed: np.ndarray) -> CSR:
+    """coef . x - upper w_k <= -offset_k and coef . x - lower w_k >= -offset_k (fixed end states `fixed` (N+1,)
+    moved into the offsets)."""
     m, _, J = f.coef.shape
+    f = Third(f.coef, f.offset + _fixed_part(col, np.moveaxis(f.coef, -1, 0), fixed).T, f.lower, f.upper)
     k = np.arange(m)
     xcols = np.stack([col[k], col[k + 1], col[k + 2]], axis=1)  # (N-1, 3)
     cols = np.concatenate([np.broadcast_to(xcols[:, None, :], (m, J, 3)),
@@ -214,12 +232,23 @@ def _cut(p: Problem, xhat: np.ndarray):
     return rhs, lead, trail
 
 
-def _cut_rows(cut, col: np.ndarray, t0: int) -> CSR:
-    """t_k - lead_k x_k - trail_k x_{k+1} >= rhs_k, for the finite cuts."""
+def _fixed_part(col: np.ndarray, coef, fixed: np.ndarray):
+    """sum of coef times the fixed end states (`fixed` (N+1,), 0 inside) over a row's columns that are fixed
+    (col -1): what moves into the row's bounds. coef (..., rows, 3 or 2) over nodes (k, k+1[, k+2])."""
+    k = np.arange(coef.shape[-2] if coef.ndim > 1 else len(coef))
+    nodes = np.stack([k + i for i in range(coef.shape[-1])], axis=-1)
+    free = col[nodes] >= 0
+    value = np.where(free | (fixed[nodes] == 0), 0.0, coef * fixed[nodes])  # 0 * inf stays out
+    return np.sum(value, axis=-1)
+
+
+def _cut_rows(cut, col: np.ndarray, t0: int, fixed: np.ndarray) -> CSR:
+    """t_k - lead_k x_k - trail_k x_{k+1} >= rhs_k + (the fixed ends' terms), for the finite cuts."""
     rhs, lead, trail = cut
     n = len(rhs)
     k = np.arange(n)
     ok = np.isfinite(rhs)
+    rhs = rhs + _fixed_part(col, np.stack([lead, trail], axis=1), fixed)
     cols = np.stack([t0 + k, col[k], col[k + 1]], axis=1)
     vals = np.stack([np.ones(n), -lead, -trail], axis=1)
     cols = np.where(vals != 0, cols, -1)
@@ -254,7 +283,7 @@ def _scaled_feasible(p: Problem, x: np.ndarray, third: bool = True):
     need not be an interval, so search down, then refine."""
     if feasible(p, x, 0.0, third):
         return x
-    inside = lambda lam: _with_ends(p, lam * x[1:-1])  # the end states stay as they are
+    inside = lambda lam: _with_ends(p, np.maximum(lam * x[1:-1], _floor(p)[1:-1]))  # the end states stay
     lam = 1.0
     while lam > 1e-12:
         lam *= 0.7
@@ -289,7 +318,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     n = p.n
     col = _col(n)
     ny = n - 1
-    x_min = np.minimum(X_MIN, 0.5 * p.x_cap[1:-1])
+    x_min = _x_min(p)
     roots = _Roots(p, col, np.concatenate([[0.0], x_min, [0.0]]))
     x_lin = _with_ends(p, np.maximum(np.minimum(p.x_cap[1:-1], 1.0), x_min))  # the first LP's tangent points
     parts = [[_second_rows(h, col, p.ends, structural=True) for h in roots.halves(i, x_lin)] if f.root is not None
@@ -342,7 +371,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         restart = _scaled_feasible(p, xbar)
         if restart is None:  # even 1e-12 of the jerk-free optimum violates a third-order row: name it
             return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
-                            culprit=worst_row(p, 1e-12 * xbar))
+                            culprit=worst_row(p, 1e-12 * xbar if p.ends is None else xbar))
         loop.status = LPStatus.OPTIMAL
         x_third, ok = loop.run(restart, feasible=True, link=link)
     if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
@@ -411,7 +440,7 @@ class _Loop:
     def add_cut(self, xhat):
         cut = _cut(self.p, xhat)
         self.cuts.append(cut)
-        self.lp.add_rows(_cut_rows(cut, self.col, self.p.n - 1))
+        self.lp.add_rows(_cut_rows(cut, self.col, self.p.n - 1, _with_ends(self.p, np.zeros(self.p.n - 1))))
 
     def model(self, x):
         """The cut model of T at x, evaluated exactly (the LP objective carries the solver's row tolerances)."""
@@ -456,7 +485,7 @@ def _add_third(lp, p: Problem, col: np.ndarray, w0: int):
     cols = np.concatenate([(w0 + k)[:, None], xcols], axis=1)
     vals = np.concatenate([np.ones((n - 1, 1)), np.where(xcols >= 0, 1.0, 0.0)], axis=1)
     rows = lp.add_rows(CSR.from_dense_band(np.zeros(n - 1), np.zeros(n - 1), np.where(vals != 0, cols, -1), vals))
-    third_rows = [lp.add_rows(_third_rows(f, col, w0)) for f in p.third]
+    third_rows = [lp.add_rows(_third_rows(f, col, w0, _with_ends(p, np.zeros(n - 1)))) for f in p.third]
     return (rows, xcols), third_rows
 
 
@@ -471,7 +500,7 @@ def _relinearise(lp, p: Problem, xbar: np.ndarray, link, fixed: bool = False) ->
         grad = np.zeros_like(grad)
     k = np.arange(p.n - 1)
     xs = np.stack([xbar[k], xbar[k + 1], xbar[k + 2]], axis=1)
-    const = timing.mean_steps(dt) - np.sum(grad * xs, axis=1)
-    mask = xcols >= 0
+    mask = xcols >= 0  # the fixed ends' terms cancel in h(xbar) + grad (x - xbar)
+    const = timing.mean_steps(dt) - np.sum(np.where(mask, grad * xs, 0.0), axis=1)
     lp.change_coefficients(np.broadcast_to(rows[:, None], xcols.shape)[mask], xcols[mask], -grad[mask])
     lp.change_row_bounds(rows, const, const)

@@ -6,12 +6,13 @@ centred on node k (half-width min(dt_{k-1}, dt_k) / 2), which keeps the speed ga
 after node k mixes the node's jump with segment k's own change of acceleration: the paper's discrete jerk (of the
 accelerations with u_k) bounds the jump with segment k-1's change, and `jerk_sides="both"` (rows of the
 accelerations with u_{k-1}) bounds this mix too. The motion starts and stops with ramps over dt/2
-from and to zero acceleration (as the boundary rows assume), at 4/3 of the end segments' u so that they gain and
-lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
+from and to the ends' acceleration (zero path acceleration, sddot = 0, as the boundary rows assume), at 4/3 of
+the end segments' u so that they gain and lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
 shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths; s is
 rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees the
-result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) has no ramp at that end:
-s(t) starts at its sdot_0 (within the rescaling's O(1/N)) and holds the segment's u up to the moving end. s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
+result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) starts at its sdot_0 (within
+the rescaling's O(1/N)); under jerk or torque-rate limits its ramps are as at rest, else it has none at that
+end and holds the segment's u up to it. s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
 the spline.
 """
 
@@ -60,23 +61,25 @@ class Trajectory:
 
 def _breakpoints(res):
     """The time law's sddot as a piecewise-linear function of t: breakpoint times and values (see module doc).
-    An end that moves (x_0 or x_N > 0) has no ramp: sddot is its segment's u up to it."""
+    An end that moves (x_0 or x_N > 0) has no ramp without third-order limits: sddot is its segment's u up to it."""
     t, dt = res.t, np.diff(res.t)
     u = np.diff(res.x) / (2 * np.diff(res.s))
     if len(u) == 1:  # one segment: ramp up and down at once
         return np.array([0.0, 0.5 * dt[0], t[-1]]), np.array([0.0, 2 * u[0], 0.0])
-    # the ramps from and to rest take dt/2 (as the boundary rows assume); the level keeps the segment's speed gain
-    moving = res.x[0] > 0, res.x[-1] > 0
-    ramp = lambda v, at_rest: v * 4 / 3 if at_rest else v  # rounded as (v * 4) / 3
-    level = np.concatenate([[ramp(u[0], not moving[0])], u[1:-1], [ramp(u[-1], not moving[1])]])
+    # the ramps from and to the ends take dt/2 (as the boundary rows assume); the level keeps the segment's speed
+    # gain. A moving end ramps only under third-order limits (its ramp rows); else its u starts at once (exact).
+    third = res.limits is not None and (res.limits.jerk is not None or res.limits.torque_rate is not None)
+    held = res.x[0] > 0 and not third, res.x[-1] > 0 and not third
+    ramp = lambda v, ramped: v * 4 / 3 if ramped else v  # rounded as (v * 4) / 3
+    level = np.concatenate([[ramp(u[0], not held[0])], u[1:-1], [ramp(u[-1], not held[1])]])
     half = 0.5 * np.minimum(dt[:-1], dt[1:])  # window half-widths at the interior nodes
     times = np.concatenate([[0.0, 0.5 * dt[0]], np.stack([t[1:-1] - half, t[1:-1] + half], axis=1).reshape(-1),
                             [t[-1] - 0.5 * dt[-1], t[-1]]])
     values = np.concatenate([[0.0, level[0]], np.stack([level[:-1], level[1:]], axis=1).reshape(-1),
                              [level[-1], 0.0]])
-    if moving[0]:
+    if held[0]:
         times, values = np.concatenate([[0.0], times[2:]]), np.concatenate([[level[0]], values[2:]])
-    if moving[1]:
+    if held[1]:
         times, values = np.concatenate([times[:-2], [t[-1]]]), np.concatenate([values[:-2], [level[-1]]])
     return times, values
 

@@ -44,7 +44,8 @@ def kinematics(dq, ddq, s, x):
     """qd, qdd (and qdd_left at nodes 1..N, with the previous segment's u), jerk rows, boundary ramps (the issue's
     definitions), from x = sdot^2 on the grid s. The ramps are
     signed, (value after - value before) / duration: qdd_0 / (dt_0 / 2) from rest, -qdd_{N-1} / (dt_{N-1} / 2) and
-    -qdd_N / (dt_{N-1} / 2) to rest."""
+    -qdd_N / (dt_{N-1} / 2) to rest; from and to a moving end (x_0 or x_N > 0) the end's acceleration at constant
+    speed, q'' x_0 (q'' x_N at nodes N-1 and N), takes the place of zero."""
     delta = np.diff(s)
     u = np.diff(x) / (2 * delta)
     u_node = np.concatenate([u, u[-1:]])
@@ -55,7 +56,8 @@ def kinematics(dq, ddq, s, x):
     # the accelerations at nodes 1..N from the left (the previous segment's u) and their jerk, rows k = 0..N-2
     qdd_left = ddq[1:] * x[1:, None] + dq[1:] * u[:, None]
     jerk_left = np.diff(qdd_left, axis=0) / h
-    ramps = np.stack([qdd[0] / (dt[0] / 2), -qdd[-2] / (dt[-1] / 2), -qdd[-1] / (dt[-1] / 2)])
+    ramps = np.stack([(qdd[0] - ddq[0] * x[0]) / (dt[0] / 2), (ddq[-2] * x[-1] - qdd[-2]) / (dt[-1] / 2),
+                      (ddq[-1] * x[-1] - qdd[-1]) / (dt[-1] / 2)])
     return dict(qd=qd, qdd=qdd, qdd_left=qdd_left, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
 
 

@@ -1,6 +1,7 @@
 """Start and end states other than rest (retime's start_velocity / end_velocity): a one-joint line against
-Ruckig's time-optimal motion from the same state (second order: infinite jerk), a path split in two and rejoined
-at the split's speed, the limits recomputed from scipy's spline and MuJoCo C, and the errors at the boundary."""
+Ruckig's time-optimal motion from the same state (second order, and with a jerk limit from zero acceleration), a
+path split in two and rejoined at the split's speed, the limits recomputed from scipy's spline, from the 1 kHz
+samples' finite differences and MuJoCo C, and the errors at the boundary."""
 
 import importlib.resources
 
@@ -11,18 +12,18 @@ import ruckig
 
 import jtotp
 from jtotp.examples import example_paths
-from reference import joint_torques, spline_derivatives, worst_ratios
+from reference import joint_torques, spline_derivatives, steps, worst_ratios
 
-V, A, L = 2.0, 10.0, 2.0
+V, A, J, L = 2.0, 10.0, 100.0, 2.0
 LIMITS = jtotp.Limits(velocity=V, acceleration=A)
 LINE = np.array([[0.0], [L]])
 
 
-def ruckig_duration(v0, v1):
+def ruckig_duration(v0, v1, jerk=np.inf):
     inp = ruckig.InputParameter(1)
     inp.current_position, inp.target_position = [0.0], [L]
-    inp.current_velocity, inp.target_velocity = [v0], [v1]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [V], [A], [np.inf]  # second order
+    inp.current_velocity, inp.target_velocity = [v0], [v1]  # and zero acceleration at both
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [V], [A], [jerk]  # inf: second order
     traj = ruckig.Trajectory(1)
     assert ruckig.Ruckig(1).calculate(inp, traj) == ruckig.Result.Working
     return traj.duration
@@ -39,6 +40,45 @@ def test_line_from_a_moving_state_matches_ruckig(v0, v1):
     assert max(ratios.values()) <= 1 + 1e-9
     traj = res.sample(1000.0)  # the time law starts and ends at the given speeds
     np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2)
+
+
+@pytest.mark.parametrize("v0,v1", [(0.5, 0.0), (2.0, 0.0), (0.0, 1.0), (1.0, 1.0), (1.9, 0.3)])
+def test_jerk_limited_line_from_a_moving_state_matches_ruckig(v0, v1):
+    lim = LIMITS.replace(jerk=J)
+    res = jtotp.retime(LINE, lim, n_grid=400, start_velocity=[v0], end_velocity=[v1])
+    assert res.ok, res.message
+    t_ref = ruckig_duration(v0, v1, J)
+    assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
+    assert float(res.duration) < ruckig_duration(0.0, 0.0, J) or v0 == v1 == 0  # a running start saves time
+    np.testing.assert_allclose([res.qd[0, 0], res.qd[-1, 0]], [v0, v1], rtol=1e-12)
+    ratios, _ = worst_ratios(LINE, res.s, res.x, v=V, a=A, j=J)  # the ramps from and to the moving states too
+    assert max(ratios.values()) <= 1 + 1e-9, ratios
+
+
+@pytest.mark.parametrize("v0,v1", [(0.5, 0.0), (1.9, 0.3)])
+def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1):
+    res = jtotp.retime(LINE, LIMITS.replace(jerk=J), n_grid=200, start_velocity=[v0], end_velocity=[v1],
+                       dense_check=1000.0)
+    assert res.ok, res.message
+    traj = res.sample(1000.0)
+    t, q = traj.t[:-1], traj.q[:-1, 0]  # uniform steps (the last sample is at t = T exactly)
+    dt = t[1] - t[0]
+    qd, qdd, jerk = (np.diff(q, n) / dt**n for n in (1, 2, 3))
+    np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=2e-3, atol=1e-12)
+    for value, limit in ((qd, V), (qdd, A), (jerk, J)):
+        assert np.max(np.abs(value)) <= 1.001 * limit, (np.max(np.abs(value)), limit)
+    assert np.max(np.abs(jerk[:20])) > 0.5 * J  # the jerk limit shapes the start
+
+
+def test_jerk_limited_line_split_at_its_cruise_speed():
+    lim = LIMITS.replace(jerk=J)
+    whole = jtotp.retime(LINE, lim, n_grid=400)
+    half = np.array([[0.0], [L / 2]])
+    first = jtotp.retime(half, lim, n_grid=200, end_velocity=[V])  # the line cruises at V in its middle
+    second = jtotp.retime(half, lim, n_grid=200, start_velocity=[V])
+    assert whole.ok and first.ok and second.ok, (first.message, second.message)
+    total = float(first.duration) + float(second.duration)
+    assert abs(total / float(whole.duration) - 1) <= 0.005, (total, float(whole.duration))
 
 
 def test_split_path_rejoined_at_the_split_speed():
@@ -62,11 +102,13 @@ def test_split_path_rejoined_at_the_split_speed():
     assert total <= float(whole.duration) * 1.01, (total, float(whole.duration))
 
 
-def test_torque_limits_from_a_moving_start():
+@pytest.mark.parametrize("third", [False, True], ids=["second-order", "jerk-and-torque-rate"])
+def test_torque_limits_from_a_moving_start(third):
     robot = jtotp.Robot.default()
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
     w = example_paths()[0]
-    lim = robot.limits.replace(jerk=None, torque_rate=None, torque=0.3 * np.asarray(robot.limits.torque))
+    lim = robot.limits.replace(torque=0.3 * np.asarray(robot.limits.torque))
+    lim = lim if third else lim.replace(jerk=None, torque_rate=None)
     s = np.linspace(0.0, 1.0, 101)
     _, dq, _ = spline_derivatives(w, s)  # scipy's tangent: parallel to jtotp's to rounding
     rest = jtotp.retime(w, lim, robot=robot)
@@ -75,8 +117,17 @@ def test_torque_limits_from_a_moving_start():
     assert res.duration < rest.duration  # a running start saves time
     tau = joint_torques(model, w, res.s, res.x, robot.qpos_index, robot.dof_index)
     assert np.all(np.abs(tau) <= lim.torque * (1 + 1e-6))
-    ratios, _ = worst_ratios(w, res.s, res.x, v=lim.velocity, a=lim.acceleration)
-    assert max(ratios.values()) <= 1 + 1e-9
+    ratios, _ = worst_ratios(w, res.s, res.x, v=lim.velocity, a=lim.acceleration, j=lim.jerk)
+    assert max(ratios.values()) <= 1 + 1e-9, ratios
+    if third:  # the torque rate between nodes, from MuJoCo C's torques, and its ramp from the moving start
+        dt, h = steps(res.x, res.s)
+        rate = np.diff(tau[:-1], axis=0) / h
+        assert np.max(np.abs(rate) / lim.torque_rate) <= 1 + 1e-6
+        held = joint_torques(model, w, res.s[:2], np.array([res.x[0], res.x[0]]), robot.qpos_index,
+                             robot.dof_index)[0]  # the start's state: its speed, sddot = 0
+        ramp = (tau[0] - held) / (dt[0] / 2)
+        assert np.max(np.abs(ramp) / lim.torque_rate) <= 1 + 1e-6, ramp
+        assert np.max(np.abs(ramp) / lim.torque_rate) > 0.1  # a real ramp (the start's torque is not held)
 
 
 def test_infeasible_end_states_say_where_and_why():
@@ -97,8 +148,7 @@ def test_bad_boundary_states_are_errors():
         jtotp.retime(w, LIMITS, end_velocity=[-1.0, -1.0])
     with pytest.raises(ValueError, match=r"shape \(2,\) or \(1, 2\)"):
         jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0, 1.0])
-    with pytest.raises(ValueError, match="second order only"):
-        jtotp.retime(w, LIMITS.replace(jerk=100.0), start_velocity=[1.0, 1.0])
-    with pytest.raises(ValueError, match="backend='highs'"):
-        jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0], backend="ipm")
+    for lim in (LIMITS, LIMITS.replace(jerk=100.0)):
+        with pytest.raises(ValueError, match="backend='highs'"):
+            jtotp.retime(w, lim, start_velocity=[1.0, 1.0], backend="ipm")
     np.testing.assert_array_equal(jtotp.retime(w, LIMITS, start_velocity=[0.0, 0.0]).x, jtotp.retime(w, LIMITS).x)

@@ -13,6 +13,7 @@ import scipy.interpolate
 import jtotp
 from jtotp.cli import main
 from jtotp.examples import example_paths
+from reference import spline_derivatives
 
 RATE, N_GRID = 250.0, 40
 FORMATS = ("npz", "json", "csv")
@@ -307,6 +308,28 @@ def test_zero_length_path_summary_has_no_nan(inputs, capsys):
 def test_failed_paths_exit_1_and_are_listed(inputs, capsys):
     assert main(["retime", str(inputs / "bad.npz"), "--velocity", "1", "--out", str(inputs / "r.npz")]) == 1
     assert "path 1: INVALID_INPUT" in capsys.readouterr().out
+
+
+def test_start_and_end_speed_along_the_tangent(inputs, capsys):
+    """--start-speed / --end-speed: joint speed |qd| along the path's tangent (scipy's spline), as the API's
+    start_velocity / end_velocity give; with jerk limits (the ramps from the moving states)."""
+    w = np.load(inputs / "paths.npz")["waypoints"]
+    args = ["retime", str(inputs / "paths.npz"), "--velocity", "2", "--acceleration", "10", "--jerk", "200",
+            "--no-dense-check", "--out", str(inputs / "moving.npz")]
+    assert main(args + ["--start-speed", "0.4", "--end-speed", "0.2"]) == 0, capsys.readouterr()
+    out = np.load(inputs / "moving.npz")
+    s = np.array([0.0, 1.0])
+    tangents = np.stack([spline_derivatives(p, s)[1] for p in w])  # (B, 2, dof)
+    unit = tangents / np.linalg.norm(tangents, axis=2, keepdims=True)
+    res = jtotp.retime(w, jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=200.0),
+                       start_velocity=0.4 * unit[:, 0], end_velocity=0.2 * unit[:, 1])
+    assert np.all(res.ok), res.message
+    np.testing.assert_allclose(out["duration"], res.duration, rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(res.qd[:, [0, -1]], axis=2), [[0.4, 0.2]] * len(w), rtol=1e-9)
+    rest = jtotp.retime(w, jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=200.0))
+    assert np.all(res.duration < rest.duration)
+    assert main(args + ["--start-speed", "-1"]) == 2
+    assert "--start-speed: expected a speed >= 0" in capsys.readouterr().err
 
 
 def _write_inputs(d):

@@ -261,9 +261,9 @@ def test_every_consumer_reads_the_same_definitions(monkeypatch):
     g_half = grad(half)
     build = constraints.problem
 
-    def halved(quantities, delta, lower, upper, names, select=True, slope=None):
+    def halved(quantities, delta, lower, upper, names, select=True, slope=None, ends=None):
         scale = lambda d: {k: (0.5 * v if k == "jerk" else v) for k, v in d.items()}
-        return build(quantities, delta, scale(lower), scale(upper), names, select, slope)
+        return build(quantities, delta, scale(lower), scale(upper), names, select, slope, ends)
 
     monkeypatch.setattr(constraints, "problem", halved)
     jtotp.sensitivity._gradients.clear_cache()  # its compilation traced the unpatched definitions
