@@ -203,7 +203,8 @@ def _third_rows(f: Third, col: np.ndarray, w0: int, fixed: np.ndarray) -> CSR:
     """coef . x - upper w_k <= -offset_k and coef . x - lower w_k >= -offset_k (fixed end states `fixed` (N+1,)
     moved into the offsets)."""
     m, _, J = f.coef.shape
-    f = Third(f.coef, f.offset + _fixed_part(col, np.moveaxis(f.coef, -1, 0), fixed).T, f.lower, f.upper)
+    if fixed[0] or fixed[-1]:
+        f = Third(f.coef, f.offset + _fixed_part(col, np.moveaxis(f.coef, -1, 0), fixed).T, f.lower, f.upper)
     k = np.arange(m)
     xcols = np.stack([col[k], col[k + 1], col[k + 2]], axis=1)  # (N-1, 3)
     cols = np.concatenate([np.broadcast_to(xcols[:, None, :], (m, J, 3)),
@@ -235,7 +236,7 @@ def _cut(p: Problem, xhat: np.ndarray):
 def _fixed_part(col: np.ndarray, coef, fixed: np.ndarray):
     """sum of coef times the fixed end states (`fixed` (N+1,), 0 inside) over a row's columns that are fixed
     (col -1): what moves into the row's bounds. coef (..., rows, 3 or 2) over nodes (k, k+1[, k+2])."""
-    k = np.arange(coef.shape[-2] if coef.ndim > 1 else len(coef))
+    k = np.arange(coef.shape[-2])
     nodes = np.stack([k + i for i in range(coef.shape[-1])], axis=-1)
     free = col[nodes] >= 0
     value = np.where(free | (fixed[nodes] == 0), 0.0, coef * fixed[nodes])  # 0 * inf stays out
@@ -248,7 +249,8 @@ def _cut_rows(cut, col: np.ndarray, t0: int, fixed: np.ndarray) -> CSR:
     n = len(rhs)
     k = np.arange(n)
     ok = np.isfinite(rhs)
-    rhs = rhs + _fixed_part(col, np.stack([lead, trail], axis=1), fixed)
+    if fixed[0] or fixed[-1]:  # (at rest nothing moves: the common case, kept cheap)
+        rhs = rhs + _fixed_part(col, np.stack([lead, trail], axis=1), fixed)
     cols = np.stack([t0 + k, col[k], col[k + 1]], axis=1)
     vals = np.stack([np.ones(n), -lead, -trail], axis=1)
     cols = np.where(vals != 0, cols, -1)
