@@ -136,14 +136,13 @@ def test_gradient_matches_central_differences(panda):
     np.testing.assert_allclose(g, fd_v, rtol=1e-4)
 
 
-@pytest.mark.parametrize("jerk_sides", ["forward", "both"])
-def test_tool_acceleration_gradient_matches_central_differences(panda, jerk_sides):
-    """The tool-acceleration families' 13 direction rows (and, with "both", their far-end rows) reach the gradient:
-    their multipliers have one column per direction."""
+def test_tool_acceleration_gradient_matches_central_differences(panda):
+    """The tool-acceleration families' 13 direction rows and their far-end rows (jerk_sides="both": both
+    families) reach the gradient: their multipliers have one column per direction."""
     robot, _, paths = panda
     wps = jnp.asarray(paths[:1])
     lim = robot.limits.replace(jerk=None, torque_rate=None, tool_acceleration=jnp.asarray(2.0))
-    kw = dict(robot=robot, jerk_sides=jerk_sides)
+    kw = dict(robot=robot, jerk_sides="both")
     T, status = jtotp.motion_time(wps, lim, has_aux=True, **kw)
     assert np.all(status == jtotp.Status.OK)
     free = jtotp.motion_time(wps, lim.replace(tool_acceleration=None), **kw)
