@@ -235,6 +235,11 @@ class Program:
         return exe, tuned_process
 
 
+def compiling() -> bool:
+    """Whether a background compilation that this process started still runs."""
+    return any(child.poll() is None for child in _BACKGROUND)
+
+
 def wait_compiled(timeout: float | None = None) -> bool:
     """Waits until the background compilations that this process started (the IPM's tuned form) have ended, at
     most `timeout` seconds; the next call then runs what they compiled. For benchmarks, and for deployments that

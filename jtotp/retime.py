@@ -44,12 +44,30 @@ class _WhenCompiled:
     def choose(self, problems: constraints.Problem, deferred: list | None = None):
         """The IPM where ready, else HiGHS; then the tuned form's background compilation is appended to
         `deferred` (started at once without it), for the caller to start once its own solve is done: on two
-        cores it slowed a first call by 1.3x while HiGHS solved."""
+        cores it slowed a first call by 1.3x while HiGHS solved. A program once ready stays so (`_READY`); for
+        a small batch, while a compilation that this process started runs, nothing new is to be found on disk:
+        both checks (about 3 ms, a path's packing and the cache's key) are skipped."""
+        key = (self.small, _signature(problems))
+        if key in _READY:
+            return self.ipm
+        if self.small and _cache.compiling():
+            return HighsBackend()
         if self.ipm.ready(problems, tuned=self.small):
+            _READY.add(key)
             return self.ipm
         start = lambda: self.ipm.compile_in_background(problems)
         deferred.append(start) if deferred is not None else start()
         return HighsBackend()
+
+
+_READY: set = set()  # (small, `_signature`) whose IPM program `_WhenCompiled` found ready
+
+
+def _signature(p: constraints.Problem) -> tuple:
+    """What the IPM's compiled program for a batch's rows depends on on a CPU (`IpmBackend._first_call` pads
+    every batch to one group): the grid's size and each family's name, columns and form."""
+    second = tuple((f.name, np.shape(f.self_)[-1], f.root is None, f.at) for f in p.second)
+    return np.shape(p.x_cap)[-1], second, tuple((f.name, np.shape(f.coef)[-1]) for f in p.third)
 
 
 def _backend(backend, n_paths: int, third_order: str = "slp"):
@@ -79,14 +97,22 @@ def _progress(show: bool, total: int):
     return tqdm.tqdm(total=total, unit="path", leave=False, disable=None if show else True)
 
 
+def _held_torque(b: samples.Samples) -> np.ndarray:
+    """The torque at the slowest motion (B, N+1, dof), as the torque rows have it at x -> 0: gravity plus the
+    joints' Coulomb friction f_c sign(q') (`constraints.torque_quantity`'s rest value)."""
+    g = b.dyn[2]
+    return g if b.friction is None or not np.any(b.friction[1]) else g + b.friction[1] * np.sign(b.dq)
+
+
 def _gravity_excess(b: samples.Samples, bounds, nodes=None) -> list:
     """Per path (B,): (node, joint, limit) of the first node (of `nodes`, default all; in node-then-joint order)
-    where gravity alone exceeds the path's torque limit, or None; computed for the whole batch at once."""
+    where the torque at the slowest motion (gravity, with the joints' Coulomb friction: `_held_torque`) exceeds
+    the path's torque limit, or None; computed for the whole batch at once."""
     n = len(b.valid)
     if b.dyn is None:
         return [None] * n
     lo, hi = (np.broadcast_to(v["torque"], (n, b.dq.shape[-1]))[:, None] for v in (bounds.lower, bounds.upper))
-    g = b.dyn[2] if nodes is None else b.dyn[2][:, nodes]
+    g = _held_torque(b) if nodes is None else _held_torque(b)[:, nodes]
     over = ((g > hi) | (g < lo)).reshape(n, -1)
     first = np.argmax(over, axis=1)
     out = [None] * n
@@ -94,6 +120,13 @@ def _gravity_excess(b: samples.Samples, bounds, nodes=None) -> list:
         k, j = divmod(int(first[i]), g.shape[-1])
         out[i] = (k if nodes is None else nodes[k]), j, (hi if g[i, k, j] > 0 else lo)[i, 0, j]
     return out
+
+
+def _gravity_words(b: samples.Samples, i: int, k: int, j: int) -> str:
+    """'gravity torque G' at path i's node k, joint j, and the Coulomb friction that the rows add there."""
+    g = b.dyn[2][i][k, j]
+    friction = _held_torque(b)[i][k, j] - g
+    return f"gravity torque {g:.4g}" + (f" with Coulomb friction {friction:+.4g}" if friction else "")
 
 
 ANGLE_TOL = 1e-6  # rad: how far a start or end velocity may point off the path's tangent
@@ -280,8 +313,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if held and not (ends is not None and ends[i, held[0] and 1] > 0):  # a moving end does not hold still
             node, j, lim = held
             return None, Status.INFEASIBLE, (
-                f"the robot cannot hold still at node {node} (s = {batch.s[node]:g}): gravity torque "
-                f"{batch.dyn[2][i][node, j]:.4g} at joint {names[j]!r} exceeds its torque limit {lim:.4g}")
+                f"the robot cannot hold still at node {node} (s = {batch.s[node]:g}): "
+                f"{_gravity_words(batch, i, node, j)} at joint {names[j]!r} exceeds its torque limit {lim:.4g}")
         if not moving[i]:
             return None, Status.OK, "the path has zero length"
         return None
@@ -308,7 +341,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         that the scaled-down jerk-free optimum cannot meet, at the smallest scale tried: `Solution.culprit`)."""
         if excesses[i] is not None:
             k, j, lim = excesses[i]
-            return (f": gravity torque {batch.dyn[2][i][k, j]:.4g} at joint {names[j]!r} exceeds its torque limit "
+            return (f": {_gravity_words(batch, i, k, j)} at joint {names[j]!r} exceeds its torque limit "
                     f"{lim:.4g} at node {k} (s = {batch.s[k]:g}), a pose the path passes through")
         where = sol.culprit if sol.culprit is not None else slp.worst_row(p, slp.slowest(p))
         if where is None:

@@ -1,11 +1,14 @@
 """Public API: result fields, batch vs single path, sampled paths, asymmetric limits, errors at the boundary."""
 
+import importlib
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.interpolate as si
 
 import jtotp
+from jtotp import constraints
 from reference import chord, worst_ratios
 
 LIM = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=1000.0)
@@ -184,3 +187,31 @@ def test_concatenate_shards_equals_the_batch():
     np.testing.assert_array_equal(mixed.velocity, [[1, 1], [2, 2], [2, 2]])
     np.testing.assert_array_equal(mixed.jerk[0], [[-2, -2], [-np.inf, -np.inf], [-np.inf, -np.inf]])
     np.testing.assert_array_equal(mixed.jerk[1], [[3, 3], [np.inf, np.inf], [np.inf, np.inf]])
+
+
+def test_backend_none_remembers_a_ready_ipm_and_skips_checks_while_compiling(monkeypatch):
+    """backend=None's choice (`_WhenCompiled`) checks the IPM's cache once per kind of batch once it is ready, and
+    not at all for a small batch while a compilation of this process runs (a check packs the rows: ms per call)."""
+    mod = importlib.import_module("jtotp.retime")
+    checks, ready = [], [False]
+    monkeypatch.setattr(jtotp.IpmBackend, "ready", lambda self, p, tuned=False: checks.append(tuned) or ready[0])
+    monkeypatch.setattr(jtotp.IpmBackend, "compile_in_background", lambda self, p: True)
+    monkeypatch.setattr(mod, "_READY", set())
+    running = [True]
+    monkeypatch.setattr(mod._cache, "compiling", lambda: running[0])
+    s = np.linspace(0.0, 1.0, 11)
+    dq = np.ones((1, 11, 2))
+    path = {"path": constraints.Affine(dq, np.zeros_like(dq), np.zeros_like(dq))}
+    bounds = {k: np.full((1, 1, 2), 5.0) for k in ("velocity", "acceleration", "jerk")}
+    lower = {k: -v for k, v in bounds.items()}
+    problem = lambda kinds: constraints.problem(path, np.diff(s), lower, bounds, constraints.families(kinds))
+    with_jerk, without = problem(("velocity", "acceleration", "jerk")), problem(("velocity", "acceleration"))
+    choose = mod._WhenCompiled(small=True).choose
+    assert isinstance(choose(with_jerk), jtotp.HighsBackend) and checks == []  # compiling: nothing to find yet
+    running[0] = False
+    assert isinstance(choose(with_jerk), jtotp.HighsBackend) and checks == [True]
+    ready[0] = True
+    assert isinstance(choose(with_jerk), jtotp.IpmBackend) and len(checks) == 2
+    assert isinstance(choose(with_jerk), jtotp.IpmBackend) and len(checks) == 2  # remembered
+    assert isinstance(choose(without), jtotp.IpmBackend) and len(checks) == 3  # another kind of batch
+    assert isinstance(mod._WhenCompiled(small=False).choose(with_jerk), jtotp.IpmBackend) and checks[-1] is False

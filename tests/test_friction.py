@@ -144,6 +144,35 @@ def test_dense_samples_with_friction_within_the_falling_limit(frictional):
         assert res[i].check()["torque"]["ratio"] <= 1 + 1e-3
 
 
+def test_static_friction_holds_against_gravity_at_the_ends():
+    """Joint 2 lowered 0.7 -> 1.0 rad along gravity (|g| 46.6-47.8 N m) under a torque limit of 46: without friction
+    the robot cannot hold still at the start; with 4 N m of frictionloss the torque rows' slowest value there,
+    g + f_c sign(q'), is within it (static friction holds the pose), and the path is retimed, MuJoCo C's torques
+    within the limit inside the path and [g - f_c, g + f_c] meeting it at the ends."""
+    robot = jtotp.Robot.default()
+    w = np.tile([0.0, 0.7, 0.0, -1.5, 0.0, 1.5, 0.0], (2, 1))
+    w[1, 1] = 1.0
+    hi = np.array(robot.limits.torque, np.float64)
+    hi[1] = 46.0
+    lim = robot.limits.replace(torque=hi, jerk=None, torque_rate=None)
+    rigid = jtotp.retime(w, lim, robot=robot)
+    assert rigid.status == jtotp.Status.INFEASIBLE and "cannot hold still at node 0" in rigid.message, rigid.message
+    fc = np.zeros(7)
+    fc[1] = 4.0
+    res = jtotp.retime(w, lim, robot=robot.with_friction(frictionloss=fc))
+    assert res.ok, res.message
+    model = mujoco.MjModel.from_xml_path(BUNDLED)
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT | mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    model.dof_frictionloss[:] = fc
+    q, dq, ddq = spline_derivatives(w, res.s)
+    k = kinematics(dq, ddq, res.s, res.x)
+    tau = motor_torque(model, q, k["qd"], k["qdd"])
+    tau[[0, -1]] += fc * np.sign(dq[[0, -1]])  # at the ends qd = 0: the rows keep f_c sign(q'), MuJoCo 0
+    assert np.all(np.abs(tau) <= hi * (1 + 1e-6)), np.max(np.abs(tau) / hi)
+    g = motor_torque(model, q[[0, -1]], np.zeros((2, 7)), np.zeros((2, 7)))  # holding still: gravity alone
+    assert np.all((g - fc <= hi) & (g + fc >= -hi)) and abs(g[0, 1]) > hi[1], g
+
+
 def test_coulomb_friction_is_a_shift_of_the_limits():
     """f_c sign(q') on a path whose joints each move one way: the motor's limits (-F, F) on tau_rb + f_c s are
     the rigid-body limits (-F - f_c s, F - f_c s), on both backends."""
