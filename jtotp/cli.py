@@ -245,29 +245,6 @@ def _retime_parquet(args) -> int:
     return 1 if failed else 0
 
 
-def _end_velocities(args, wps) -> dict:
-    """retime's start_velocity / end_velocity from --start-speed / --end-speed: the joint speed |qd| [rad/s]
-    along each path's tangent q' at s = 0 / s = 1 (the spline through its waypoints, as retime fits it)."""
-    import jax
-
-    import jtotp
-
-    out = {}
-    for flag, key, end in (("start_speed", "start_velocity", 0), ("end_speed", "end_velocity", 1)):
-        speed = getattr(args, flag)
-        if speed is None:
-            continue
-        if not (np.isfinite(speed) and speed >= 0):
-            raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}")
-        paths = wps if wps.ndim == 3 else wps[None]
-        with jax.enable_x64(True):
-            dq = np.stack([np.asarray(jtotp.sample_spline(w, np.array([float(end)])).dq[0]) for w in paths])
-        norm = np.linalg.norm(dq, axis=1, keepdims=True)
-        v = np.where(norm > 0, speed * dq / np.where(norm > 0, norm, 1.0), 0.0)
-        out[key] = v if wps.ndim == 3 else v[0]
-    return out
-
-
 def _retime(args) -> int:
     import jtotp
     from jtotp import trajectory
@@ -288,7 +265,11 @@ def _retime(args) -> int:
     dense = (args.rate or 1000.0) if args.dense_check else None
     if args.ray is not None and (args.start_speed is not None or args.end_speed is not None):
         raise InputError("--start-speed / --end-speed: not with --ray (its shards take no per-path end states yet)")
-    ends = _end_velocities(args, wps)
+    for flag in ("start_speed", "end_speed"):
+        speed = getattr(args, flag)
+        if speed is not None and not (np.isfinite(speed) and speed >= 0):
+            raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}")
+    ends = dict(start_speed=args.start_speed, end_speed=args.end_speed)
     if args.ray is not None:  # one path goes as a batch of one
         res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
                                                 n_grid=args.n_grid, dense_check=dense, backend=args.backend)

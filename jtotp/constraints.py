@@ -77,11 +77,12 @@ def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> 
     return tuple(name for name, (kind, _, form) in FAMILIES.items() if wanted(name, kind, form))
 
 
-def multiplier_shapes(names, n1: int, dof: int) -> dict:
-    """Shapes of the KKT multipliers per row family (an (upper, lower) pair first) and of the caps' ("cap")."""
+def multiplier_shapes(names, n1: int, dof: int, moving: bool = False) -> dict:
+    """Shapes of the KKT multipliers per row family (an (upper, lower) pair first), of the caps' ("cap") and,
+    with moving ends, of the floors' ("floor", `Problem.x_floor`)."""
     rows = {"node": n1, "node_left": n1, "step": n1 - 2, "step_left": n1 - 2}
     cols = lambda name: len(_directions()[0]) if FAMILIES[name][0] == "tool_acceleration" else dof
-    out = {"cap": (n1,)}
+    out = {"cap": (n1,), **({"floor": (n1,)} if moving else {})}
     out.update({name: (2, rows[FAMILIES[name][2]], cols(name)) for name in names if FAMILIES[name][2] in rows})
     return out
 
@@ -327,15 +328,28 @@ def ramp_terms(q: Affine, delta):
 def _ramp_root(fixed, target, iterations: int = 60):
     """The y >= 0 with (y - y0)(y + y0)^2 = target next to y0 = sqrt(fixed): above y0 for target >= 0, in
     [y0 / 3, y0] for target <= 0 (where the cubic rises). Convex and rising there, so Newton's steps from the
-    right (y0 + cbrt(target), or y0) fall monotonically onto the root; a fixed count keeps it traceable."""
+    right (y0 + cbrt(target), or y0) fall monotonically onto the root. Traced (jax), the steps run in a loop
+    without derivatives and one more step carries them (the implicit function's: exact at the root)."""
     xp = xp_of(fixed, target)
     y0 = xp.sqrt(fixed)
-    y = xp.where(target >= 0, y0 + xp.cbrt(xp.maximum(target, 0.0)), y0)
-    for _ in range(iterations):
-        f = (y - y0) * (y + y0) ** 2 - target
-        slope = (y + y0) * (3 * y - y0)
-        y = xp.where(slope > 0, y - f / xp.where(slope > 0, slope, 1.0), y)
-    return y
+    cubic = lambda y, y0: (y - y0) * (y + y0) ** 2
+    rises = lambda y, y0: (y + y0) * (3 * y - y0)
+
+    def step(y, y0, target):
+        slope = rises(y, y0)
+        return xp.where(slope > 0, y - (cubic(y, y0) - target) / xp.where(slope > 0, slope, 1.0), y)
+
+    if xp is np:
+        y = np.where(target > 0, y0 + np.cbrt(np.where(target > 0, target, 1.0)), y0)
+        for _ in range(iterations):
+            y = step(y, y0, target)
+        return y
+    import jax
+
+    c0, ct = jax.lax.stop_gradient(y0), jax.lax.stop_gradient(target)
+    start = xp.where(ct > 0, c0 + xp.cbrt(xp.where(ct > 0, ct, 1.0)), c0)  # (cbrt' is inf at 0)
+    y = jax.lax.fori_loop(0, iterations, lambda _, y: step(y, c0, ct), start)
+    return step(jax.lax.stop_gradient(y), y0, target)
 
 
 def ramp_interval(coef, lower, upper, fixed):
@@ -345,14 +359,16 @@ def ramp_interval(coef, lower, upper, fixed):
     [0, power_cap(coef, lower, upper, 1.5)]. Moving, the cubic in y = sqrt x, (y - y0)(y + y0)^2, falls to
     -32/27 y0^3 at y0 / 3: where the deceleration's bound lies below that, every x down to 0 holds."""
     xp = xp_of(coef, lower, upper, fixed)
-    e = fixed[..., None]
+    rest = fixed[..., None] <= 0  # at rest: the cap of c x^(3/2); the cubic's roots only where it moves (their
+    e = xp.where(rest, 1.0, fixed[..., None])  # derivatives in e are infinite at 0: kept out of the gradient)
     pos, neg = coef > 0, coef < 0
     safe_coef = xp.where(pos | neg, coef, 1.0)
     rise = xp.where(pos, upper / safe_coef, xp.where(neg, lower / safe_coef, xp.inf))  # bound of the cubic, >= 0
     fall = xp.where(pos, lower / safe_coef, xp.where(neg, upper / safe_coef, -xp.inf))  # <= 0
     finite = xp.isfinite(rise)
-    hi = xp.where(finite, _ramp_root(e, xp.where(finite, rise, 0.0)) ** 2, xp.inf)
-    deep = fall <= -32.0 / 27.0 * e ** 1.5
+    still = xp.where(finite, xp.where(finite, rise, 1.0) ** (2.0 / 3.0), xp.inf)
+    hi = xp.where(rest, still, xp.where(finite, _ramp_root(e, xp.where(finite, rise, 0.0)) ** 2, xp.inf))
+    deep = rest | (fall <= -32.0 / 27.0 * e ** 1.5)
     lo = xp.where(deep, 0.0, _ramp_root(e, xp.where(deep, 0.0, fall)) ** 2)
     return xp.max(lo, axis=-1), xp.min(hi, axis=-1)
 
@@ -492,13 +508,15 @@ def forward_values(q: Affine, x, delta):
 
 
 def lagrangian(p: Problem, x, mu: dict):
-    """sum_i mu_i G_i(x) over the rows of p written G <= 0: caps x - cap; node rows value - upper and lower - value;
-    step rows value - upper h and lower h - value. mu: {"cap": (N+1,), name: (2, rows, J)} (upper side first). An
-    infinite bound (with its zero multiplier) contributes nothing."""
+    """sum_i mu_i G_i(x) over the rows of p written G <= 0: caps x - cap (and floors floor - x); node rows value -
+    upper and lower - value; step rows value - upper h and lower h - value. mu: {"cap": (N+1,), ["floor": (N+1,),]
+    name: (2, rows, J)} (upper side first). An infinite bound (with its zero multiplier) contributes nothing."""
     xp = xp_of(x, p.x_cap)
     finite = lambda v: xp.where(xp.isfinite(v), v, 0.0)
     pair = lambda m, value, lo, hi: xp.sum(m[0] * (value[0] - finite(hi))) + xp.sum(m[1] * (finite(lo) - value[1]))
     total = xp.sum(mu["cap"] * (x - finite(p.x_cap)))
+    if p.x_floor is not None and "floor" in mu:
+        total = total + xp.sum(mu["floor"] * (p.x_floor - x))
     for f in p.second:
         total = total + pair(mu[f.name], f.sides(x), f.lower, f.upper)
     if p.third:

@@ -202,12 +202,13 @@ def spline_fields(batch: Samples, single: bool) -> dict:
     return dict(knots=knots[0], coeffs=coeffs[0]) if single else dict(knots=knots, coeffs=coeffs)
 
 
-def multipliers(batch: Samples, outs, tau, names) -> dict:
-    """KKT multipliers in seconds, per family, (B, ...) arrays shaped as `constraints.multiplier_shapes`; zero
-    for paths that are not OK (their gradient is then zero). A row written G <= 0 in scaled units equals
-    tau^2 G in seconds and T = tau T', hence multiplier = tau^3 x scaled multiplier."""
+def multipliers(batch: Samples, outs, tau, names, moving: bool = False) -> dict:
+    """KKT multipliers in seconds, per family, (B, ...) arrays shaped as `constraints.multiplier_shapes` (with
+    `moving` ends, the floors' too); zero for paths that are not OK (their gradient is then zero). A row written
+    G <= 0 in scaled units equals tau^2 G in seconds and T = tau T', hence multiplier = tau^3 x scaled
+    multiplier."""
     n1, dof = len(batch.s), batch.dq.shape[-1]
-    out = {k: np.zeros((len(outs),) + f) for k, f in constraints.multiplier_shapes(names, n1, dof).items()}
+    out = {k: np.zeros((len(outs),) + f) for k, f in constraints.multiplier_shapes(names, n1, dof, moving).items()}
     for i, (solved, status, _) in enumerate(outs):
         if solved is None or status != Status.OK:
             continue
@@ -215,6 +216,9 @@ def multipliers(batch: Samples, outs, tau, names) -> dict:
         f3 = tau[i] ** 3
         cap, *rows = constraints.active(p, sol.x)  # an inactive row's multiplier is 0 (not the solver's noise)
         out["cap"][i] = f3 * sol.duals.cap * cap
+        if moving and p.x_floor is not None:  # active: within the rows' tolerance of its floor
+            on = (p.x_floor > 0) & (sol.x - p.x_floor <= 1e-4 * p.x_floor)
+            out["floor"][i] = f3 * sol.duals.floor * on
         for fam, mult, on in zip(p.second + p.third, sol.duals.second + sol.duals.third, rows[0] + rows[1]):
             out[fam.name][i][0][:, fam.joints] = f3 * mult[0] * on[0]
             out[fam.name][i][1][:, fam.joints] = f3 * mult[1] * on[1]

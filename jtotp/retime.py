@@ -145,6 +145,29 @@ def _check_velocity(value, name: str, shape):
     return np.broadcast_to(v, (n, dof))
 
 
+def _check_speed(value, name: str, shape):
+    """A start/end joint speed as (B,) float64 (None: at rest): a number or one per path, finite, >= 0."""
+    if value is None:
+        return None
+    v = np.asarray(value, dtype=np.float64)
+    n = shape[0] if len(shape) == 3 else 1
+    if v.shape not in ((), (n,)):
+        raise ValueError(f"{name}: expected a joint speed [rad/s] or one per path ({n},), got shape {v.shape}")
+    if not np.all(np.isfinite(v) & (v >= 0)):
+        raise ValueError(f"{name} must be finite and >= 0 (a joint speed |qd| along the path), got {v.tolist()}")
+    return np.broadcast_to(v, (n,))
+
+
+def _along_tangent(speed, tangent, name: str, where: str):
+    """x = sdot^2 (B,) of joint speeds |qd| (B,) along the path's tangents q' (B, dof) at one end."""
+    nt = np.linalg.norm(tangent, axis=1)
+    bad = (speed > 0) & (nt == 0)
+    if np.any(bad):
+        raise ValueError(f"{name} of path {int(np.argmax(bad))} moves, but the path's tangent q' at {where} is zero "
+                         "(a cusp): the path cannot be entered or left there at a nonzero speed")
+    return np.where(speed > 0, speed / np.where(nt > 0, nt, 1.0), 0.0) ** 2
+
+
 def _path_speed(v, tangent, name: str, where: str):
     """sdot (B,) of joint velocities v (B, dof) along the path's tangents q' (B, dof) at one end: v = q' sdot,
     sdot >= 0; a ValueError names the angle between v and q' where they are not parallel (within ANGLE_TOL)."""
@@ -168,12 +191,13 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
            dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
            jerk_sides: str | None = None, time_limit: float | None = None, start_velocity=None,
-           end_velocity=None) -> RetimeResult:
+           end_velocity=None, start_speed=None, end_speed=None) -> RetimeResult:
     res = solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
                       progress=progress, third_order=third_order, jerk_sides=jerk_sides,
-                      time_limit=time_limit, start_velocity=start_velocity, end_velocity=end_velocity)[0]
+                      time_limit=time_limit, start_velocity=start_velocity, end_velocity=end_velocity,
+                      start_speed=start_speed, end_speed=end_speed)[0]
     return dataclasses.replace(res, **trajectory.position_fields(res))  # the robot's joint ranges (trajectory.py)
 
 
@@ -182,9 +206,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 workers: int | None = None, duals: bool = False, merge_repeated: bool = False,
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
                 progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None,
-                time_limit: float | None = None, start_velocity=None, end_velocity=None):
+                time_limit: float | None = None, start_velocity=None, end_velocity=None, start_speed=None,
+                end_speed=None):
     """Time-optimal retiming of one path (W, dof) or a batch (B, W, dof) of paths, from rest to rest unless
-    `start_velocity` / `end_velocity` say otherwise.
+    `start_velocity` / `end_velocity` (or `start_speed` / `end_speed`) say otherwise.
 
     `waypoints` may also be a `SampledPath` (then `knots`, `n_grid`, `grid` and `bc_type` are not used).
     Limits: see `Limits`; with a `robot` (`jtotp.Robot`), torque and torque-rate limits apply too, and
@@ -222,6 +247,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     (sddot = 0: q'' sdot^2, zero on a straight line): with jerk or torque-rate limits the acceleration ramps from
     and to it within them, as at rest (the ramp rows bound x_1 and x_{N-1} from both sides); without them the
     first and last segments' acceleration starts at once. Supported with HiGHS (backend None picks it).
+    `start_speed`, `end_speed` instead: joint speeds |qd| [rad/s] (a number, or (B,)) along the tangent there.
     """
     deadline = None
     if time_limit is not None:
@@ -251,11 +277,16 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     # the limits are checked against the waypoints' shape before anything is sampled or compiled
     shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
     tool = False
-    if (start_velocity is not None or end_velocity is not None) and len(shape) not in (2, 3):
+    given = (start_velocity, end_velocity, start_speed, end_speed)
+    if any(v is not None for v in given) and len(shape) not in (2, 3):
         raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {shape}")
     velocities = [_check_velocity(v, name, shape) for v, name in ((start_velocity, "start_velocity"),
                                                                    (end_velocity, "end_velocity"))]
-    moving_ends = any(v is not None and np.any(v != 0) for v in velocities)
+    speeds = [_check_speed(v, name, shape) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed"))]
+    for v, sp, end in zip(velocities, speeds, ("start", "end")):
+        if v is not None and sp is not None:
+            raise ValueError(f"{end}_velocity and {end}_speed: give one of them")
+    moving_ends = any(v is not None and np.any(v != 0) for v in velocities + speeds)
     if len(shape) == 3 and shape[0] == 0:
         raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
     if len(shape) in (2, 3):
@@ -298,6 +329,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                                                              batch.dq[:, k], name, f"s = {k and 1}")) ** 2
                          for v, k, name in ((velocities[0], 0, "start_velocity"),
                                             (velocities[1], -1, "end_velocity"))], axis=1)
+        for e, (sp, k, name) in enumerate(((speeds[0], 0, "start_speed"), (speeds[1], -1, "end_speed"))):
+            if sp is not None:
+                ends[:, e] = _along_tangent(np.where(batch.valid, sp, 0.0), batch.dq[:, k], name, f"s = {k and 1}")
     tau = constraints.time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
@@ -427,7 +461,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     for start in deferred:
         start()
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
-    multipliers = result.multipliers(batch, outs, tau, names) if duals else None
+    given = any(v is not None for v in velocities + speeds)  # the floors' multipliers (zero at rest)
+    multipliers = result.multipliers(batch, outs, tau, names, given) if duals else None
     return res, multipliers
 
 

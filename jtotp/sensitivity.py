@@ -16,7 +16,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from . import _cache, _xla, constraints
+from . import _cache, _xla, constraints, timing
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
@@ -55,39 +55,45 @@ class _Static:
     robot_key: str | None  # `Robot.key`: robots of one model share the compilation
     friction: tuple | None  # the robot's (damping, frictionloss) as tuples (`Robot.friction`), part of the key
     robot: object = dataclasses.field(compare=False, repr=False)  # its key and friction stand for it
+    moving: tuple = (False, False)  # whether start_speed / end_speed are given (the ends' speeds, differentiated)
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
     """d/dtheta of each path's Lagrangian along dtheta, as gradient . dtheta with the per-path gradients from one
     jitted VJP (cached across calls; the dot product is linear in dtheta, so grad, jvp and jacfwd all use it).
     Paths are the leading axis of waypoints, x, mu and ok (added here for a single path)."""
-    (waypoints, leaves), (dw, dleaves) = theta, dtheta
+    (waypoints, leaves, speeds), (dw, dleaves, dspeeds) = theta, dtheta
     single = waypoints.ndim == 2
     if single:
-        waypoints, dw, x, mu, ok = (jax.tree_util.tree_map(lambda a: a[None], v) for v in (waypoints, dw, x, mu, ok))
-    g_w, g_leaves = _gradients(waypoints, leaves, x, mu, ok, static=static)
+        waypoints, dw, x, mu, ok, speeds, dspeeds = (jax.tree_util.tree_map(lambda a: a[None], v)
+                                                     for v in (waypoints, dw, x, mu, ok, speeds, dspeeds))
+    g_w, g_leaves, g_speeds = _gradients(waypoints, leaves, speeds, x, mu, ok, static=static)
     out = jnp.sum(g_w * dw, axis=(-1, -2))
     for g, d in zip(g_leaves, dleaves):
         out = out + jnp.sum((g * d).reshape(g.shape[0], -1), axis=1)
+    for g, d in zip(g_speeds, dspeeds):
+        out = out + g * d
     return out[0] if single else out
 
 
-def _lagrangian_gradients(waypoints, leaves, x, mu, ok, static):
-    """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof) and, with the limits
-    broadcast to one copy per path, wrt each path's limits (B, *leaf)."""
+def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static):
+    """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof), with the limits broadcast to
+    one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) each."""
     per_path = [jnp.broadcast_to(leaf, (waypoints.shape[0],) + leaf.shape) for leaf in leaves]
-    total = lambda w, lv: jnp.sum(_batch_lagrangian(w, lv, x, mu, ok, static))
-    return jax.grad(total, argnums=(0, 1))(waypoints, per_path)
+    total = lambda w, lv, sp: jnp.sum(_batch_lagrangian(w, lv, sp, x, mu, ok, static))
+    return jax.grad(total, argnums=(0, 1, 2))(waypoints, per_path, speeds)
 
 
 _gradients = _cache.Program(_lagrangian_gradients, "gradient", static_argnames=("static",),
                             compiler_options=_xla.GRADIENT)
 
 
-def _batch_lagrangian(waypoints, leaves, x, mu, ok, static: _Static):
+def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
     """Each path's Lagrangian sum_i mu_i G_i(x, theta) (B,): `constraints.lagrangian` of the rows that
     `constraints.problem` builds from the spline's q', q'' and, with a robot, MJX's m, c, g (every node, one
-    inverse-dynamics call: static shapes). `leaves` carry a leading path axis (one copy of the limits per path)."""
+    inverse-dynamics call: static shapes). `leaves` carry a leading path axis (one copy of the limits per path).
+    With moving ends (`speeds`, the given ones of start and end, (B,) each) the ends' x = (speed / |q'|)^2 depend
+    on theta: they replace x*'s ends, the rows run from them, and T(x) itself joins the Lagrangian."""
     # a failed path (NaN waypoints, ...) is replaced by a harmless one: zero gradient, never NaN
     safe = jnp.where(ok[..., None, None], waypoints, jnp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
     s = np.asarray(static.s)
@@ -99,19 +105,30 @@ def _batch_lagrangian(waypoints, leaves, x, mu, ok, static: _Static):
     if any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names):
         terms["tool"] = static.robot.tool_terms(q, dq, ddq)  # (v, a)
     dof = waypoints.shape[-1]
+    moving = any(static.moving)
+    ends = jnp.zeros(x.shape[:-1] + (2,))
+    given = iter(speeds)
+    for e, k in ((0, 0), (1, -1)):
+        if static.moving[e]:
+            norm = jnp.linalg.norm(dq[:, k], axis=-1)
+            ends = ends.at[:, e].set(jnp.where(norm > 0, next(given) / jnp.where(norm > 0, norm, 1.0), 0.0) ** 2)
+    if moving:
+        x = x.at[:, 0].set(ends[:, 0]).at[:, -1].set(ends[:, 1])
 
-    def one(terms, lv, xb, mb):
+    def one(terms, lv, xb, mb, eb):
         lower, upper, slope = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
         quantities = {"path": constraints.Affine(*terms["path"])}
         if "dynamics" in terms:
             quantities.update(constraints.dynamic_quantities(*terms["dynamics"], terms["path"][0], static.friction))
         if "tool" in terms:
             quantities.update(constraints.tool_quantities(*terms["tool"]))
-        p = constraints.problem(quantities, jnp.asarray(np.diff(s)), lower, upper, static.names, select=False,
-                                slope=slope)
-        return constraints.lagrangian(p, xb, mb)
+        delta = jnp.asarray(np.diff(s))
+        p = constraints.problem(quantities, delta, lower, upper, static.names, select=False, slope=slope,
+                                ends=eb if moving else None)
+        value = constraints.lagrangian(p, xb, mb)
+        return value + timing.total_time(xb, delta) if moving else value
 
-    return jax.vmap(one)(terms, leaves, x, mu) * ok
+    return jax.vmap(one)(terms, leaves, x, mu, ends) * ok
 
 
 def _samples(waypoints, s, knots, bc_type):
@@ -123,7 +140,8 @@ def _samples(waypoints, s, knots, bc_type):
 
 def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int = 100, boundary_jerk: bool = True,
                 *, grid=None, bc_type: str = "not-a-knot", has_aux: bool = False, tol: float = 1e-9,
-                max_iter: int = 100, workers: int | None = None, backend=None, jerk_sides: str = "forward"):
+                max_iter: int = 100, workers: int | None = None, backend=None, jerk_sides: str = "forward",
+                start_speed=None, end_speed=None):
     """The optimal motion time T, () for one path (W, dof) or (B,) for a batch, differentiable in the waypoints
     (all of them, endpoints included) and in the limits (array fields of `limits`).
 
@@ -134,6 +152,9 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     with `has_aux=True` the per-path `Status` codes come too: `(T, status)`. Needs `jax_enable_x64`.
     `backend` ("highs", "ipm" or a backend object) solves the forward problems and gives the multipliers.
     `jerk_sides` as in `retime` ("both": the problem whose profiles `dense_check` starts from).
+    `start_speed`, `end_speed`: moving ends as in `retime` (joint speeds |qd| [rad/s] along the tangent, a number
+    or (B,); HiGHS), differentiable too: dT/d(speed), and the waypoints' gradient through the ends' x =
+    (speed / |q'|)^2 and the rows that start from them.
     """
     if not jax.config.jax_enable_x64:
         raise ValueError("motion_time needs float64: call jax.config.update('jax_enable_x64', True) first")
@@ -160,19 +181,25 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     leaves, treedef = jax.tree_util.tree_flatten(limits)
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
+    moving = (start_speed is not None, end_speed is not None)
+    speeds = tuple(_speed(v, name, batch) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed"))
+                   if v is not None)
+    if any(moving) and (backend == "ipm" or getattr(backend, "batched", False)):
+        raise ValueError("start_speed / end_speed need backend='highs' (or None)")
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
               jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
               {k: jax.ShapeDtypeStruct(batch + f, jnp.float64)
-               for k, f in constraints.multiplier_shapes(names, n1, dof).items()})
+               for k, f in constraints.multiplier_shapes(names, n1, dof, any(moving)).items()})
     host = _Host(wp.ndim, [leaf.ndim for leaf in leaves], treedef, dict(
         knots=knots, n_grid=n_grid, grid=grid, boundary_jerk=boundary_jerk, bc_type=bc_type, robot=robot, tol=tol,
-        max_iter=max_iter, workers=workers, backend=backend, jerk_sides=jerk_sides))
+        max_iter=max_iter, workers=workers, backend=backend, jerk_sides=jerk_sides), moving)
     friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
-                     None if robot is None else robot.key, friction, robot)
+                     None if robot is None else robot.key, friction, robot, moving)
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
-                                         *[jax.lax.stop_gradient(leaf) for leaf in leaves], vmap_method="expand_dims")
+                                         *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(speeds)],
+                                         vmap_method="expand_dims")
     ok = status == int(Status.OK)
 
     @jax.custom_jvp
@@ -184,17 +211,29 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
         theta, t_star = primals
         return t_star, _lagrangian_tangent(theta, tangents[0], x, mu, ok, static)
 
-    T = envelope((wp, leaves), T)
+    T = envelope((wp, leaves, speeds), T)
     return (T, status) if has_aux else T
+
+
+def _speed(value, name: str, batch: tuple):
+    """A given end speed as a float64 array of the paths' shape `batch` (checked where it is concrete)."""
+    v = jnp.asarray(value, jnp.float64)
+    if v.shape not in ((), batch):
+        raise ValueError(f"{name}: expected a joint speed [rad/s] or one per path {batch}, got shape {v.shape}")
+    if not isinstance(value, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(v)) & (np.asarray(v) >= 0)):
+        raise ValueError(f"{name} must be finite and >= 0 (a joint speed |qd| along the path), got {np.asarray(v)}")
+    return jnp.broadcast_to(v, batch)
 
 
 class _Host:
     """The host side of `motion_time`: retimes the (possibly vmapped) inputs and returns arrays only. Hosts of equal
     settings are equal, so that JAX's dispatch of the callback (cached by it) compiles nothing on a later call."""
 
-    def __init__(self, wp_ndim, leaf_ndims, treedef, kwargs):
+    def __init__(self, wp_ndim, leaf_ndims, treedef, kwargs, moving=(False, False)):
         self.wp_ndim, self.leaf_ndims, self.treedef, self.kwargs = wp_ndim, leaf_ndims, treedef, kwargs
-        self._key = (wp_ndim, tuple(leaf_ndims), treedef, tuple(sorted((k, _hashable(v)) for k, v in kwargs.items())))
+        self.moving = moving  # which end speeds follow the limits' leaves among the arguments (per path)
+        self._key = (wp_ndim, tuple(leaf_ndims), treedef, tuple(sorted((k, _hashable(v)) for k, v in kwargs.items())),
+                     moving)
 
     def __eq__(self, other):
         return isinstance(other, _Host) and self._key == other._key
@@ -202,16 +241,20 @@ class _Host:
     def __hash__(self):
         return hash(self._key)
 
-    def __call__(self, wp, *leaves):
+    def __call__(self, wp, *args):
         wp = np.asarray(wp)
-        leaves = [np.asarray(leaf) for leaf in leaves]
+        leaves = [np.asarray(leaf) for leaf in args[:len(self.leaf_ndims)]]
+        given = [np.asarray(v) for v in args[len(self.leaf_ndims):]]  # the end speeds, shaped like the paths
         extra = wp.ndim - self.wp_ndim  # leading axes added by vmap (expand_dims)
         lead = np.broadcast_shapes(wp.shape[:extra], *(leaf.shape[:leaf.ndim - nd]
-                                                        for leaf, nd in zip(leaves, self.leaf_ndims)))
+                                                        for leaf, nd in zip(leaves, self.leaf_ndims)),
+                                   *(v.shape[:extra] for v in given))
+        per_path = wp.shape[extra:-2]  # () or (B,)
         wp = np.broadcast_to(wp, lead + wp.shape[extra:]).reshape((-1,) + wp.shape[extra:])
         leaves = [np.broadcast_to(leaf, lead + leaf.shape[leaf.ndim - nd:]).reshape((-1,) + leaf.shape[leaf.ndim - nd:])
                   for leaf, nd in zip(leaves, self.leaf_ndims)]
-        per_path = wp.shape[1:-2]  # () or (B,)
+        given = [np.broadcast_to(v, lead + per_path).reshape((-1,) + per_path) for v in given]
+        names = [name for name, on in zip(("start_speed", "end_speed"), self.moving) if on]
         groups = {}
         for e in range(wp.shape[0]):  # vmapped elements that share limits are solved as one batch
             groups.setdefault(tuple(leaf[e].tobytes() for leaf in leaves), []).append(e)
@@ -219,7 +262,8 @@ class _Host:
         out = None
         for members in groups.values():
             lim = jax.tree_util.tree_unflatten(self.treedef, [leaf[members[0]] for leaf in leaves])
-            res, mu = solve_batch(wp[members].reshape((-1,) + wp.shape[-2:]), lim, **self.kwargs, duals=True)
+            ends = {name: v[members].reshape(-1) for name, v in zip(names, given)}
+            res, mu = solve_batch(wp[members].reshape((-1,) + wp.shape[-2:]), lim, **self.kwargs, **ends, duals=True)
             parts = [res.duration, res.status.astype(np.int32), res.x, mu]
             if out is None:
                 out = jax.tree_util.tree_map(lambda a: np.zeros((wp.shape[0], n_paths) + a.shape[1:], a.dtype), parts)

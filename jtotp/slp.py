@@ -59,11 +59,13 @@ class Solution:
 class Duals:
     """KKT multipliers (>= 0) at x, in the problem's units, for constraints written G(x) <= 0:
     cap (N+1,) for x_k - cap_k; per family (matching Problem.second / Problem.third) an (upper, lower) pair of
-    (rows, J) arrays for value - upper and lower - value (third order: value - upper h, lower h - value)."""
+    (rows, J) arrays for value - upper and lower - value (third order: value - upper h, lower h - value); floor
+    (N+1,) for floor_k - x_k (next to a moving end, `Problem.x_floor`; zeros elsewhere and at rest)."""
 
     cap: np.ndarray
     second: tuple
     third: tuple
+    floor: np.ndarray | None = None
 
 
 def _scale(lower, upper):
@@ -413,8 +415,9 @@ def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows, roots) -
     if lp.solve() != LPStatus.OPTIMAL:
         return None
     rd, cd = lp.row_duals(), lp.col_duals()
-    cap = np.zeros(n + 1)
+    cap, floor = np.zeros(n + 1), np.zeros(n + 1)
     cap[1:-1] = np.maximum(-cd[:ny], 0.0)
+    floor[1:-1] = np.where(_floor(p)[1:-1] > 0, np.maximum(cd[:ny], 0.0), 0.0)  # x_min's bound elsewhere: never
     second = []
     for f, family in zip(p.second, second_map):
         (up_rows, up_pos), (lo_rows, lo_pos) = family * 2 if len(family) == 1 else family
@@ -426,7 +429,7 @@ def _duals(lp, p: Problem, x: np.ndarray, second_map, link, third_rows, roots) -
         size = f.offset.size
         third.append((np.maximum(-rd[rows[:size]], 0.0).reshape(f.offset.shape),
                       np.maximum(rd[rows[size:]], 0.0).reshape(f.offset.shape)))
-    return Duals(cap=cap, second=tuple(second), third=tuple(third))
+    return Duals(cap=cap, second=tuple(second), third=tuple(third), floor=floor)
 
 
 class _Loop:

@@ -151,4 +151,45 @@ def test_bad_boundary_states_are_errors():
     for lim in (LIMITS, LIMITS.replace(jerk=100.0)):
         with pytest.raises(ValueError, match="backend='highs'"):
             jtotp.retime(w, lim, start_velocity=[1.0, 1.0], backend="ipm")
+    with pytest.raises(ValueError, match="start_velocity and start_speed: give one of them"):
+        jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0], start_speed=1.0)
+    with pytest.raises(ValueError, match="end_speed must be finite and >= 0"):
+        jtotp.retime(w, LIMITS, end_speed=-1.0)
+    np.testing.assert_array_equal(jtotp.retime(w, LIMITS, start_speed=2.0).x,  # |qd| along the tangent
+                                  jtotp.retime(w, LIMITS, start_velocity=[np.sqrt(2.0)] * 2).x)
     np.testing.assert_array_equal(jtotp.retime(w, LIMITS, start_velocity=[0.0, 0.0]).x, jtotp.retime(w, LIMITS).x)
+
+
+def test_motion_time_from_moving_ends_matches_central_differences():
+    """motion_time's start_speed / end_speed: dT/d(speeds) and dT/d(waypoints) (through the ends' x = (speed /
+    |q'|)^2, the ramps from them and T itself) against central differences, on a jerk-limited line and on two
+    bundled-robot paths with the data sheet's limits (torque and torque rate too)."""
+    import jax
+    import jax.numpy as jnp
+
+    eps = 1e-6
+    line = jnp.asarray(LINE)
+    f = lambda w, a, b: jtotp.motion_time(w, LIMITS.replace(jerk=J), n_grid=200, start_speed=a, end_speed=b, tol=1e-12)
+    g = jax.grad(f, argnums=(0, 1, 2))(line, 0.5, 0.3)
+    d = jnp.array([[0.0], [1.0]])
+    np.testing.assert_allclose(jnp.sum(g[0] * d), (f(line + eps * d, 0.5, 0.3) - f(line - eps * d, 0.5, 0.3)) / (2 * eps),
+                               rtol=1e-6)
+    np.testing.assert_allclose(g[1], (f(line, 0.5 + eps, 0.3) - f(line, 0.5 - eps, 0.3)) / (2 * eps), rtol=1e-6)
+    np.testing.assert_allclose(g[2], (f(line, 0.5, 0.3 + eps) - f(line, 0.5, 0.3 - eps)) / (2 * eps), rtol=1e-6)
+    assert g[1] < 0 and g[2] < 0  # a faster start or end saves time
+
+    robot = jtotp.Robot.default()
+    wps = jnp.asarray(example_paths()[:2])
+    start = jnp.array([0.3, 0.2])
+    T = lambda w, a, b, tol=1e-9: jtotp.motion_time(w, robot.limits, robot=robot, start_speed=a, end_speed=b, tol=tol)
+    gw, ga, gb = jax.grad(lambda w, a, b: T(w, a, b).sum(), argnums=(0, 1, 2))(wps, start, 0.1)
+    fd = lambda shift: (T(*shift(eps), tol=1e-12) - T(*shift(-eps), tol=1e-12)) / (2 * eps)
+    d = jnp.asarray(np.random.default_rng(0).normal(size=wps.shape)) * 0.1
+    np.testing.assert_allclose(jnp.sum(gw * d, axis=(1, 2)), fd(lambda e: (wps + e * d, start, 0.1)), rtol=1e-4)
+    np.testing.assert_allclose(ga, fd(lambda e: (wps, start + e, 0.1)), rtol=1e-5)
+    np.testing.assert_allclose(gb, fd(lambda e: (wps, start, 0.1 + e)).sum(), rtol=1e-5)
+    assert np.all(T(wps, start, 0.1) < jtotp.motion_time(wps, robot.limits, robot=robot))
+    with pytest.raises(ValueError, match="backend='highs'"):
+        jtotp.motion_time(wps, robot.limits, robot=robot, start_speed=0.2, backend="ipm")
+    with pytest.raises(ValueError, match="start_speed must be finite and >= 0"):
+        jtotp.motion_time(wps, robot.limits, robot=robot, start_speed=-0.2)
