@@ -307,9 +307,10 @@ def _placed(leaves):
 
 def _canonical(leaf):
     """An input as the executable takes it: arrays as they are (numpy ones are transferred by the call itself: no
-    conversion program to compile, which jax 0.12 compiled again after a host callback), Python numbers as the
-    weakly typed scalars that jit makes of them."""
-    return leaf if isinstance(leaf, (jax.Array, np.ndarray)) else jnp.asarray(leaf)
+    conversion program to compile, which jax 0.12 compiled again after a host callback), Python numbers as numpy
+    scalars of jax's dtype for them. Never a jax operation: inside a host callback (the IPM under `motion_time`)
+    one waited for the computation that called back, and the process hung."""
+    return leaf if isinstance(leaf, (jax.Array, np.ndarray)) else np.asarray(leaf, jnp.result_type(leaf))
 
 
 @functools.lru_cache(maxsize=1)
