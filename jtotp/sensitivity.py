@@ -184,8 +184,14 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     moving = (start_speed is not None, end_speed is not None)
     speeds = tuple(_speed(v, name, batch) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed"))
                    if v is not None)
-    if any(moving) and (backend == "ipm" or getattr(backend, "batched", False)):
+    ipm = backend == "ipm" or getattr(backend, "batched", False)
+    if ipm and jax.default_backend() == "cpu":
+        raise ValueError("motion_time on a CPU solves with HiGHS (backend='highs' or None): it runs the solver "
+                         "inside a host callback, where the IPM's compiled program can wait forever on XLA's CPU "
+                         "runtime (the process hung on 2 cores)")
+    if any(moving) and ipm:
         raise ValueError("start_speed / end_speed need backend='highs' (or None)")
+    backend = "highs" if backend is None and jax.default_backend() == "cpu" else backend
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
               jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),

@@ -189,7 +189,7 @@ def test_motion_time_from_moving_ends_matches_central_differences():
     np.testing.assert_allclose(ga, fd(lambda e: (wps, start + e, 0.1)), rtol=1e-5)
     np.testing.assert_allclose(gb, fd(lambda e: (wps, start, 0.1 + e)).sum(), rtol=1e-5)
     assert np.all(T(wps, start, 0.1) < jtotp.motion_time(wps, robot.limits, robot=robot))
-    with pytest.raises(ValueError, match="backend='highs'"):
+    with pytest.raises(ValueError, match="HiGHS"):
         jtotp.motion_time(wps, robot.limits, robot=robot, start_speed=0.2, backend="ipm")
     with pytest.raises(ValueError, match="start_speed must be finite and >= 0"):
         jtotp.motion_time(wps, robot.limits, robot=robot, start_speed=-0.2)

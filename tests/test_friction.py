@@ -288,8 +288,8 @@ def test_the_ipm_agrees_with_highs(frictional, jerk):
     ipm = jtotp.retime(paths, lim, robot=robot, backend="ipm")
     assert np.all(ipm.status == jtotp.Status.OK), ipm.message
     np.testing.assert_allclose(ipm.duration, highs.duration, rtol=1e-8)
-    if not jerk:  # the IPM's multipliers give the same gradient
-        wps = jnp.asarray(paths[:1])
+    if not jerk and jax.default_backend() != "cpu":  # the IPM's multipliers give the same gradient (on a CPU
+        wps = jnp.asarray(paths[:1])  # motion_time refuses the IPM: inside its host callback it could hang)
         g = {b: jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot, backend=b).sum())(wps)
              for b in ("highs", "ipm")}
         np.testing.assert_allclose(g["ipm"], g["highs"], rtol=1e-5, atol=1e-7 * float(jnp.abs(g["highs"]).max()))

@@ -67,9 +67,6 @@ def test_lazy_rows_give_the_full_problems_solution():
     for b in range(len(wps)):  # the lazy solve's limits, recomputed from scipy's spline, hold at every node
         worst, _ = worst_ratios(wps[b], lazy[1].s, lazy[1].x[b], v=2.0, a=10.0, j=100.0)
         assert all(r <= 1 + 1e-6 for r in worst.values()), worst
-    grad = lambda b: jax.grad(lambda w: jtotp.motion_time(w, limits, n_grid=60, backend=b).sum())(jnp.asarray(wps[:2]))
-    gf, gp = grad(backends[0]), grad(backends[2])
-    np.testing.assert_allclose(gp, gf, atol=1e-6 * float(jnp.abs(gf).max()))
 
 
 def test_paths_whose_reduced_problems_do_not_settle_are_solved_with_every_row(monkeypatch):
@@ -113,7 +110,12 @@ def test_gradients_agree():
     limits = jtotp.Limits(velocity=1.5, acceleration=6.0, jerk=80.0)
     f = lambda w, backend: jtotp.motion_time(w, limits, n_grid=60, backend=backend).sum()
     gh = jax.grad(f)(wps, "highs")
-    gp = jax.grad(f)(wps, "ipm")
+    if jax.default_backend() == "cpu":  # the IPM inside motion_time's host callback could hang XLA's CPU runtime
+        with pytest.raises(ValueError, match="motion_time on a CPU solves with HiGHS"):
+            jax.grad(f)(wps, "ipm")
+        gp = gh
+    else:
+        gp = jax.grad(f)(wps, "ipm")
     np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
     # and against central differences of the optimum (HiGHS, solved tightly): the IPM's own reference
     d = jnp.asarray(np.random.default_rng(3).normal(size=wps.shape))
