@@ -113,10 +113,10 @@ def test_gradients_agree():
     if jax.default_backend() == "cpu":  # the IPM inside motion_time's host callback could hang XLA's CPU runtime
         with pytest.raises(ValueError, match="motion_time on a CPU solves with HiGHS"):
             jax.grad(f)(wps, "ipm")
-        gp = gh
+        gp = gh  # what follows then checks HiGHS's gradient against central differences only
     else:
         gp = jax.grad(f)(wps, "ipm")
-    np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
+        np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
     # and against central differences of the optimum (HiGHS, solved tightly): the IPM's own reference
     d = jnp.asarray(np.random.default_rng(3).normal(size=wps.shape))
     T = lambda w: jtotp.motion_time(w, limits, n_grid=60, tol=1e-11)
