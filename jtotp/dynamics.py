@@ -1,8 +1,9 @@
 """Rigid-body dynamics along the path: tau = m sddot + c sdot^2 + g, with coefficients from MJX, vmapped.
 
-m = M(q) q', c = M(q) q'' + C(q, q') q', g = gravity torque. They come from MJX's smooth pipeline (kinematics,
-com_pos, crb, com_vel, rne; mul_m for M times a vector) on a dynamics-only copy of the model (no contacts, no
-passive forces, no constraint forces), so they equal MuJoCo C's mj_rne + mj_mulM.
+m = M(q) q', c = M(q) q'' + C(q, q') q', g = gravity torque, M with the joints' armature. They come from MJX's
+smooth pipeline (kinematics, com_pos, com_vel, three rne passes per node: `Robot._node`) on a dynamics-only copy
+of the model (no contacts, no passive forces, no constraint forces), so they equal MuJoCo C's mj_inverse without
+passive forces. The solver's rows and the gradient's Lagrangian take them from that one definition.
 """
 
 from __future__ import annotations
@@ -229,14 +230,6 @@ class Robot:
         with jax.enable_x64(True), jax.ensure_compile_time_eval():  # concrete, even if first needed under jit
             return jnp.asarray(self.qpos_index), jnp.asarray(self.dof_index), jnp.asarray(self.qpos_template)
 
-    def _data(self, q, v, a):
-        """MJX data of the full model with the retimed joints at (q, v, a) and the locked ones still."""
-        mjx, mx = _mjx(), self._mjx_model
-        qadr, vadr, template = self._constants
-        full = lambda values: jnp.zeros(self.mj_model.nv).at[vadr].set(values)
-        d = mjx.make_data(mx).replace(qpos=template.at[qadr].set(q), qvel=full(v), qacc=full(a))
-        return mjx.com_pos(mx, mjx.kinematics(mx, d))
-
     @functools.cached_property
     def key(self) -> str:
         """A fingerprint of the dynamics model (its MJB bytes) and of the retimed joints: robots with equal keys
@@ -261,35 +254,29 @@ class Robot:
 
     @functools.cached_property
     def _coefficients(self):
-        return self._shared("coefficients", self._coefficients_function)
+        return self._shared("coefficients", lambda: _cache.Program(jax.vmap(self._node), f"mjx-coefficients-"
+                                                                   f"{self.key[:16]}", compiler_options=_xla.MJX))
 
-    @functools.cached_property
-    def _inverse(self):
-        return self._shared("inverse", self._inverse_function)
-
-    def _coefficients_function(self):
+    def _node(self, q, dq, ddq):
+        """(m, c, g) (dof,) at one node of a path, from the states (dof,) q, q', q'': the one definition behind the
+        solver's rows (`coefficients`, compiled) and the gradient's (`inverse_coefficients`, traced into it).
+        Three inverse-dynamics (RNE) passes over one kinematics pass: tau(q, 0, 0) = g, tau(q, 0, q') = m + g,
+        tau(q, q', q'') = c + g, as MuJoCo's mj_inverse without passive forces (friction is a family of its own).
+        RNE's inertia term leaves the joints' rotor inertia (MJCF `armature`) out, which the mass matrix holds:
+        it is added here."""
         mjx, mx = _mjx(), self._mjx_model
-        vadr = self._constants[1]
-        full = lambda values: jnp.zeros(self.mj_model.nv).at[vadr].set(values)
-
-        def node(q, dq, ddq):
-            d = mjx.crb(mx, self._data(q, dq, jnp.zeros_like(dq)))
-            bias = mjx.rne(mx, mjx.com_vel(mx, d)).qfrc_bias
-            grav = mjx.rne(mx, mjx.com_vel(mx, d.replace(qvel=jnp.zeros_like(d.qvel)))).qfrc_bias
-            m_dq, m_ddq = mjx.mul_m(mx, d, full(dq)), mjx.mul_m(mx, d, full(ddq))
-            return m_dq[vadr], (m_ddq + bias - grav)[vadr], grav[vadr]
-
-        return _cache.Program(jax.vmap(node), f"mjx-coefficients-{self.key[:16]}", compiler_options=_xla.MJX)
-
-    def _inverse_function(self):
-        mjx, mx = _mjx(), self._mjx_model
-        vadr = self._constants[1]
-
-        def node(q, v, a):
-            d = mjx.com_vel(mx, self._data(q, v, a))
-            return mjx.rne(mx, d, flg_acc=True).qfrc_bias[vadr]
-
-        return jax.jit(jax.vmap(node))  # traced into the sensitivity's program, which carries the options
+        qadr, vadr, template = self._constants
+        nv = self.mj_model.nv
+        armature = np.asarray(self.mj_model.dof_armature)[self.dof_index]
+        full = lambda values: jnp.zeros(nv, values.dtype).at[vadr].set(values)
+        d = mjx.make_data(mx).replace(qpos=template.at[qadr].set(q))
+        d = mjx.com_pos(mx, mjx.kinematics(mx, d))
+        still = mjx.com_vel(mx, d)  # qvel = 0
+        g = mjx.rne(mx, still).qfrc_bias[vadr]
+        mg = mjx.rne(mx, still.replace(qacc=full(dq)), flg_acc=True).qfrc_bias[vadr] + armature * dq
+        moving = mjx.com_vel(mx, d.replace(qvel=full(dq)))
+        cg = mjx.rne(mx, moving.replace(qacc=full(ddq)), flg_acc=True).qfrc_bias[vadr] + armature * ddq
+        return mg - g, cg - g, g
 
     @functools.cached_property
     def _tool(self):
@@ -331,16 +318,11 @@ class Robot:
         return self._chunked(self._tool, q, dq, ddq)
 
     def inverse_coefficients(self, q, dq, ddq):
-        """(m, c, g) like `coefficients`, traceable and differentiable (the sensitivity's): one inverse-dynamics
-        call (an RNE pass per state) at three states per node, tau(q, 0, 0) = g, tau(q, 0, q') = m + g and
-        tau(q, q', q'') = c + g, for jax arrays (..., dof)."""
+        """(m, c, g) like `coefficients` (the same definition, `_node`), traceable and differentiable (the
+        sensitivity's), for jax arrays (..., dof)."""
         shape = q.shape
-        q, dq, ddq = (a.reshape(-1, self.dof) for a in (q, dq, ddq))
-        zero = jnp.zeros_like(q)
-        tau = self._inverse(jnp.concatenate([q, q, q]), jnp.concatenate([zero, zero, dq]),
-                            jnp.concatenate([zero, dq, ddq]))
-        g, mg, cg = jnp.split(tau, 3)
-        return (mg - g).reshape(shape), (cg - g).reshape(shape), g.reshape(shape)
+        m, c, g = jax.vmap(self._node)(*(a.reshape(-1, self.dof) for a in (q, dq, ddq)))
+        return m.reshape(shape), c.reshape(shape), g.reshape(shape)
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""

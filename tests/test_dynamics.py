@@ -52,6 +52,41 @@ def test_coefficients_match_mujoco_c_and_pinocchio(urdf, joints):
             assert rel(ours, p_ref) <= 1e-9
 
 
+def test_armature_enters_the_solver_rows_and_the_gradient_alike(tmp_path):
+    """Rotor inertia (MJCF `armature`) is part of M: the solver's coefficients and the gradient's traced ones equal
+    MuJoCo C's mj_inverse (which adds it; mj_rne does not), to 1e-9."""
+    import jax.numpy as jnp
+
+    text = open(BUNDLED).read()
+    for j, a in ((1, 0.3), (4, 0.2), (7, 0.05)):
+        text = text.replace(f'<joint name="joint{j}"', f'<joint armature="{a}" name="joint{j}"')
+    path = tmp_path / "panda_armature.xml"
+    path.write_text(text)
+    robot = jtotp.Robot.from_file(str(path))
+    model = mujoco.MjModel.from_xml_path(str(path))
+    assert np.count_nonzero(model.dof_armature) == 3
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT  # random states leave the joint ranges
+    q, dq, ddq = random_states(7, np.random.default_rng(3), (2, 5))
+    ours = robot.coefficients(q, dq, ddq)
+    traced = [np.asarray(v) for v in robot.inverse_coefficients(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))]
+    data = mujoco.MjData(model)
+
+    def inverse(qpos, qvel, qacc):
+        data.qpos[:], data.qvel[:], data.qacc[:] = qpos, qvel, qacc
+        mujoco.mj_inverse(model, data)
+        return data.qfrc_inverse.copy()
+
+    zero = np.zeros(7)
+    for b, k in np.ndindex(q.shape[:2]):
+        g = inverse(q[b, k], zero, zero)
+        ref = (inverse(q[b, k], zero, dq[b, k]) - g, inverse(q[b, k], dq[b, k], ddq[b, k]) - g, g)
+        for name, r, a, t in zip("mcg", ref, ours, traced):
+            assert rel(a[b, k], r) <= 1e-9, name
+            assert rel(t[b, k], r) <= 1e-9, name
+        without = mujoco_coefficients(model, q[b, k], dq[b, k], ddq[b, k], robot.dof_index)[0]
+        assert rel(without, ref[0]) > 1e-3  # the armature matters here: a check that leaves it out fails
+
+
 def test_bundled_panda_agrees_with_example_robot_data():
     ours, theirs = jtotp.Robot.default(), jtotp.Robot.from_file(erd_urdf("panda.urdf"), joints=PANDA_ARM)
     assert ours.dof == 7 and ours.joint_names == tuple(f"joint{i}" for i in range(1, 8))
