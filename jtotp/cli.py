@@ -245,6 +245,19 @@ def _retime_parquet(args) -> int:
     return 1 if failed else 0
 
 
+def _ends(args) -> dict:
+    """--start-speed / --end-speed as `retime`'s start_speed / end_speed (checked as there: `ends.check_speed`)."""
+    from jtotp import ends
+
+    for flag in ("start_speed", "end_speed"):
+        speed = getattr(args, flag)
+        try:
+            ends.check_speed(speed, flag, ())
+        except ValueError:
+            raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}") from None
+    return dict(start_speed=args.start_speed, end_speed=args.end_speed)
+
+
 def _retime(args) -> int:
     import jtotp
     from jtotp import trajectory
@@ -265,11 +278,7 @@ def _retime(args) -> int:
     dense = (args.rate or 1000.0) if args.dense_check else None
     if args.ray is not None and (args.start_speed is not None or args.end_speed is not None):
         raise InputError("--start-speed / --end-speed: not with --ray (its shards take no per-path end states yet)")
-    for flag in ("start_speed", "end_speed"):
-        speed = getattr(args, flag)
-        if speed is not None and not (np.isfinite(speed) and speed >= 0):
-            raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}")
-    ends = dict(start_speed=args.start_speed, end_speed=args.end_speed)
+    ends = _ends(args)
     if args.ray is not None:  # one path goes as a batch of one
         res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
                                                 n_grid=args.n_grid, dense_check=dense, backend=args.backend)

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import path as path_mod
 from . import _cache, constraints, dense, result, samples, slp, trajectory
+from . import ends as ends_mod
 from .backend import HighsBackend
 from .ipm import IpmBackend
 from .limits import TOOL_KINDS, Limits, normalise
@@ -129,63 +130,6 @@ def _gravity_words(b: samples.Samples, i: int, k: int, j: int) -> str:
     return f"gravity torque {g:.4g}" + (f" with Coulomb friction {friction:+.4g}" if friction else "")
 
 
-ANGLE_TOL = 1e-6  # rad: how far a start or end velocity may point off the path's tangent
-
-
-def _check_velocity(value, name: str, shape):
-    """A start/end velocity as (B, dof) float64 (None: at rest), checked against the waypoints' shape."""
-    if value is None:
-        return None
-    v = np.asarray(value, dtype=np.float64)
-    n, dof = (shape[0] if len(shape) == 3 else 1), shape[-1]
-    if v.shape not in ((dof,), (n, dof)):
-        raise ValueError(f"{name}: expected joint velocities of shape ({dof},) or ({n}, {dof}), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return np.broadcast_to(v, (n, dof))
-
-
-def _check_speed(value, name: str, shape):
-    """A start/end joint speed as (B,) float64 (None: at rest): a number or one per path, finite, >= 0."""
-    if value is None:
-        return None
-    v = np.asarray(value, dtype=np.float64)
-    n = shape[0] if len(shape) == 3 else 1
-    if v.shape not in ((), (n,)):
-        raise ValueError(f"{name}: expected a joint speed [rad/s] or one per path ({n},), got shape {v.shape}")
-    if not np.all(np.isfinite(v) & (v >= 0)):
-        raise ValueError(f"{name} must be finite and >= 0 (a joint speed |qd| along the path), got {v.tolist()}")
-    return np.broadcast_to(v, (n,))
-
-
-def _along_tangent(speed, tangent, name: str, where: str):
-    """x = sdot^2 (B,) of joint speeds |qd| (B,) along the path's tangents q' (B, dof) at one end."""
-    nt = np.linalg.norm(tangent, axis=1)
-    bad = (speed > 0) & (nt == 0)
-    if np.any(bad):
-        raise ValueError(f"{name} of path {int(np.argmax(bad))} moves, but the path's tangent q' at {where} is zero "
-                         "(a cusp): the path cannot be entered or left there at a nonzero speed")
-    return np.where(speed > 0, speed / np.where(nt > 0, nt, 1.0), 0.0) ** 2
-
-
-def _path_speed(v, tangent, name: str, where: str):
-    """sdot (B,) of joint velocities v (B, dof) along the path's tangents q' (B, dof) at one end: v = q' sdot,
-    sdot >= 0; a ValueError names the angle between v and q' where they are not parallel (within ANGLE_TOL)."""
-    nv, nt = np.linalg.norm(v, axis=1), np.linalg.norm(tangent, axis=1)
-    out = np.zeros(len(v))
-    for i in np.flatnonzero(nv > 0):
-        if nt[i] == 0:
-            raise ValueError(f"{name} of path {i} moves, but the path's tangent q' at {where} is zero (a cusp): the "
-                             "path cannot be entered or left there at a nonzero speed")
-        angle = float(np.arccos(np.clip(v[i] @ tangent[i] / (nv[i] * nt[i]), -1.0, 1.0)))
-        if angle > ANGLE_TOL:
-            raise ValueError(f"{name} of path {i} is {np.degrees(angle):.6g} degrees ({angle:.3g} rad) off the "
-                             f"path's tangent at {where}; it must be parallel to q' there (within {ANGLE_TOL:g} "
-                             "rad) and point forward along the path")
-        out[i] = v[i] @ tangent[i] / nt[i] ** 2
-    return out
-
-
 def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, boundary_jerk: bool = True,
            bc_type: str = "not-a-knot", *, robot=None, tol: float = 1e-9, max_iter: int = 100, backend=None,
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
@@ -277,16 +221,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     # the limits are checked against the waypoints' shape before anything is sampled or compiled
     shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
     tool = False
-    given = (start_velocity, end_velocity, start_speed, end_speed)
-    if any(v is not None for v in given) and len(shape) not in (2, 3):
-        raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {shape}")
-    velocities = [_check_velocity(v, name, shape) for v, name in ((start_velocity, "start_velocity"),
-                                                                   (end_velocity, "end_velocity"))]
-    speeds = [_check_speed(v, name, shape) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed"))]
-    for v, sp, end in zip(velocities, speeds, ("start", "end")):
-        if v is not None and sp is not None:
-            raise ValueError(f"{end}_velocity and {end}_speed: give one of them")
-    moving_ends = any(v is not None and np.any(v != 0) for v in velocities + speeds)
+    given = ends_mod.check(shape, start_velocity, end_velocity, start_speed, end_speed)
+    moving_ends = given.moving
     if len(shape) == 3 and shape[0] == 0:
         raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
     if len(shape) in (2, 3):
@@ -304,9 +240,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
                              "(Robot.default(), or Robot.from_file(..., tool_site=name))")
     if moving_ends:
-        if getattr(backend, "batched", False) or backend == "ipm":
-            raise ValueError("start_velocity / end_velocity need backend='highs' (or None)")
-        backend = HighsBackend() if backend is None else backend
+        backend = ends_mod.backend(backend)
     bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
     bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +
                         " (compiled once per machine)")
@@ -322,16 +256,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     dof = batch.dq.shape[-1]
     invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
                        "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
-    ends = None
-    if moving_ends:  # x_0, x_N (B, 2) in seconds
-        zero = np.zeros(len(batch.valid))
-        ends = np.stack([(zero if v is None else _path_speed(np.where(batch.valid[:, None], v, 0.0),
-                                                             batch.dq[:, k], name, f"s = {k and 1}")) ** 2
-                         for v, k, name in ((velocities[0], 0, "start_velocity"),
-                                            (velocities[1], -1, "end_velocity"))], axis=1)
-        for e, (sp, k, name) in enumerate(((speeds[0], 0, "start_speed"), (speeds[1], -1, "end_speed"))):
-            if sp is not None:
-                ends[:, e] = _along_tangent(np.where(batch.valid, sp, 0.0), batch.dq[:, k], name, f"s = {k and 1}")
+    ends = given.x(batch.dq[:, [0, -1]], batch.valid) if moving_ends else None  # x_0, x_N (B, 2) in seconds
     tau = constraints.time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
@@ -461,8 +386,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     for start in deferred:
         start()
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
-    given = any(v is not None for v in velocities + speeds)  # the floors' multipliers (zero at rest)
-    multipliers = result.multipliers(batch, outs, tau, names, given) if duals else None
+    multipliers = result.multipliers(batch, outs, tau, names, given.given) if duals else None  # floors: 0 at rest
     return res, multipliers
 
 

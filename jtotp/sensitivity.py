@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from . import _cache, _xla, constraints, timing
+from . import ends as ends_mod
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
@@ -110,8 +111,7 @@ def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
     given = iter(speeds)
     for e, k in ((0, 0), (1, -1)):
         if static.moving[e]:
-            norm = jnp.linalg.norm(dq[:, k], axis=-1)
-            ends = ends.at[:, e].set(jnp.where(norm > 0, next(given) / jnp.where(norm > 0, norm, 1.0), 0.0) ** 2)
+            ends = ends.at[:, e].set(ends_mod.x_of_speed(next(given), jnp.linalg.norm(dq[:, k], axis=-1), jnp))
     if moving:
         x = x.at[:, 0].set(ends[:, 0]).at[:, -1].set(ends[:, 1])
 
@@ -182,8 +182,8 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
     moving = (start_speed is not None, end_speed is not None)
-    speeds = tuple(_speed(v, name, batch) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed"))
-                   if v is not None)
+    speeds = tuple(ends_mod.check_speed(v, name, batch)
+                   for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed")) if v is not None)
     ipm = backend == "ipm" or getattr(backend, "batched", False)
     if ipm and jax.default_backend() == "cpu":
         raise ValueError("motion_time on a CPU solves with HiGHS (backend='highs' or None): it runs the solver "
@@ -219,16 +219,6 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
 
     T = envelope((wp, leaves, speeds), T)
     return (T, status) if has_aux else T
-
-
-def _speed(value, name: str, batch: tuple):
-    """A given end speed as a float64 array of the paths' shape `batch` (checked where it is concrete)."""
-    v = jnp.asarray(value, jnp.float64)
-    if v.shape not in ((), batch):
-        raise ValueError(f"{name}: expected a joint speed [rad/s] or one per path {batch}, got shape {v.shape}")
-    if not isinstance(value, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(v)) & (np.asarray(v) >= 0)):
-        raise ValueError(f"{name} must be finite and >= 0 (a joint speed |qd| along the path), got {np.asarray(v)}")
-    return jnp.broadcast_to(v, batch)
 
 
 class _Host:
