@@ -18,8 +18,12 @@ import dataclasses
 import functools
 import os
 
+import jax
 import numpy as np
 
+from . import ends as ends_mod
+from . import path as path_mod
+from . import samples
 from .backend import HighsBackend
 from .limits import FIELDS, Limits, normalise
 from .result import RetimeResult, Status, concatenate
@@ -186,13 +190,31 @@ def _limits_of(limits: Limits, robot) -> Limits:
     return limits.replace(torque=robot.limits.torque) if robot is not None and limits.torque is None else limits
 
 
+def _check_ends(w: np.ndarray, retime_kwargs: dict) -> ends_mod.Ends:
+    """The batch's end states (popped from `retime_kwargs`), checked as `retime` checks them for the whole batch:
+    shapes and values, and each velocity against its path's tangent at s = 0 and s = 1 (the spline that `retime`
+    samples, evaluated at the ends only), so that an error names the path's index in the batch and comes before
+    anything is sent."""
+    ends = ends_mod.check(w.shape, **{k: retime_kwargs.pop(k, None) for k in ends_mod.NAMES})
+    if ends.given and retime_kwargs.get("bc_type", "not-a-knot") in path_mod.BC_TYPES:  # else: retime's error
+        grid = np.array([0.0, 0.5, 1.0])  # the ends' q' do not depend on the grid
+        with jax.enable_x64(True):
+            batch, _ = samples.sample(w, retime_kwargs.get("knots"), None, grid,
+                                      retime_kwargs.get("bc_type", "not-a-knot"), None, True)
+        ends.x(batch.dq[:, [0, -1]], batch.valid)
+    return ends
+
+
 def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, address=None, actors: int | None = None,
                cpus_per_actor: int = 1, gpus_per_actor: float = 0, **retime_kwargs) -> RetimeResult:
     """`jtotp.retime(waypoints, limits, robot=robot, **retime_kwargs)` of a batch (B, W, dof) on Ray: in shards of
     `shard` paths over `actors` Ray actors (default: as many as the cluster's CPUs, or GPUs, allow) of
     `cpus_per_actor` CPUs (HiGHS's threads) and `gpus_per_actor` GPUs each, gathered in input order. Connects to
     `address` (as `ray.init`; None: RAY_ADDRESS or a local Ray) unless Ray is initialised. Per-path limits
-    ((B, dof) arrays) are split with the paths. The result equals `jtotp.retime`'s with the same backend."""
+    ((B, dof) arrays) are split with the paths, and so are per-path end states (`start_velocity`, `end_velocity`
+    (B, dof), `start_speed`, `end_speed` (B,)): they are checked here for the whole batch, against each path's
+    tangent too, with `retime`'s errors, before any shard is sent. The result equals `jtotp.retime`'s with the same
+    backend (with moving ends HiGHS, as there)."""
     w = np.asarray(waypoints, np.float64)
     if w.ndim != 3 or len(w) == 0:
         raise ValueError(f"waypoints: retime_ray takes a batch (B, W, dof) with B >= 1, got shape {w.shape}; "
@@ -205,18 +227,22 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     limits = _limits_of(limits, robot)
     normalise(limits, w.shape[2], n_paths=len(w))  # bad limits are refused here, not in every shard
     retime_kwargs.pop("progress", None)  # a bar per worker would only clutter the driver's log
+    given = retime_kwargs.pop("backend", None)
+    ends = _check_ends(w, retime_kwargs)  # bad end states too, with the whole batch's path indices
+    if ends.moving:
+        given = ends_mod.backend(given)  # HiGHS, as retime takes for moving ends
     ray = connect(address)
     bounds = [(a, min(a + int(shard), len(w))) for a in range(0, len(w), int(shard))]
     pool = _pool(ray, actors, cpus_per_actor, gpus_per_actor, len(bounds))
     robot_ref = ray.put(robot)
-    given = retime_kwargs.pop("backend", None)
     backend = _first_answer(ray, pool, lambda a: a.backend.remote(given, len(w), *_one_valid(w, limits), robot_ref,
                                                                   retime_kwargs))
     kwargs = dict(retime_kwargs, backend=backend)
 
     def submit(actor, k):
         a, b = bounds[k]
-        return actor.retime.remote(w[a:b], limits.take(slice(a, b)), robot_ref, kwargs)
+        return actor.retime.remote(w[a:b], limits.take(slice(a, b)), robot_ref,
+                                   dict(kwargs, **ends.take(slice(a, b))))
 
     used = list(pool)
     res = concatenate(_run_shards(ray, pool, submit, len(bounds)))
@@ -259,11 +285,21 @@ def _rows(res, rate_hz) -> dict:
 class _DatasetSolver:
     """`retime_dataset`'s callable class: one per Ray Data actor, warm across its batches."""
 
-    def __init__(self, limits, robot, kwargs, n_paths, rate_hz):
+    def __init__(self, limits, robot, kwargs, n_paths, rate_hz, ends=None):
         self.limits, self.robot, self.n_paths, self.rate_hz = limits, robot, n_paths, rate_hz
         self.kwargs = dict(kwargs)
-        self.backend = self.kwargs.pop("backend", None)
+        self.given = self.backend = self.kwargs.pop("backend", None)
+        self.ends = dict(ends or {})  # the keywords' end states, one for every row
         self.resolved = False
+
+    def _ends(self, batch: dict, n: int, idx) -> dict:
+        """The end states of the rows `idx`: a column of that name (one value per row) or the keyword's."""
+        out = dict(self.ends)
+        for name in ends_mod.NAMES:
+            if name in batch:
+                out[name] = np.array([np.asarray(v, np.float64) for v in batch[name]]).reshape(n, -1)[idx]
+                out[name] = out[name][:, 0] if name.endswith("speed") else out[name]
+        return out
 
     def __call__(self, batch: dict) -> dict:
         rows = [_waypoints(r) for r in batch["waypoints"]]
@@ -280,8 +316,11 @@ class _DatasetSolver:
             self.resolved = True
         cols = {}
         for idx in groups.values():
+            ends = self._ends(batch, n, np.array(idx))
+            moving = any(np.any(np.asarray(v) != 0) for v in ends.values())
+            backend = ends_mod.backend(self.given) if moving else self.backend  # HiGHS, as retime takes then
             res = retime(np.stack([rows[i] for i in idx]), limits.take(np.array(idx)), robot=self.robot,
-                         **dict(kwargs, backend=self.backend))
+                         **dict(kwargs, backend=backend), **ends)
             for k, v in _rows(res, self.rate_hz).items():
                 col = cols.setdefault(k, [None] * n)
                 for j, i in enumerate(idx):
@@ -317,16 +356,33 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
     come as columns (`_limit_columns`). With `backend=None` the backend is `retime`'s for a batch of the dataset's
     size (`ds.count()`, from metadata for Parquet); where that is "the IPM once compiled" each worker decides once,
     on its first batch (its machine's disk cache), so pass `backend=` for one solver throughout a cluster.
+    Moving end states, as in `retime`: a keyword `start_velocity`, `end_velocity` ((dof,)), `start_speed`,
+    `end_speed` (a number) holds for every row; per-row values come as columns of those names (a (dof,) array
+    or a number per row, 0 for rest; a column replaces the keyword), passed through to the output like the
+    others. Rows have no fixed position in a streamed dataset, so per-path arrays are not taken as keywords. The
+    keywords are checked here; a column's values, and every velocity against its path's tangent, by `retime` in
+    the worker (a bad one raises its ValueError there, which stops the dataset's execution; "path i" counts the
+    rows of one waypoint count within that batch). Rows with moving ends are solved with HiGHS (backend=None;
+    an IPM given is refused).
     The actors that `retime_ray` keeps warm are released first (see `release`)."""
     _ray()
     if rate_hz is not None and not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
+    ends = {k: retime_kwargs.pop(k) for k in ends_mod.NAMES if retime_kwargs.get(k) is not None}
+    for k, v in ends.items():
+        one = "joint speed (a number)" if k.endswith("speed") else "joint velocity (dof,)"
+        if np.ndim(v) != (0 if k.endswith("speed") else 1):
+            raise ValueError(f"{k}: retime_dataset takes one {one} for every row, got shape {np.shape(v)}; per-row "
+                             f"values come as a column {k!r}")
+    dof = {len(v) for k, v in ends.items() if not k.endswith("speed")}
+    if ends_mod.check((1, 2, max(dof, default=1)), **ends).moving:
+        retime_kwargs["backend"] = ends_mod.backend(retime_kwargs.get("backend"))  # HiGHS, as retime takes then
     release()  # retime_ray's warm actors would hold the CPUs (GPUs) that Ray Data's actors wait for
     n_paths = ds.count() if retime_kwargs.get("backend") is None else 0
     retime_kwargs.pop("progress", None)
     return ds.map_batches(_DatasetSolver, batch_size=batch_size, batch_format="numpy", concurrency=actors,
                           num_cpus=cpus_per_actor, num_gpus=gpus_per_actor,
                           fn_constructor_kwargs=dict(limits=limits, robot=robot, kwargs=retime_kwargs,
-                                                     n_paths=n_paths, rate_hz=rate_hz))
+                                                     n_paths=n_paths, rate_hz=rate_hz, ends=ends))

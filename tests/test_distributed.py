@@ -15,6 +15,7 @@ import pytest
 
 import jtotp
 from jtotp.examples import example_paths
+from reference import spline_derivatives
 
 ray = pytest.importorskip("ray")
 from jtotp import distributed  # noqa: E402
@@ -207,3 +208,80 @@ def test_node_removed_mid_run(one_node, robot, paths, limits, local, cache, tmp_
         distributed.release()
         ray.shutdown()
         cluster.shutdown()
+
+
+# moving ends (issue 27): six small 3-joint paths without a robot, shards of 4 (a boundary inside the batch)
+ENDS_LIMITS = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=200.0)
+
+
+@pytest.fixture(scope="module")
+def ends_paths():
+    w = np.cumsum(np.random.default_rng(2).uniform(0.1, 0.4, (6, 5, 3)), axis=1)
+    w[1, 2, 0] = np.nan  # invalid: its moving end is not checked, as in retime
+    unit = np.zeros((len(w), 2, 3))  # the tangent's direction at s = 0 and s = 1
+    for i in np.flatnonzero(np.all(np.isfinite(w), axis=(1, 2))):
+        d = spline_derivatives(w[i], np.array([0.0, 1.0]))[1]
+        unit[i] = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return w, unit
+
+
+def test_retime_ray_with_moving_ends_equals_local(one_node, ends_paths):
+    """Per-path start speeds (some paths at rest) and end velocities (some rows zero), sliced with their paths
+    into shards of 4 and of 5, against `jtotp.retime` of the whole batch; then one speed for every path."""
+    w, unit = ends_paths
+    kw = dict(n_grid=N_GRID, backend="highs")
+    cases = [dict(start_speed=np.array([0.3, 0.5, 0.0, 0.2, 0.0, 0.4]),
+                  end_velocity=np.array([0.2, 0.3, 0.0, 0.0, 0.1, 0.0])[:, None] * unit[:, 1]),
+             dict(end_speed=0.25, start_velocity=0.1 * unit[:, 0])]
+    for ends, shard in zip(cases, (4, 5)):
+        ref = jtotp.retime(w, ENDS_LIMITS, **kw, **ends)
+        assert ref.status[1] == jtotp.Status.INVALID_INPUT and np.sum(ref.ok) == 5, ref.message
+        res = distributed.retime_ray(w, ENDS_LIMITS, shard=shard, **kw, **ends)
+        np.testing.assert_array_equal(res.status, ref.status)
+        assert res.message == ref.message
+        np.testing.assert_allclose(res.duration[ref.ok], ref.duration[ref.ok], rtol=1e-9, atol=0)
+        np.testing.assert_allclose(res.x[:, [0, -1]], ref.x[:, [0, -1]], rtol=1e-12, atol=0)  # the given ends
+    rest = jtotp.retime(w, ENDS_LIMITS, **kw)
+    assert np.all(ref.duration[ref.ok] < rest.duration[ref.ok])  # the ends do move
+
+
+def test_retime_ray_refuses_a_bad_end_before_sending(ends_paths, monkeypatch):
+    """A velocity off its path's tangent (path 4, in the second shard), or the IPM with a moving end: the
+    ValueError of `jtotp.retime` for the whole batch, raised before Ray is even reached."""
+    w, unit = ends_paths
+    monkeypatch.setattr(distributed, "connect", lambda *a: pytest.fail("retime_ray reached Ray"))
+    bad = 0.1 * unit[:, 0]
+    bad[4] = [0.1, 0.0, 0.0]
+    with pytest.raises(ValueError) as local:
+        jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, start_velocity=bad)
+    assert "start_velocity of path 4 is" in str(local.value) and "degrees" in str(local.value)
+    with pytest.raises(ValueError) as ray_error:
+        distributed.retime_ray(w, ENDS_LIMITS, shard=4, n_grid=N_GRID, start_velocity=bad)
+    assert str(ray_error.value) == str(local.value)
+    for ends, match in ((dict(start_speed=0.3, backend="ipm"), "need backend='highs'"),
+                        (dict(start_speed=[0.1, 0.2]), r"one per path \(6,\)"),
+                        (dict(end_speed=-1.0), "end_speed must be finite and >= 0"),
+                        (dict(start_speed=0.1, start_velocity=unit[:, 0]), "give one of them")):
+        with pytest.raises(ValueError, match=match):
+            jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, **ends)
+        with pytest.raises(ValueError, match=match):
+            distributed.retime_ray(w, ENDS_LIMITS, n_grid=N_GRID, **ends)
+
+
+def test_retime_dataset_with_moving_ends(one_node, ends_paths):
+    """Per-row start speeds as a column (some 0: at rest) and one end speed for every row as a keyword, against
+    `jtotp.retime`; a per-row array as a keyword is refused (rows have no fixed order)."""
+    w, _ = ends_paths
+    start = np.array([0.3, 0.5, 0.0, 0.2, 0.0, 0.4])
+    ds = ray.data.from_items([dict(id=i, start_speed=start[i], waypoints=w[i]) for i in range(len(w))][::-1],
+                             override_num_blocks=2)
+    out = distributed.retime_dataset(ds, ENDS_LIMITS, batch_size=4, actors=1, n_grid=N_GRID, end_speed=0.25,
+                                     backend="highs").take_all()
+    got = sorted(out, key=lambda o: o["id"])
+    ref = jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, backend="highs", start_speed=start, end_speed=0.25)
+    np.testing.assert_array_equal([o["status"] for o in got], ref.status)
+    np.testing.assert_allclose([o["duration"] for o in got], ref.duration, rtol=1e-9, atol=0)
+    np.testing.assert_array_equal([o["start_speed"] for o in got], start)  # passed through
+    with pytest.raises(ValueError, match="per-row values come as a column 'start_speed'"):
+        distributed.retime_dataset(ds, ENDS_LIMITS, start_speed=start)
+
