@@ -223,6 +223,7 @@ def _retime_parquet(args) -> int:
         raise InputError(f"--out {out}: the folder is not empty; name a new or empty one")
     robot = _load_robot(args.robot, args.tool_site, args.friction) if args.robot else None
     limits = _limits(args, robot)
+    ends = _ends(args)
     distributed = _distributed(args.ray)
     import pyarrow.parquet as pq
     import ray
@@ -232,7 +233,7 @@ def _retime_parquet(args) -> int:
         raise InputError(f"{args.input}: expected a 'waypoints' column of (W, dof) arrays; it has {ds.schema().names}")
     dense = (args.rate or 1000.0) if args.dense_check else None
     distributed.retime_dataset(ds, limits, robot=robot, rate_hz=args.rate, n_grid=args.n_grid,
-                               dense_check=dense, backend=args.backend).write_parquet(str(out))
+                               dense_check=dense, backend=args.backend, **ends).write_parquet(str(out))
     table = pq.read_table(out, columns=["status_name", "message"]).to_pydict()
     failed = [(st, msg) for st, msg in zip(table["status_name"], table["message"]) if st != "OK"]
     n = len(table["status_name"])
@@ -276,12 +277,10 @@ def _retime(args) -> int:
     robot = _load_robot(args.robot, args.tool_site, args.friction) if args.robot else None
     limits = _limits(args, robot)
     dense = (args.rate or 1000.0) if args.dense_check else None
-    if args.ray is not None and (args.start_speed is not None or args.end_speed is not None):
-        raise InputError("--start-speed / --end-speed: not with --ray (its shards take no per-path end states yet)")
     ends = _ends(args)
     if args.ray is not None:  # one path goes as a batch of one
         res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
-                                                n_grid=args.n_grid, dense_check=dense, backend=args.backend)
+                                                n_grid=args.n_grid, dense_check=dense, backend=args.backend, **ends)
         res = res if wps.ndim == 3 else res[0]
     else:
         res = jtotp.retime(wps, limits, n_grid=args.n_grid, robot=robot, dense_check=dense, backend=args.backend,
@@ -473,7 +472,8 @@ def main(argv=None) -> int:
                     "tangent at its start (default: at rest; with jerk limits its acceleration is the path's at "
                     "that constant speed)")
     rt.add_argument("--end-speed", type=float, help="end moving: joint speed |qd| [rad/s] along the tangent at "
-                    "the path's end (default: at rest)")
+                    "the path's end (default: at rest). Both apply to every path, with --ray too; Parquet inputs "
+                    "may instead hold per-path columns start_speed / end_speed")
     rt.add_argument("--n-grid", type=int, default=100, help="grid segments in s (default 100)")
     rt.add_argument("--rate", type=float, help="sample the trajectories at this rate [Hz]; default: the grid")
     rt.add_argument("--dense-check", action=argparse.BooleanOptionalAction, default=True,

@@ -285,3 +285,17 @@ def test_retime_dataset_with_moving_ends(one_node, ends_paths):
     with pytest.raises(ValueError, match="per-row values come as a column 'start_speed'"):
         distributed.retime_dataset(ds, ENDS_LIMITS, start_speed=start)
 
+
+def test_cli_on_ray_with_moving_ends(one_node, ends_paths, tmp_path):
+    """`jtotp retime in.npz --ray --start-speed V --end-speed V` against `jtotp.retime` (exit 1: the NaN path)."""
+    from jtotp.cli import main
+
+    w, _ = ends_paths
+    np.savez(tmp_path / "in.npz", waypoints=w)
+    assert main(["retime", str(tmp_path / "in.npz"), "--velocity", "2", "--acceleration", "10", "--jerk", "200",
+                 "--n-grid", str(N_GRID), "--no-dense-check", "--backend", "highs", "--ray", "--start-speed", "0.3",
+                 "--end-speed", "0.2", "--out", str(tmp_path / "out.npz")]) == 1
+    ref = jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, backend="highs", start_speed=0.3, end_speed=0.2)
+    with np.load(tmp_path / "out.npz") as f:
+        np.testing.assert_allclose(f["duration"], np.where(ref.ok, ref.duration, np.nan), rtol=1e-9, atol=0)
+        np.testing.assert_array_equal(f["status"], ref.status)
