@@ -37,14 +37,17 @@ def check_knots(knots, w: int):
     return k
 
 
+def spline_of(waypoints, s, knots, bc_type):
+    """One path's spline: knots (W,) (default: chord-length, following the waypoints (W, dof)), coefficients
+    (W-1, 4, dof) and its samples on s; the one definition that the solver's rows and the gradient sample."""
+    k = path_mod.chord_knots(waypoints) if knots is None else knots
+    c = path_mod.spline_coefficients(k, waypoints, bc_type)
+    return k, c, path_mod.evaluate_spline(k, c, s)
+
+
 def _spline_samples(waypoints, s, knots, bc_type):
     """Knots (B, W), coefficients (B, W-1, 4, dof) and samples on s of each path's spline."""
-    def one(w):
-        k = path_mod.chord_knots(w) if knots is None else knots
-        c = path_mod.spline_coefficients(k, w, bc_type)
-        return k, c, path_mod.evaluate_spline(k, c, s)
-
-    return jax.vmap(one)(waypoints)
+    return jax.vmap(lambda w: spline_of(w, s, knots, bc_type))(waypoints)
 
 
 _sample_batch = _cache.Program(_spline_samples, "spline", static_argnames=("bc_type",))

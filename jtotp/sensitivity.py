@@ -22,8 +22,7 @@ from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
 from .retime import solve_batch
-from .samples import check_knots
-from .samples import grid_points
+from .samples import check_knots, grid_points, spline_of
 
 
 def _bounds(limits: Limits, dof: int):
@@ -99,7 +98,7 @@ def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
     safe = jnp.where(ok[..., None, None], waypoints, jnp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
     s = np.asarray(static.s)
     knots = None if static.knots is None else jnp.asarray(static.knots)
-    q, dq, ddq = jax.vmap(lambda w: _samples(w, s, knots, static.bc_type))(safe)
+    q, dq, ddq = jax.vmap(lambda w: _samples(w, jnp.asarray(s), knots, static.bc_type))(safe)
     terms = {"path": (dq, ddq, jnp.zeros_like(dq))}
     if static.robot is not None:
         terms["dynamics"] = static.robot.inverse_coefficients(q, dq, ddq)  # (m, c, g)
@@ -132,9 +131,8 @@ def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
 
 
 def _samples(waypoints, s, knots, bc_type):
-    """q, q', q'' of one path's spline on the grid (the default knots follow the waypoints)."""
-    k = path_mod.chord_knots(waypoints) if knots is None else knots
-    p = path_mod.evaluate_spline(k, path_mod.spline_coefficients(k, waypoints, bc_type), jnp.asarray(s))
+    """q, q', q'' of one path's spline on the grid (`samples.spline_of`, as the solver's rows)."""
+    p = spline_of(waypoints, s, knots, bc_type)[2]
     return p.q, p.dq, p.ddq
 
 
