@@ -27,15 +27,21 @@ print(json.dumps(dict(devices=jax.local_device_count(), spread=[len(p.q.sharding
 """
 
 
-def run(devices: int) -> dict:
+def start(devices: int) -> subprocess.Popen:
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JTOTP_CACHE_DIR="off")
-    out = subprocess.run([sys.executable, "-c", CODE], env=env, capture_output=True, text=True, timeout=1200)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", CODE], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def result(child: subprocess.Popen) -> dict:
+    out, err = child.communicate(timeout=1200)
+    assert child.returncode == 0, err[-3000:]
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def test_two_devices_equal_one():
-    one, two = run(1), run(2)
+    children = [start(1), start(2)]  # at once: each compiles mostly on one core
+    one, two = (result(c) for c in children)
     assert one["devices"] == 1 and one["spread"] == [1, 1]
     assert two["devices"] == 2 and two["spread"] == [2, 2]  # the spline's and MJX's outputs lie on both devices
     for k in ("q", "m", "c"):
