@@ -22,8 +22,9 @@ within its limit's signed (lower, upper):
     *_ramps              (Q_0^+ - E_0) / (dt_0 / 2) from the start,             exact bounds on x_1, x_{N-1}
                          (E_k - Q_k^+) / (dt_{N-1} / 2), k = N-1, N, to the end
 
-with h_k = (dt_k + dt_{k+1}) / 2 and E_k the quantity at the end's state, its x fixed and u = 0 (at rest: rest_k;
-a moving end's acceleration is the path's at constant speed, q'' x). Every ramp is (value after - value before)
+with h_k = (dt_k + dt_{k+1}) / 2 and E_k the quantity at the end's state, its x fixed and its u the end's given
+path acceleration u_e (`Problem.accel`; by default 0: at rest rest_k, and a moving end's acceleration the path's at
+constant speed, q'' x). Every ramp is (value after - value before)
 / its duration. At rest a ramp caps its node's x; next to a moving end it also bounds it from below (the speed
 cannot leave the end's faster than the jerk allows: `ramp_interval`, `Problem.x_floor`). The `_left` node rows
 come with jerk_sides="both", as the `_left` step rows do: u is constant on a segment, so its acceleration runs
@@ -287,7 +288,8 @@ class Problem:
     grid steps delta (N,), exact caps on x (..., N+1) (velocity and ramps), node rows `second` and step rows `third`
     (only the joints that have limits, unless built with select=False); ends (..., 2): the fixed x_0, x_N of a
     path that starts or ends moving (None: both at rest); x_floor (..., N+1): exact lower bounds on x (the ramps
-    next to a moving end: the speed cannot fall faster than the jerk allows), or None (0)."""
+    next to a moving end: the speed cannot fall faster than the jerk allows), or None (0); accel (..., 2): the
+    ends' given path accelerations u_0, u_N (sddot, from which the ramps run), or None (0)."""
 
     delta: object
     x_cap: object
@@ -295,6 +297,7 @@ class Problem:
     third: tuple
     ends: object = None
     x_floor: object = None
+    accel: object = None
 
     @property
     def n(self) -> int:
@@ -303,7 +306,8 @@ class Problem:
     def take(self, k: int) -> "Problem":
         return Problem(delta=self.delta, x_cap=self.x_cap[k], second=tuple(f.take(k) for f in self.second),
                        third=tuple(f.take(k) for f in self.third), ends=None if self.ends is None else self.ends[k],
-                       x_floor=None if self.x_floor is None else self.x_floor[k])
+                       x_floor=None if self.x_floor is None else self.x_floor[k],
+                       accel=None if self.accel is None else self.accel[k])
 
 
 def power_cap(coef, lower, upper, power):
@@ -325,52 +329,92 @@ def ramp_terms(q: Affine, delta):
     return start, end
 
 
-def _ramp_root(fixed, target, iterations: int = 60):
-    """The y >= 0 with (y - y0)(y + y0)^2 = target next to y0 = sqrt(fixed): above y0 for target >= 0, in
-    [y0 / 3, y0] for target <= 0 (where the cubic rises). Convex and rising there, so Newton's steps from the
-    right (y0 + cbrt(target), or y0) fall monotonically onto the root. Traced (jax), the steps run in a loop
-    without derivatives and one more step carries them (the implicit function's: exact at the root)."""
+def _ramp_root(fixed, target, iterations: int = 60, root=None):
+    """The y >= 0 with (y^2 - a)(y + y0) = target on the cubic's rising branch,
+    y0 = sqrt(fixed), a = `root` (default: fixed, where the cubic is (y - y0)(y + y0)^2): above sqrt(a) for
+    target >= 0, below it for target <= 0, down to the cubic's minimum (`ramp_interval`). Convex and rising
+    there, so Newton's steps from the right (sqrt(max(a, 0)) + cbrt(target), or sqrt(max(a, 0))) fall
+    monotonically onto the root. Traced (jax), the steps run in a loop without derivatives and one more step
+    carries them (the implicit function's: exact at the root)."""
     xp = xp_of(fixed, target)
     y0 = xp.sqrt(fixed)
-    cubic = lambda y, y0: (y - y0) * (y + y0) ** 2
-    rises = lambda y, y0: (y + y0) * (3 * y - y0)
+    a = fixed if root is None else root
+    cubic = lambda y, y0, a: (y * y - a) * (y + y0)
+    rises = lambda y, y0, a: 3 * y * y + 2 * y0 * y - a
 
-    def step(y, y0, target):
-        slope = rises(y, y0)
-        return xp.where(slope > 0, y - (cubic(y, y0) - target) / xp.where(slope > 0, slope, 1.0), y)
+    def step(y, y0, a, target):
+        slope = rises(y, y0, a)
+        return xp.where(slope > 0, y - (cubic(y, y0, a) - target) / xp.where(slope > 0, slope, 1.0), y)
 
     if xp is np:
-        y = np.where(target > 0, y0 + np.cbrt(np.where(target > 0, target, 1.0)), y0)
+        top = y0 if root is None else np.sqrt(np.maximum(a, 0.0))
+        y = np.where(target > 0, top + np.cbrt(np.where(target > 0, target, 1.0)), top)
         for _ in range(iterations):
-            y = step(y, y0, target)
+            y = step(y, y0, a, target)
         return y
     import jax
 
-    c0, ct = jax.lax.stop_gradient(y0), jax.lax.stop_gradient(target)
-    start = xp.where(ct > 0, c0 + xp.cbrt(xp.where(ct > 0, ct, 1.0)), c0)  # (cbrt' is inf at 0)
-    y = jax.lax.fori_loop(0, iterations, lambda _, y: step(y, c0, ct), start)
-    return step(jax.lax.stop_gradient(y), y0, target)
+    c0, ct, ca = jax.lax.stop_gradient(y0), jax.lax.stop_gradient(target), jax.lax.stop_gradient(a)
+    top = c0 if root is None else xp.sqrt(xp.maximum(ca, 0.0))
+    start = xp.where(ct > 0, top + xp.cbrt(xp.where(ct > 0, ct, 1.0)), top)  # (cbrt' is inf at 0)
+    y = jax.lax.fori_loop(0, iterations, lambda _, y: step(y, c0, ca, ct), start)
+    return step(jax.lax.stop_gradient(y), y0, a, target)
 
 
-def ramp_interval(coef, lower, upper, fixed):
-    """The x of the node next to an end with lower <= coef (x - e)(sqrt x + sqrt e) <= upper (lower < 0 < upper)
-    for every joint (last axis), e = `fixed` (...,) the end's x: (floor, cap), the interval around e (the ramp
-    from the end's acceleration at constant speed to the first segment's, over dt/2). At rest (e = 0) it is
-    [0, power_cap(coef, lower, upper, 1.5)]. Moving, the cubic in y = sqrt x, (y - y0)(y + y0)^2, falls to
-    -32/27 y0^3 at y0 / 3: where the deceleration's bound lies below that, every x down to 0 holds."""
+def ramp_interval(coef, lower, upper, fixed, offset=None):
+    """The x of the node next to an end with lower <= (coef (x - e) + offset)(sqrt x + sqrt e) <= upper (lower < 0
+    < upper) for every joint (last axis), e = `fixed` (...,) the end's x: (floor, cap), an interval (the ramp
+    from the end's acceleration to the first segment's, over dt/2). `offset` (like coef, default 0) is the
+    end's own path acceleration u_e's term (`problem`): the cubic's root in x moves from e to a = e - offset /
+    coef (at the start x_1 = e + 2 Delta_0 u_e, the first segment's u equal to u_e).
+
+    At rest without an offset (e = 0) it is [0, power_cap(coef, lower, upper, 1.5)]. Else, in y = sqrt x, y0 =
+    sqrt e, the cubic f(y) = (y^2 - a)(y + y0) (coef f within the bounds) falls on [0, y*] (y* = (sqrt(y0^2 + 3a)
+    - y0) / 3 for a > 0, else 0) to f(y*) and rises after it, through 0 at sqrt(a) (a > 0) or from f(0) = -a y0
+    > 0 (a < 0). Its bound from above (>= 0) gives the cap on the rising branch; its bound from below (<= 0) the
+    floor there, or 0 where it lies below f(y*) (for a = e: -32/27 y0^3, at y0 / 3). The part of the falling
+    branch above a floor > 0 is left out (an interval inside the rows: safe). Where f(y*) exceeds the bound from
+    above (a < 0: an end decelerating faster than the first segment can) no x holds: the floor is inf. A joint
+    with coef 0 bounds only offset (sqrt x + sqrt e) (a cap where offset != 0)."""
     xp = xp_of(coef, lower, upper, fixed)
-    rest = fixed[..., None] <= 0  # at rest: the cap of c x^(3/2); the cubic's roots only where it moves (their
-    e = xp.where(rest, 1.0, fixed[..., None])  # derivatives in e are infinite at 0: kept out of the gradient)
-    pos, neg = coef > 0, coef < 0
+    off = xp.zeros_like(coef) if offset is None else offset
+    rest = (fixed[..., None] <= 0) & (off == 0)  # at rest: the cap of c x^(3/2); the cubic's roots only where it
+    e = xp.where(rest, 1.0, fixed[..., None])  # moves (their derivatives in e are infinite at 0: kept out of
+    pos, neg = coef > 0, coef < 0  # the gradient)
     safe_coef = xp.where(pos | neg, coef, 1.0)
     rise = xp.where(pos, upper / safe_coef, xp.where(neg, lower / safe_coef, xp.inf))  # bound of the cubic, >= 0
     fall = xp.where(pos, lower / safe_coef, xp.where(neg, upper / safe_coef, -xp.inf))  # <= 0
     finite = xp.isfinite(rise)
     still = xp.where(finite, xp.where(finite, rise, 1.0) ** (2.0 / 3.0), xp.inf)
-    hi = xp.where(rest, still, xp.where(finite, _ramp_root(e, xp.where(finite, rise, 0.0)) ** 2, xp.inf))
-    deep = rest | (fall <= -32.0 / 27.0 * e ** 1.5)
-    lo = xp.where(deep, 0.0, _ramp_root(e, xp.where(deep, 0.0, fall)) ** 2)
+    if offset is None:  # the cubic (y - y0)(y + y0)^2 (a = e): the form that `motion_time` differentiates
+        hi = xp.where(rest, still, xp.where(finite, _ramp_root(e, xp.where(finite, rise, 0.0)) ** 2, xp.inf))
+        deep = rest | (fall <= -32.0 / 27.0 * e ** 1.5)
+        lo = xp.where(deep, 0.0, _ramp_root(e, xp.where(deep, 0.0, fall)) ** 2)
+        return xp.max(lo, axis=-1), xp.min(hi, axis=-1)
+    a = xp.where(pos | neg, e - off / safe_coef, 0.0)
+    y0 = xp.sqrt(e)
+    ystar = xp.where(a > 0, (xp.sqrt(y0 * y0 + 3 * xp.maximum(a, 0.0)) - y0) / 3, 0.0)
+    bottom = (ystar * ystar - a) * (ystar + y0)  # the cubic's least value on y >= 0
+    empty = ~rest & (rise < bottom)
+    ok = finite & ~empty
+    hi = xp.where(rest, still, xp.where(ok, _ramp_root(e, xp.where(ok, rise, 0.0), root=a) ** 2, xp.inf))
+    deep = rest | (fall <= bottom)
+    lo = xp.where(deep, 0.0, _ramp_root(e, xp.where(deep, 0.0, fall), root=a) ** 2)
+    # coef 0: offset (y + y0) within the bounds, a cap on y where offset != 0 (none below, y + y0 >= 0)
+    flat = ~(pos | neg) & (off != 0)
+    reach = xp.where(off > 0, upper / xp.where(off > 0, off, 1.0), lower / xp.where(off < 0, off, -1.0)) - y0
+    hi = xp.where(flat, xp.where(reach >= 0, reach, 0.0) ** 2, hi)
+    lo = xp.where(empty | (flat & (reach < 0)), xp.inf, lo)
     return xp.max(lo, axis=-1), xp.min(hi, axis=-1)
+
+
+def ramp_offsets(q: Affine, delta, accel):
+    """The ends' path accelerations' terms in the ramps (`ramp_interval`'s offset): -first_0 u_0 / Delta_0 at the
+    start (..., dof), first_k u_N / Delta_{N-1} at nodes N-1, N (..., 2, dof), from accel (..., 2) = (u_0, u_N)."""
+    xp = xp_of(q.first, accel)
+    start = -q.first[..., 0, :] * accel[..., 0, None] / delta[0]
+    end = q.first[..., -2:, :] * accel[..., 1, None, None] / delta[-1]
+    return start, end
 
 
 def step_terms(q: Affine, delta, left: bool):
@@ -392,7 +436,7 @@ def _limited(lo, hi):
 
 
 def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True, slope=None,
-            ends=None) -> Problem:
+            ends=None, accel=None) -> Problem:
     """The rows of the families `names` (see `families`) for quantities {"path": Affine, "torque": Affine, ...}
     and bounds {kind: (..., N+1, dof)} (per node, broadcastable), in one unit of time throughout. `slope`
     (optional, (..., 1 or N+1, dof)): the torque limit's speed slope k, which adds +-k |q'| sqrt(x) to the upper
@@ -400,7 +444,9 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
 
     select=True (numpy bounds) keeps only the joints limited somewhere (the others would be rows with infinite
     bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known). `ends` (..., 2),
-    optional: the fixed x_0, x_N of moving ends (`Problem.ends`), from which the ramps run (see `ramp_interval`)."""
+    optional: the fixed x_0, x_N of moving ends (`Problem.ends`), from which the ramps run (see `ramp_interval`);
+    `accel` (..., 2), optional (with `ends`): the ends' path accelerations u_0, u_N (`Problem.accel`), the ramps'
+    E (default 0: the path's acceleration at constant speed)."""
     path = quantities["path"]
     xp = xp_of(path.first, path.second)
     cap = xp.full(path.first.shape[:-1], xp.inf)
@@ -428,8 +474,11 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
                 last = xp.minimum(power_cap(end[..., 0, :], lo[..., -2, :], hi[..., -2, :], 1.5),
                                   power_cap(end[..., 1, :], lo[..., -1, :], hi[..., -1, :], 1.5))
             else:
-                (f_lo, first), *tail = (ramp_interval(c, lo[..., k, :], hi[..., k, :], ends[..., e])
-                                        for c, k, e in ((start, 0, 0), (end[..., 0, :], -2, 1), (end[..., 1, :], -1, 1)))
+                offs = ((None,) * 3 if accel is None else
+                        (lambda o: (o[0], o[1][..., 0, :], o[1][..., 1, :]))([pick(v) for v in ramp_offsets(q, delta, accel)]))
+                (f_lo, first), *tail = (ramp_interval(c, lo[..., k, :], hi[..., k, :], ends[..., e], o)
+                                        for (c, k, e), o in zip(((start, 0, 0), (end[..., 0, :], -2, 1),
+                                                                 (end[..., 1, :], -1, 1)), offs))
                 l_lo, last = xp.maximum(tail[0][0], tail[1][0]), xp.minimum(tail[0][1], tail[1][1])
                 floor = xp.zeros(shape[:-1]) if floor is None else floor
                 floor = xp.maximum(floor, xp.where(node == 1, f_lo[..., None], 0.0))
@@ -460,10 +509,11 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
             coef, offset = step_terms(q, delta, form == "step_left")
             third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
     second = [f if f.root is None else dataclasses.replace(f, cap=cap) for f in second]  # the chords' caps
-    return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third), ends=ends, x_floor=floor)
+    return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third), ends=ends, x_floor=floor,
+                   accel=accel)
 
 
-def values(quantities: dict, delta, x, names) -> dict:
+def values(quantities: dict, delta, x, names, accel=None) -> dict:
     """The families' values at profiles x (..., N+1) as the physical quantities they bound (not the rows' forms):
     {"velocity": q' sdot (..., N+1, dof), "tool_speed": |v| sdot (..., N+1, 1), "acceleration"/"torque"/
     "tool_acceleration": Q^+ (..., N+1, dof or 13), "jerk"/"torque_rate" and
@@ -482,10 +532,11 @@ def values(quantities: dict, delta, x, names) -> dict:
             out[name] = q.first * xp.sqrt(x)[..., None]
         elif form == "square":
             out[name] = xp.sqrt(q.first * x[..., None])
-        elif form == "ramps":  # from and to the ends' states at constant speed (at rest: the rest values)
+        elif form == "ramps":  # from and to the ends' states (x_e, u_e) (default u_e = 0; at rest: the rest values)
             plus = forward_values(q, x, delta)
+            u_end = lambda e: xp.zeros_like(x[..., e]) if accel is None else accel[..., e]
             held = lambda k, e: Affine(*(None if v is None else v[..., k, :] for v in
-                                         (q.first, q.second, q.rest, q.root))).at(x[..., e], xp.zeros_like(x[..., e]))
+                                         (q.first, q.second, q.rest, q.root))).at(x[..., e], u_end(e))
             over = lambda v, d: xp.where(d > 0, v / safe(xp, d / 2), 0.0)
             first, last = dt[..., :1], dt[..., -1:]
             out[name] = (over(plus[..., 0, :] - held(0, 0), first),
@@ -566,12 +617,13 @@ def time_unit(b: Samples, bounds) -> np.ndarray:
 
 
 def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=None,
-              jerk_sides: str = "forward", ends=None) -> Problem:
+              jerk_sides: str = "forward", ends=None, accel=None) -> Problem:
     """The rows of paths idx (n,), each in its own time unit tau[idx], built for all of them at once: one
     Problem whose arrays lead with the path axis (delta, the grid's, is shared); `.take(k)` is path idx[k]'s.
     A joint limited in some of the paths only has infinite bounds in the others. `derate` (optional, one per
     path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair).
-    `ends` (B, 2), optional: every path's fixed x_0, x_N in seconds (sdot^2 of its start and end states)."""
+    `ends` (B, 2), optional: every path's fixed x_0, x_N in seconds (sdot^2 of its start and end states);
+    `accel` (B, 2), optional (with `ends`): their path accelerations u_0, u_N (sddot) in 1/s^2."""
     idx = np.asarray(idx)
     sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
     n1, dof = len(b.s), b.dq.shape[-1]
@@ -595,7 +647,8 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
     names = families(kinds, jerk_sides, boundary_jerk)
     slope = None if sb.slope is None else sb.slope[:, None]
     return problem(quantities, np.diff(b.s), lower, upper, names, slope=slope,
-                   ends=None if ends is None else np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None])
+                   ends=None if ends is None else np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None],
+                   accel=None if accel is None else np.asarray(accel)[idx] * (tau[idx] ** 2)[:, None])
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:

@@ -261,9 +261,9 @@ def test_every_consumer_reads_the_same_definitions(monkeypatch):
     g_half = grad(half)
     build = constraints.problem
 
-    def halved(quantities, delta, lower, upper, names, select=True, slope=None, ends=None):
+    def halved(quantities, delta, lower, upper, names, select=True, slope=None, ends=None, accel=None):
         scale = lambda d: {k: (0.5 * v if k == "jerk" else v) for k, v in d.items()}
-        return build(quantities, delta, scale(lower), scale(upper), names, select, slope, ends)
+        return build(quantities, delta, scale(lower), scale(upper), names, select, slope, ends, accel)
 
     monkeypatch.setattr(constraints, "problem", halved)
     jtotp.sensitivity._gradients.clear_cache()  # its compilation traced the unpatched definitions
@@ -284,3 +284,28 @@ def test_a_failed_multiplier_solve_is_a_status_not_a_zero_gradient(monkeypatch):
     res, _ = solve_batch(wps, limits, duals=True)
     assert all("KKT multipliers failed" in m for m in res.message), res.message
     np.testing.assert_allclose(T, jtotp.retime(wps, limits).duration, rtol=1e-12)  # the time itself is valid
+
+
+def test_ramp_interval_with_an_end_acceleration_against_a_dense_scan():
+    """`ramp_interval` with the end's acceleration term (offset): its (floor, cap) lies inside the x >= 0 where
+    lower <= (coef (x - e) + offset)(sqrt x + sqrt e) <= upper, reaches that set's edge at the cap, is empty
+    (floor inf) only where no x holds, and with offset 0 equals the form without one."""
+    rng = np.random.default_rng(7)
+    xs = np.linspace(0.0, 30.0, 60001)
+    for _ in range(300):
+        coef, off = rng.normal(size=1), 2 * rng.normal(size=1)
+        e = np.array(rng.random() * 2 if rng.random() < 0.8 else 0.0)
+        lower, upper = -5 * rng.random(1), 5 * rng.random(1)
+        lo, hi = constraints.ramp_interval(coef, lower, upper, e, off)
+        g = (coef * (xs - e) + off) * (np.sqrt(xs) + np.sqrt(e))
+        holds = (g >= lower) & (g <= upper)
+        if np.isinf(lo):
+            assert not holds.any(), (coef, off, e)
+            continue
+        inside = (xs >= lo) & (xs <= hi)
+        assert np.all(np.maximum(g - upper, lower - g)[inside] <= 1e-9), (coef, off, e)
+        if hi < 29:
+            assert not holds[np.searchsorted(xs, hi + 1e-3)], (coef, off, e)
+        c3, lo3, hi3 = rng.normal(size=3), -4 * rng.random(3), 4 * rng.random(3)
+        np.testing.assert_allclose(constraints.ramp_interval(c3, lo3, hi3, e, np.zeros(3)),
+                                   constraints.ramp_interval(c3, lo3, hi3, e), rtol=1e-12)
