@@ -33,7 +33,10 @@ class RetimeResult:
     (N+1, dof), where qdd_k uses the forward sddot u_k = (x_{k+1} - x_k) / (2 Delta_k) and the end node u_{N-1}.
     jerk (N-1, dof): row k is the paper's jerk at node k, (qdd_{k+1} - qdd_k) / ((dt_k + dt_{k+1}) / 2).
     jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and
-    qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`).
+    qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`); from and to a
+    moving or accelerating end, (qdd_0 - E_0) / (dt_0 / 2) and (E_k - qdd_k) / (dt_{N-1} / 2), E the joint
+    acceleration at the end's state (`constraints.values`). end_sddot (2,), where `retime` was given
+    start_acceleration / end_acceleration: the ends' path accelerations sddot at s = 0 and s = 1 (else None: 0).
     tau (N+1, dof), with a robot: m_k u_k + c_k x_k + g_k at the nodes (u as for qdd), plus the joints' friction
     b q'_k sdot_k + f_c sign(q'_k) (`Robot.friction`); None without one.
     position_ok, with a robot that has joint ranges: whether the spline q(s), s in [0, 1], stays inside them,
@@ -58,6 +61,7 @@ class RetimeResult:
     jerk_start: np.ndarray
     jerk_end: np.ndarray
     tau: np.ndarray | None = None  # joint torques at the nodes (N+1, dof), with a robot
+    end_sddot: np.ndarray | None = None  # with start/end_acceleration: the ends' path accelerations sddot (2,)
     knots: np.ndarray | None = None  # the spline (for sample/check): knots (W,), coefficients (W-1, 4, dof)
     coeffs: np.ndarray | None = None
     grid_duration: np.ndarray | None = None  # with dense_check: the motion time before the dense repair (same jerk_sides)
@@ -159,8 +163,9 @@ def status_of(sol: Solution, note: str) -> tuple[Status, str]:
     return Status.MAX_ITER, f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
 
 
-def assemble(batch: Samples, outs, tau, single) -> RetimeResult:
-    """The result of every path, computed for all of them at once from their profiles x (in seconds)."""
+def assemble(batch: Samples, outs, tau, single, accel=None) -> RetimeResult:
+    """The result of every path, computed for all of them at once from their profiles x (in seconds); `accel`
+    (B, 2), optional: the ends' given path accelerations u_0, u_N in 1/s^2 (the ramps run from them)."""
     b, n1 = len(outs), len(batch.s)
     delta = np.diff(batch.s)
     x, iterations = np.zeros((b, n1)), np.zeros(b, dtype=np.int64)
@@ -177,7 +182,7 @@ def assemble(batch: Samples, outs, tau, single) -> RetimeResult:
     if batch.dyn is not None:
         quantities["torque"] = constraints.torque_quantity(*batch.dyn, batch.dq, batch.friction)
         names = names + ("torque",)
-    vals = constraints.values(quantities, delta, x, names)
+    vals = constraints.values(quantities, delta, x, names, accel=accel)
     qdd, jerk, torque = vals["acceleration"], vals["jerk"], vals.get("torque")
     jerk_start, jerk_end = vals["jerk_ramps"]
     t = np.concatenate([np.zeros((b, 1)), np.cumsum(dt, axis=1)], axis=1)
@@ -185,7 +190,7 @@ def assemble(batch: Samples, outs, tau, single) -> RetimeResult:
     sdot = np.sqrt(x)
     fields = dict(duration=t[:, -1], status=status, iterations=iterations, gap=gap, x=x, sdot=sdot, t=t,
                   qd=batch.dq * sdot[..., None], qdd=qdd, jerk=jerk, jerk_start=jerk_start, jerk_end=jerk_end,
-                  tau=torque)
+                  tau=torque, end_sddot=None if accel is None else np.asarray(accel, np.float64))
     messages = tuple(msg for _, _, msg in outs)
     if single:
         fields = {k: None if v is None else np.asarray(v[0]) for k, v in fields.items()}

@@ -135,13 +135,15 @@ def retime(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=None, 
            workers: int | None = None, dense_check: float | None = None, dense_tol: float = 1e-3,
            dense_rounds: int = 50, progress: bool = False, third_order: str = "slp",
            jerk_sides: str | None = None, time_limit: float | None = None, start_velocity=None,
-           end_velocity=None, start_speed=None, end_speed=None) -> RetimeResult:
+           end_velocity=None, start_speed=None, end_speed=None, start_acceleration=None,
+           end_acceleration=None) -> RetimeResult:
     res = solve_batch(waypoints, limits, knots, n_grid, grid, boundary_jerk, bc_type, robot=robot, tol=tol,
                       max_iter=max_iter, backend=backend, workers=workers, merge_repeated=True,
                       dense_check=dense_check, dense_tol=dense_tol, dense_rounds=dense_rounds,
                       progress=progress, third_order=third_order, jerk_sides=jerk_sides,
                       time_limit=time_limit, start_velocity=start_velocity, end_velocity=end_velocity,
-                      start_speed=start_speed, end_speed=end_speed)[0]
+                      start_speed=start_speed, end_speed=end_speed, start_acceleration=start_acceleration,
+                      end_acceleration=end_acceleration)[0]
     return dataclasses.replace(res, **trajectory.position_fields(res))  # the robot's joint ranges (trajectory.py)
 
 
@@ -151,7 +153,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 dense_check: float | None = None, dense_tol: float = 1e-3, dense_rounds: int = 50,
                 progress: bool = False, third_order: str = "slp", jerk_sides: str | None = None,
                 time_limit: float | None = None, start_velocity=None, end_velocity=None, start_speed=None,
-                end_speed=None):
+                end_speed=None, start_acceleration=None, end_acceleration=None):
     """Time-optimal retiming of one path (W, dof) or a batch (B, W, dof) of paths, from rest to rest unless
     `start_velocity` / `end_velocity` (or `start_speed` / `end_speed`) say otherwise.
 
@@ -192,6 +194,20 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     and to it within them, as at rest (the ramp rows bound x_1 and x_{N-1} from both sides); without them the
     first and last segments' acceleration starts at once. Supported with HiGHS (backend None picks it).
     `start_speed`, `end_speed` instead: joint speeds |qd| [rad/s] (a number, or (B,)) along the tangent there.
+    `start_acceleration`, `end_acceleration`: joint accelerations (dof,) or (B, dof) at s = 0 and s = 1 (default:
+    the path's at constant speed as above; at rest zero), for replanning from an accelerating robot and for
+    joining segments where they accelerate. A joint acceleration along the path is q'' sdot^2 + q' sddot: the
+    given one's component off q' must equal q'' sdot^2's (within 1e-6 of its size), else a ValueError names
+    the end, the path, the mismatch and what it must be; the end's path acceleration sddot_e is its component
+    along q' (`res.end_sddot`). From rest one is taken too (a start at sdot = 0 with sddot_e > 0, an end with
+    sddot_e < 0; the other sign, which would run the path backwards, is a ValueError). With jerk or torque-rate
+    limits the ramps run from and to that state (the joint acceleration, and the torque tau(sdot_e^2,
+    sddot_e)), and the sampled trajectory starts (ends) with it; without them the first (last) segment's
+    acceleration starts at once, a step from the given one, as at every node. Either way the given state
+    itself must lie within the acceleration and torque limits, and with a jerk limit a start that decelerates
+    (an end that accelerates) must be turnable before its speed reaches zero (sdot_e >= sddot_e^2 / (2 j), j
+    the path's jerk bound min_j J_j / |q'_j|, to first order in the path's curvature); else the path is
+    INFEASIBLE with a message naming the limit. HiGHS only, as moving ends; `motion_time` does not take them.
     """
     deadline = None
     if time_limit is not None:
@@ -221,7 +237,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     # the limits are checked against the waypoints' shape before anything is sampled or compiled
     shape = np.shape(waypoints.dq if isinstance(waypoints, path_mod.SampledPath) else waypoints)
     tool = False
-    given = ends_mod.check(shape, start_velocity, end_velocity, start_speed, end_speed)
+    given = ends_mod.check(shape, start_velocity, end_velocity, start_speed, end_speed, start_acceleration,
+                           end_acceleration)
     moving_ends = given.moving
     if len(shape) == 3 and shape[0] == 0:
         raise ValueError(f"waypoints: the batch is empty (shape {shape}); pass at least one path")
@@ -257,6 +274,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     invalid_message = ("waypoints contain NaN or inf" if merge_repeated or knots is not None else
                        "waypoints contain NaN or inf, or repeated consecutive waypoints (merge them)")
     ends = given.x(batch.dq[:, [0, -1]], batch.valid) if moving_ends else None  # x_0, x_N (B, 2) in seconds
+    # u_0, u_N (B, 2) in 1/s^2: the given accelerations' sddot (checked along the path); None: 0 at both
+    accel = given.u(batch.dq[:, [0, -1]], batch.ddq[:, [0, -1]], ends, batch.valid) if (
+        moving_ends and given.accelerating) else None
     tau = constraints.time_unit(batch, bounds)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
@@ -282,7 +302,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         """The problems of items (i,) or (i, derate), as one batched Problem."""
         derate = [item[1] if len(item) > 1 else {} for item in items]
         return constraints.batch_problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate,
-                                          jerk_sides, ends)
+                                          jerk_sides, ends, accel)
 
     def _cap_name(i, k):
         """Which limit caps path i's speed at node k: the joint velocity limit of the joint that binds, or the
@@ -346,6 +366,23 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
                 f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
                 f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
+        if accel is not None:
+            over = ends_mod.state_excess(batch, i, ends[i], accel[i], bounds,
+                                         names, tuple(v is not None for v in given.acceleration))
+            if over is not None:  # the given end acceleration (or its torque) is beyond a limit itself
+                return None, Status.INFEASIBLE, over
+        if accel is not None and p.x_floor is not None and np.any(np.isinf(p.x_floor)):
+            # `ramp_interval`'s empty interval: no speed next to the end meets its ramp (a floor above a velocity
+            # cap is the SLP's to find and name, as without accelerations)
+            k = int(np.argmax(np.isinf(p.x_floor)))
+            e = int(k > len(batch.s) // 2)
+            end, segment = ("start", "first") if e == 0 else ("end", "last")
+            kind = "jerk" if bounds.has("jerk") else "torque-rate"
+            return None, Status.INFEASIBLE, (
+                f"the {kind} limit of the ramp {'from' if e == 0 else 'to'} the {end}'s given state (sdot "
+                f"{np.sqrt(ends[i, e]):.6g}, sddot {accel[i, e]:.6g}) cannot be met at node {k} (s = "
+                f"{batch.s[k]:g}) at any speed there: the {segment} segment's acceleration cannot be that far from "
+                f"the {end}'s")
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order, deadline=deadline))
 
@@ -374,7 +411,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             return outs
 
         outs = solve_all([(i,) for i in range(len(batch.valid))])
-        finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single), limits=limits,
+        finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single, accel), limits=limits,
                                                   robot=robot, **result.spline_fields(batch, single))
         res = finish(outs)
         if dense_check is not None:

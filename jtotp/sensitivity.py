@@ -154,7 +154,8 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     `jerk_sides` as in `retime` ("both": the problem whose profiles `dense_check` starts from).
     `start_speed`, `end_speed`: moving ends as in `retime` (joint speeds |qd| [rad/s] along the tangent, a number
     or (B,); HiGHS), differentiable too: dT/d(speed), and the waypoints' gradient through the ends' x =
-    (speed / |q'|)^2 and the rows that start from them.
+    (speed / |q'|)^2 and the rows that start from them. The ends' accelerations are the path's at constant
+    speed: `retime`'s start_acceleration / end_acceleration are not taken here (not yet differentiated).
     """
     if not jax.config.jax_enable_x64:
         raise ValueError("motion_time needs float64: call jax.config.update('jax_enable_x64', True) first")

@@ -6,13 +6,15 @@ centred on node k (half-width min(dt_{k-1}, dt_k) / 2), which keeps the speed ga
 after node k mixes the node's jump with segment k's own change of acceleration: the paper's discrete jerk (of the
 accelerations with u_k) bounds the jump with segment k-1's change, and `jerk_sides="both"` (rows of the
 accelerations with u_{k-1}) bounds this mix too. The motion starts and stops with ramps over dt/2
-from and to the ends' acceleration (zero path acceleration, sddot = 0, as the boundary rows assume), at 4/3 of
-the end segments' u so that they gain and lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
+from and to the ends' path acceleration (sddot = 0, or the one `retime`'s start_acceleration / end_acceleration
+give, `RetimeResult.end_sddot`, as the boundary rows assume), at levels (4 u - sddot_e) / 3 of the end segments'
+u so that they gain and lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
 shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths; s is
 rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees the
 result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) starts at its sdot_0 (within
 the rescaling's O(1/N)); under jerk or torque-rate limits its ramps are as at rest, else it has none at that
-end and holds the segment's u up to it. s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
+end and holds the segment's u up to it (a given end acceleration is then the sample at t = 0 or T: a step, as
+at every node, which the limits allow without a jerk limit). s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
 the spline.
 """
 
@@ -61,26 +63,35 @@ class Trajectory:
 
 def _breakpoints(res):
     """The time law's sddot as a piecewise-linear function of t: breakpoint times and values (see module doc).
-    An end that moves (x_0 or x_N > 0) has no ramp without third-order limits: sddot is its segment's u up to it."""
+    An end that moves (x_0 or x_N > 0) or has a given acceleration has no ramp without third-order limits: sddot
+    is its segment's u up to it (from or to its own sddot in a step at t = 0 or T, where one is given)."""
     t, dt = res.t, np.diff(res.t)
     u = np.diff(res.x) / (2 * np.diff(res.s))
+    given = getattr(res, "end_sddot", None)
+    ue = (0.0, 0.0) if given is None else tuple(float(v) for v in np.asarray(given))
     if len(u) == 1:  # one segment: ramp up and down at once
         return np.array([0.0, 0.5 * dt[0], t[-1]]), np.array([0.0, 2 * u[0], 0.0])
-    # the ramps from and to the ends take dt/2 (as the boundary rows assume); the level keeps the segment's speed
-    # gain. A moving end ramps only under third-order limits (its ramp rows); else its u starts at once (exact).
+    # the ramps from and to the ends take dt/2 (as the boundary rows assume), from and to the ends' sddot; the
+    # level keeps the segment's speed gain. A moving end ramps only under third-order limits (its ramp rows);
+    # else its u starts at once (exact).
     third = res.limits is not None and (res.limits.jerk is not None or res.limits.torque_rate is not None)
-    held = res.x[0] > 0 and not third, res.x[-1] > 0 and not third
-    ramp = lambda v, ramped: v * 4 / 3 if ramped else v  # rounded as (v * 4) / 3
-    level = np.concatenate([[ramp(u[0], not held[0])], u[1:-1], [ramp(u[-1], not held[1])]])
+    held = (res.x[0] > 0 or ue[0] != 0) and not third, (res.x[-1] > 0 or ue[1] != 0) and not third
+    # ramped over dt/2 from u_e to the level L, then L for dt/2: the segment's speed gain u dt if L = (4u - u_e)/3
+    ramp = lambda v, e, ramped: (v * 4 - e) / 3 if ramped else v  # rounded as (v * 4) / 3 at e = 0
+    level = np.concatenate([[ramp(u[0], ue[0], not held[0])], u[1:-1], [ramp(u[-1], ue[1], not held[1])]])
     half = 0.5 * np.minimum(dt[:-1], dt[1:])  # window half-widths at the interior nodes
     times = np.concatenate([[0.0, 0.5 * dt[0]], np.stack([t[1:-1] - half, t[1:-1] + half], axis=1).reshape(-1),
                             [t[-1] - 0.5 * dt[-1], t[-1]]])
-    values = np.concatenate([[0.0, level[0]], np.stack([level[:-1], level[1:]], axis=1).reshape(-1),
-                             [level[-1], 0.0]])
-    if held[0]:
-        times, values = np.concatenate([[0.0], times[2:]]), np.concatenate([[level[0]], values[2:]])
+    values = np.concatenate([[ue[0], level[0]], np.stack([level[:-1], level[1:]], axis=1).reshape(-1),
+                             [level[-1], ue[1]]])
+    if held[0]:  # a step from the given sddot at t = 0 (a zero-width piece), where it differs from u_0's
+        step = [0.0] if ue[0] != 0 else []
+        times = np.concatenate([[0.0], step, times[2:]])
+        values = np.concatenate([[ue[0]] if step else [], [level[0]], values[2:]])
     if held[1]:
-        times, values = np.concatenate([times[:-2], [t[-1]]]), np.concatenate([values[:-2], [level[-1]]])
+        step = [t[-1]] if ue[1] != 0 else []
+        times, values = np.concatenate([times[:-2], [t[-1]], step]), np.concatenate([values[:-2], [level[-1]],
+                                                                                       [ue[1]] if step else []])
     return times, values
 
 
@@ -93,9 +104,10 @@ def time_law(res, t):
     v = np.sqrt(res.x[0]) + np.concatenate([[0.0], np.cumsum(0.5 * (bv[:-1] + bv[1:]) * width)])
     pos = np.concatenate([[0.0], np.cumsum(v[:-1] * width + bv[:-1] * width**2 / 2 + slope * width**3 / 6)])
     i = np.clip(np.searchsorted(bt, t, side="right") - 1, 0, len(width) - 1)
+    i = np.where(t <= bt[0], 0, i)  # t = 0 is the start's own state (before a step there, `_breakpoints`)
     d = np.clip(t - bt[i], 0.0, width[i])
     jerk = slope[i]
-    acc = bv[i] + jerk * d
+    acc = np.where(t >= bt[-1], bv[-1], bv[i] + jerk * d)  # and t = T the end's
     vel = v[i] + bv[i] * d + jerk * d**2 / 2
     # from the end on, the end itself: the last piece's sum differs from the cumulative one by rounding
     s = np.where(t >= bt[-1], pos[-1], pos[i] + v[i] * d + bv[i] * d**2 / 2 + jerk * d**3 / 6)

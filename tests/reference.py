@@ -40,12 +40,13 @@ def steps(x, s):
     return dt, (0.5 * (dt[:-1] + dt[1:]))[:, None]
 
 
-def kinematics(dq, ddq, s, x):
+def kinematics(dq, ddq, s, x, a0=None, a1=None):
     """qd, qdd (and qdd_left at nodes 1..N, with the previous segment's u), jerk rows, boundary ramps (the issue's
     definitions), from x = sdot^2 on the grid s. The ramps are
     signed, (value after - value before) / duration: qdd_0 / (dt_0 / 2) from rest, -qdd_{N-1} / (dt_{N-1} / 2) and
     -qdd_N / (dt_{N-1} / 2) to rest; from and to a moving end (x_0 or x_N > 0) the end's acceleration at constant
-    speed, q'' x_0 (q'' x_N at nodes N-1 and N), takes the place of zero."""
+    speed, q'' x_0 (q'' x_N at nodes N-1 and N), takes the place of zero; a given joint acceleration a0 (a1) at
+    s = 0 (s = 1) replaces it (at node N-1: q''_{N-1} x_N + q'_{N-1} sddot_N, sddot_N = a1's along q'_N)."""
     delta = np.diff(s)
     u = np.diff(x) / (2 * delta)
     u_node = np.concatenate([u, u[-1:]])
@@ -56,15 +57,19 @@ def kinematics(dq, ddq, s, x):
     # the accelerations at nodes 1..N from the left (the previous segment's u) and their jerk, rows k = 0..N-2
     qdd_left = ddq[1:] * x[1:, None] + dq[1:] * u[:, None]
     jerk_left = np.diff(qdd_left, axis=0) / h
-    ramps = np.stack([(qdd[0] - ddq[0] * x[0]) / (dt[0] / 2), (ddq[-2] * x[-1] - qdd[-2]) / (dt[-1] / 2),
-                      (ddq[-1] * x[-1] - qdd[-1]) / (dt[-1] / 2)])
+    e0 = ddq[0] * x[0] if a0 is None else np.asarray(a0, float)
+    u1 = 0.0 if a1 is None else (np.asarray(a1, float) - ddq[-1] * x[-1]) @ dq[-1] / (dq[-1] @ dq[-1])
+    e1 = ddq[-1] * x[-1] if a1 is None else np.asarray(a1, float)
+    ramps = np.stack([(qdd[0] - e0) / (dt[0] / 2), (ddq[-2] * x[-1] + dq[-2] * u1 - qdd[-2]) / (dt[-1] / 2),
+                      (e1 - qdd[-1]) / (dt[-1] / 2)])
     return dict(qd=qd, qdd=qdd, qdd_left=qdd_left, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
 
 
-def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None):
-    """max value / limit, signed (see `signed_ratio`), for each kind (scalar, per-joint or (lower, upper))."""
+def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None, a0=None, a1=None):
+    """max value / limit, signed (see `signed_ratio`), for each kind (scalar, per-joint or (lower, upper)); a0, a1:
+    the given joint accelerations at s = 0 and s = 1 (`kinematics`)."""
     _, dq, ddq = spline_derivatives(waypoints, s, knots)
-    k = kinematics(dq, ddq, s, x)
+    k = kinematics(dq, ddq, s, x, a0, a1)
     out = {}
     if v is not None:
         out["velocity"] = np.max(signed_ratio(k["qd"], v))

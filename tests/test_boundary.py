@@ -55,10 +55,10 @@ def test_jerk_limited_line_from_a_moving_state_matches_ruckig(v0, v1):
     assert max(ratios.values()) <= 1 + 1e-9, ratios
 
 
-@pytest.mark.parametrize("v0,v1", [(0.5, 0.0), (1.9, 0.3)])
-def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1):
+@pytest.mark.parametrize("v0,v1,a0", [(0.5, 0.0, None), (1.9, 0.3, None), (0.5, 0.0, -5.0)])
+def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1, a0):
     res = jtotp.retime(LINE, LIMITS.replace(jerk=J), n_grid=200, start_velocity=[v0], end_velocity=[v1],
-                       dense_check=1000.0)
+                       dense_check=1000.0, start_acceleration=None if a0 is None else [a0])
     assert res.ok, res.message
     traj = res.sample(1000.0)
     t, q = traj.t[:-1], traj.q[:-1, 0]  # uniform steps (the last sample is at t = T exactly)
@@ -102,29 +102,33 @@ def test_split_path_rejoined_at_the_split_speed():
     assert total <= float(whole.duration) * 1.01, (total, float(whole.duration))
 
 
-@pytest.mark.parametrize("third", [False, True], ids=["second-order", "jerk-and-torque-rate"])
-def test_torque_limits_from_a_moving_start(third):
+@pytest.mark.parametrize("third,sddot", [(False, None), (True, None), (True, 1.0)],
+                         ids=["second-order", "jerk-and-torque-rate", "jerk-and-torque-rate-accelerating"])
+def test_torque_limits_from_a_moving_start(third, sddot):
     robot = jtotp.Robot.default()
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
     w = example_paths()[0]
     lim = robot.limits.replace(torque=0.3 * np.asarray(robot.limits.torque))
     lim = lim if third else lim.replace(jerk=None, torque_rate=None)
     s = np.linspace(0.0, 1.0, 101)
-    _, dq, _ = spline_derivatives(w, s)  # scipy's tangent: parallel to jtotp's to rounding
+    _, dq, ddq = spline_derivatives(w, s)  # scipy's tangent: parallel to jtotp's to rounding
     rest = jtotp.retime(w, lim, robot=robot)
-    res = jtotp.retime(w, lim, robot=robot, start_velocity=dq[0] * 0.5)
+    # a given start acceleration: q'' sdot^2 + q' sddot at sdot = 0.5
+    a0 = None if sddot is None else ddq[0] * 0.25 + dq[0] * sddot
+    res = jtotp.retime(w, lim, robot=robot, start_velocity=dq[0] * 0.5, start_acceleration=a0)
     assert rest.ok and res.ok, res.message
     assert res.duration < rest.duration  # a running start saves time
     tau = joint_torques(model, w, res.s, res.x, robot.qpos_index, robot.dof_index)
     assert np.all(np.abs(tau) <= lim.torque * (1 + 1e-6))
-    ratios, _ = worst_ratios(w, res.s, res.x, v=lim.velocity, a=lim.acceleration, j=lim.jerk)
+    ratios, _ = worst_ratios(w, res.s, res.x, v=lim.velocity, a=lim.acceleration, j=lim.jerk, a0=a0)
     assert max(ratios.values()) <= 1 + 1e-9, ratios
     if third:  # the torque rate between nodes, from MuJoCo C's torques, and its ramp from the moving start
         dt, h = steps(res.x, res.s)
         rate = np.diff(tau[:-1], axis=0) / h
         assert np.max(np.abs(rate) / lim.torque_rate) <= 1 + 1e-6
-        held = joint_torques(model, w, res.s[:2], np.array([res.x[0], res.x[0]]), robot.qpos_index,
-                             robot.dof_index)[0]  # the start's state: its speed, sddot = 0
+        u0 = 0.0 if sddot is None else sddot  # the start's state: its speed and sddot (a two-node profile's u)
+        x_held = np.array([res.x[0], res.x[0] + 2 * (res.s[1] - res.s[0]) * u0])
+        held = joint_torques(model, w, res.s[:2], x_held, robot.qpos_index, robot.dof_index)[0]
         ramp = (tau[0] - held) / (dt[0] / 2)
         assert np.max(np.abs(ramp) / lim.torque_rate) <= 1 + 1e-6, ramp
         assert np.max(np.abs(ramp) / lim.torque_rate) > 0.1  # a real ramp (the start's torque is not held)
@@ -193,3 +197,118 @@ def test_motion_time_from_moving_ends_matches_central_differences():
         jtotp.motion_time(wps, robot.limits, robot=robot, start_speed=0.2, backend="ipm")
     with pytest.raises(ValueError, match="start_speed must be finite and >= 0"):
         jtotp.motion_time(wps, robot.limits, robot=robot, start_speed=-0.2)
+
+
+def ruckig_state_duration(v0, a0, v1, a1):
+    """Ruckig's time-optimal duration on the jerk-limited line from (v0, a0) to (v1, a1)."""
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [L]
+    inp.current_velocity, inp.target_velocity = [v0], [v1]
+    inp.current_acceleration, inp.target_acceleration = [a0], [a1]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [V], [A], [J]
+    traj = ruckig.Trajectory(1)
+    assert ruckig.Ruckig(1).calculate(inp, traj) == ruckig.Result.Working
+    return traj.duration
+
+
+@pytest.mark.parametrize("v0,a0,v1,a1", [(0.5, -5.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0), (0.5, 5.0, 0.0, 0.0),
+                                         (0.0, 5.0, 0.0, 0.0), (1.0, 0.0, 1.0, -5.0), (1.9, -8.0, 0.3, 4.0)])
+def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a0, v1, a1):
+    """start_acceleration / end_acceleration: the line from and to states with an acceleration (from rest too)
+    against Ruckig's time-optimal motion between the same states; the nodes' values from scipy's spline within
+    the limits, the ramps from and to the given accelerations included; the samples start and end there."""
+    res = jtotp.retime(LINE, LIMITS.replace(jerk=J), n_grid=400, start_velocity=[v0], end_velocity=[v1],
+                       start_acceleration=[a0], end_acceleration=[a1])
+    assert res.ok, res.message
+    t_ref = ruckig_state_duration(v0, a0, v1, a1)
+    assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
+    np.testing.assert_allclose(res.end_sddot, [a0 / L, a1 / L], rtol=1e-12)  # q' = L on the line
+    ratios, k = worst_ratios(LINE, res.s, res.x, v=V, a=A, j=J, a0=[a0], a1=[a1])
+    assert max(ratios.values()) <= 1 + 1e-9, ratios
+    assert np.max(np.abs(k["ramps"])) > 0.5 * J  # the ramps from and to the given accelerations shape the ends
+    traj = res.sample(1000.0)
+    np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2, atol=1e-12)
+    np.testing.assert_allclose([traj.qdd[0, 0], traj.qdd[-1, 0]], [a0, a1], rtol=1e-2, atol=1e-12)
+
+
+def test_second_order_line_from_an_accelerating_state():
+    """Without a jerk limit the acceleration may step at the ends (as at every node): the given one must lie
+    within the acceleration limit itself (else INFEASIBLE, naming it), is the samples' first, and the time is
+    Ruckig's second-order one from that speed."""
+    res = jtotp.retime(LINE, LIMITS, n_grid=400, start_velocity=[0.5], start_acceleration=[-5.0])
+    assert res.ok, res.message
+    assert abs(float(res.duration) / ruckig_duration(0.5, 0.0) - 1) <= 0.005
+    traj = res.sample(1000.0)
+    np.testing.assert_allclose(traj.qdd[0, 0], -5.0, rtol=1e-2)
+    assert traj.qdd[1, 0] > 9.0  # then at once the first segment's (full) acceleration
+    over = jtotp.retime(LINE, LIMITS, n_grid=400, start_velocity=[0.5], start_acceleration=[-12.0])
+    assert over.status == jtotp.Status.INFEASIBLE
+    assert "start_acceleration's joint acceleration -12 at joint 'q0' is beyond its acceleration limit -10" in over.message
+
+
+def test_jerk_limited_path_split_where_it_accelerates():
+    """Joining segments: a jerk-limited path split at a node where it accelerates (acceleration-limited, not at
+    cruise speed), retimed as two segments, the first to the whole's state there (velocity and acceleration),
+    the second from the first's end state as its result gives it, is no faster than the whole and within 1% of
+    it. At sddot = 0 (no end accelerations) the first segment cannot end in that state at all."""
+    w = np.random.default_rng(3).uniform(-1, 1, (6, 3))
+    s = np.linspace(0.0, 1.0, 401)
+    q, dq, ddq = spline_derivatives(w, s)
+    lim = jtotp.Limits(velocity=[1.0, 1.5, 2.0], acceleration=(-4.0, 6.0), jerk=30.0)
+    whole = jtotp.retime(jtotp.SampledPath(s, q, dq, ddq), lim)
+    assert whole.ok, whole.message
+    k = 70  # the whole is at its acceleration limit there, speeding up (its sddot about 0.24)
+    u = np.diff(whole.x) / (2 * np.diff(s))
+    sddot = 0.5 * (u[k - 1] + u[k])  # the time law's at node k (the mean of its two sides)
+    assert sddot > 0.2
+    qd, qdd = dq[k] * np.sqrt(whole.x[k]), ddq[k] * whole.x[k] + dq[k] * sddot
+
+    def part(sl, a, b):  # the same geometry over [0, 1]: q'(sigma) = q'(s) (b - a), q'' (b - a)^2
+        return jtotp.SampledPath((s[sl] - a) / (b - a), q[sl], dq[sl] * (b - a), ddq[sl] * (b - a) ** 2)
+
+    first, second = part(slice(0, k + 1), 0.0, s[k]), part(slice(k, None), s[k], 1.0)
+    one = jtotp.retime(first, lim, end_velocity=qd, end_acceleration=qdd)
+    assert one.ok, one.message
+    v_end = one.qd[-1]  # the first's end state from its result
+    a_end = first.ddq[-1] * one.x[-1] + first.dq[-1] * one.end_sddot[1]
+    np.testing.assert_allclose(a_end, qdd, rtol=1e-9)
+    two = jtotp.retime(second, lim, start_velocity=v_end, start_acceleration=a_end)
+    assert two.ok, two.message
+    total = float(one.duration) + float(two.duration)
+    assert total >= float(whole.duration) * (1 - 1e-9), (total, float(whole.duration))  # no faster than the whole
+    assert total <= float(whole.duration) * 1.01, (total, float(whole.duration))
+    assert not jtotp.retime(first, lim, end_velocity=qd).ok  # sddot = 0 at the join: no such end
+
+
+def test_bad_end_accelerations_are_errors():
+    w = np.array([[0.0, 0.0], [1.0, 1.0]])  # q' = (1, 1), q'' = 0
+    jerk = LIMITS.replace(jerk=J)
+    with pytest.raises(ValueError, match=r"start_acceleration of path 0 is not an acceleration along the path at "
+                                         r"s = 0: its component off the tangent q' is 0.707107 away"):
+        jtotp.retime(w, jerk, start_velocity=[1.0, 1.0], start_acceleration=[1.0, 0.0])
+    with pytest.raises(ValueError, match=r"end_acceleration of path 1 .* it must be \[0.5, 0.5\]"):
+        jtotp.retime(np.stack([w, w]), jerk, end_velocity=[1.0, 1.0], end_acceleration=[[1.0, 1.0], [0.0, 1.0]])
+    with pytest.raises(ValueError, match=r"start_acceleration: expected joint accelerations of shape \(2,\) or "
+                                         r"\(1, 2\), got \(3,\)"):
+        jtotp.retime(w, jerk, start_acceleration=[1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match=r"end_acceleration: expected joint accelerations of shape \(2,\) or "
+                                         r"\(2, 2\), got \(3, 2\)"):
+        jtotp.retime(np.stack([w, w]), jerk, end_acceleration=np.ones((3, 2)))
+    with pytest.raises(ValueError, match="end_acceleration contains NaN"):
+        jtotp.retime(w, jerk, end_acceleration=[np.nan, 0.0])
+    with pytest.raises(ValueError, match="backwards"):  # from rest it must point forward along the path
+        jtotp.retime(w, jerk, start_acceleration=[-1.0, -1.0])
+    with pytest.raises(ValueError, match="backend='highs'"):
+        jtotp.retime(w, jerk, start_acceleration=[1.0, 1.0], backend="ipm")
+    # on a curved path the given acceleration must carry q'' sdot^2 (scipy's spline: jtotp's to rounding)
+    curved = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]])
+    _, dq, ddq = spline_derivatives(curved, np.array([0.0]))
+    ok = jtotp.retime(curved, jerk, start_velocity=dq[0] * 0.5, start_acceleration=ddq[0] * 0.25 + dq[0] * 2.0)
+    assert ok.ok, ok.message
+    np.testing.assert_allclose(ok.end_sddot, [2.0, 0.0], rtol=1e-9)
+    with pytest.raises(ValueError, match="not an acceleration along the path"):
+        jtotp.retime(curved, jerk, start_velocity=dq[0] * 0.5, start_acceleration=dq[0] * 2.0)
+    # braking at the limit from 0.01 rad/s: the jerk cannot turn it before it would reverse
+    res = jtotp.retime(LINE, jerk, start_velocity=[0.01], start_acceleration=[-10.0])
+    assert res.status == jtotp.Status.INFEASIBLE
+    assert "decelerates too hard for the start's speed under the jerk limit" in res.message, res.message

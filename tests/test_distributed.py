@@ -266,6 +266,8 @@ def test_retime_ray_refuses_a_bad_end_before_sending(ends_paths, monkeypatch):
             jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, **ends)
         with pytest.raises(ValueError, match=match):
             distributed.retime_ray(w, ENDS_LIMITS, n_grid=N_GRID, **ends)
+    with pytest.raises(ValueError, match="retime_ray does not take start_acceleration yet"):  # retime's only
+        distributed.retime_ray(w, ENDS_LIMITS, n_grid=N_GRID, start_acceleration=np.zeros(w.shape[-1]))
 
 
 def test_retime_dataset_with_moving_ends(one_node, ends_paths):
