@@ -1,7 +1,8 @@
 """A batched interior-point backend in JAX: every path's subproblem solved by one jitted computation (CPU or GPU).
 
 Each path's problem is the HiGHS backend's (`constraints.Problem`, from the same constraint definitions), packed into arrays of one
-shape per batch. In x = sdot^2 on the nodes (x_0 = x_N = 0 fixed) every row is centred on a node c,
+shape per batch. In x = sdot^2 on the nodes (x_0 = x_N = 0 fixed, or a moving end's x: `_with_ends`) every row is
+centred on a node c,
 lo <= g . (x_{c-1}, x_c, x_{c+1}) <= hi: second-order rows (acceleration, torque) touch two nodes, linearised
 third-order rows (jerk, torque rate) three, bounds one. Rows are stored as row sets (one row per node, one set
 per family, joint and side), coefficient-major (3, sets, N+1), so the node axis is the contiguous one. Each
@@ -60,6 +61,7 @@ LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
 FIT_MIN = 0.3  # see `_interior_start`
+REACH_SHARES = (0.5, 0.1)  # moving ends: the shares of `reach.jerk_free_estimate` that also start stage 0
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 ROOT_FIELDS = ("self", "other", "lower", "upper", "up", "lo")  # a family with sqrt terms: its Second's arrays
 
@@ -194,12 +196,9 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     A family with sqrt terms (`constraints.Second.root`) is kept as its Second's arrays (B, N+1, J), grouped by
     its root node (`Second.at`), for `_rows` to linearise (`Second.linear`) at each subproblem's point; such
     batches are packed in numpy."""
-    if problems.ends is not None or problems.x_floor is not None:
-        raise ValueError("the interior-point backend solves paths from rest to rest; a moving start or end "
-                         "(start_velocity / end_velocity) needs backend='highs'")
     roots = any(f.root is not None for f in problems.second)
     if (device if device is not None else jax.default_backend() != "cpu") and not roots:
-        return _pack_on_device(problems)
+        return _with_ends(_pack_on_device(problems), problems)
     b, n1 = problems.x_cap.shape
     nodes_last = lambda v: np.moveaxis(v, 1, -1)  # (B, N+1, ...) -> (B, ..., N+1)
     pad = lambda v, fill: np.pad(v, [(0, 0), (1, 1)] + [(0, 0)] * (v.ndim - 2), constant_values=fill)
@@ -251,7 +250,22 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     layout = list(layout)
     for i, sl in order:
         layout[i] = ("root", sl, layout[i][2])
-    return Packed(arrays, tuple(layout))
+    return _with_ends(Packed(arrays, tuple(layout)), problems)
+
+
+def _with_ends(packed: Packed, problems: constraints.Problem) -> Packed:
+    """With moving ends (`Problem.ends`, some path's x_0 or x_N fixed above 0), the packed arrays also hold
+    "ends" (B, 2), those fixed values (0 for an end at rest), and "floor" (B, N+1), the lower bounds on x next to
+    them (`Problem.x_floor`). The fixed values stay in the profile x at nodes 0 and N, which every step keeps
+    (their direction is 0): the rows' terms in them, the first and last segments' times and the mean steps'
+    tangents are then those of the fixed states, with no copy of the rows. Without these arrays (every path
+    from rest to rest) the solver's program is the one it was."""
+    if problems.ends is None and problems.x_floor is None:
+        return packed
+    b, n1 = np.shape(problems.x_cap)
+    ends = np.zeros((b, 2)) if problems.ends is None else np.broadcast_to(np.asarray(problems.ends, np.float64), (b, 2))
+    floor = np.zeros((b, n1)) if problems.x_floor is None else np.broadcast_to(np.asarray(problems.x_floor), (b, n1))
+    return Packed({**packed.arrays, "ends": np.array(ends), "floor": np.array(floor)}, packed.layout)
 
 
 def _pack_on_device(problems: constraints.Problem) -> Packed:
@@ -318,7 +332,11 @@ def unpack(packed: Packed, out: dict, problems: constraints.Problem, duals: bool
                 else:
                     up, lo = out["mu3"][i][0][sets], out["mu3"][i][1][sets]
                     third.append((up.T[1:-1].copy(), lo.T[1:-1].copy()))
-            mult = slp.Duals(cap=cap, second=tuple(second), third=tuple(third))
+            floor = None
+            if "mu_floor" in out:  # the lower side of the bounds, where a floor next to a moving end is the bound
+                floor = np.where(np.asarray(problems.x_floor[i]) > 0, out["mu_floor"][i], 0.0)
+                floor[[0, -1]] = 0.0
+            mult = slp.Duals(cap=cap, second=tuple(second), third=tuple(third), floor=floor)
         sols.append(slp.Solution(x=out["x"][i], lp_status=status, converged=bool(out["ok"][i]),
                                  iterations=int(out["newton"][i]), gap=float(out["gap"][i]),
                                  feasible=not out["infeasible"][i], duals=mult, counted="Newton steps"))
@@ -412,6 +430,8 @@ def _root_rows(a, xbar, xmin):
     tangents are exact at the slowest profile), as one-sided row sets: the upper sides' (3, Sr, N+1), then the
     lower sides'; each with (lo, hi) (Sr, N+1)."""
     point = xmin if xbar is None else xbar
+    if xbar is None and "ends" in a:
+        point = xmin + _fixed(a)  # the fixed ends' terms at their values
     halves = []
     for at in (0, 1):
         if f"root{at}_self" in a:
@@ -779,7 +799,44 @@ def _scatter(z, sel, n_sets):
     return full.at[:, -1].set(z[:, -1])
 
 
-def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
+FIT_SHARES = np.array([0.5])  # moving ends: where in its interval of lambda a scaled base starts (`_interior_start`)
+CENTRAL = 1e-4  # moving ends: the relative slack that a start keeps where it can (`_interior_start`)
+BLENDS = (0.0, 0.0625, 0.125, 0.25, 0.5)  # moving ends: lengths (shares of the path) of `_blends`
+
+
+def _blends(a):
+    """Profiles that leave a moving end at its own speed: for each length d of BLENDS, a weight w (N+1,)
+    rising from 0 at each moving end (smoothstep in s over d of the path; d = 0, or an end at rest: 1 inside)
+    and the held part
+    (1 - w_start) x_0 + (1 - w_end) x_N, so that held + lambda w base holds each end's speed near it and runs
+    at lambda times a base's inside: scaled down, its rows leave the end smoothly (third-order rows too), where
+    the base's own interior scaled about the ends brakes within one segment. (W, N+1) each."""
+    s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(a["delta"])])
+    t = s / s[-1]
+    d = jnp.asarray(BLENDS)[:, None]
+    step = lambda u: (lambda c: c * c * (3 - 2 * c))(jnp.clip(u, 0.0, 1.0))
+    rise = lambda u: jnp.where(d > 0, step(u / jnp.where(d > 0, d, 1.0)), jnp.where(u > 0, 1.0, 0.0))
+    e0, en = a["ends"][0], a["ends"][1]  # an end at rest keeps the base's own start (weight 1 inside)
+    inside = lambda u: jnp.where(u > 0, 1.0, 0.0)
+    w_start = jnp.where(e0 > 0, rise(t[None]), inside(t[None]))
+    w_end = jnp.where(en > 0, rise(1 - t[None]), inside(1 - t[None]))
+    held = (1 - w_start) * e0 + (1 - w_end) * en
+    return held, w_start * w_end
+
+
+def _affine_fit(G, lo, hi, fixed, free):
+    """The open interval (low, high) of lambda with lo < G (fixed + lambda free) < hi for every row (empty: low
+    >= high): the rows are affine in lambda."""
+    a, b = _apply(G, fixed), _apply(G, free)
+    pos, neg = b > 0, b < 0
+    sb = jnp.where(pos | neg, b, 1.0)
+    inside = (lo < a) & (a < hi)  # a row that lambda does not move holds for all or for none
+    low = jnp.where(pos, (lo - a) / sb, jnp.where(neg, (hi - a) / sb, jnp.where(inside, -jnp.inf, jnp.inf)))
+    high = jnp.where(pos, (hi - a) / sb, jnp.where(neg, (lo - a) / sb, jnp.where(inside, jnp.inf, -jnp.inf)))
+    return jnp.stack([jnp.max(_fold(jnp.maximum, low)), jnp.min(_fold(jnp.minimum, high))])
+
+
+def _interior_start(bases, G, lo, hi, a, xmin, lifted=None, extra=None):
     """A strictly interior point: the fastest of theta * base (each base (m, N+1); theta = 0.99, 0.9, 0.5) and a
     ladder of uniform profiles c * min(cap) (c = 0.5^j, j = 1..39) that satisfy every row strictly; found=False
     if none does. (A start at 0.5^j x0 for larger j stalled a torque-rate-limited solve at the boundary of its
@@ -789,7 +846,15 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
     them (dropped where that takes less than FIT_MIN of them): an estimate of the optimum with dips to the floor
     is no start (its solves broke down), lifted it is a good one. (Scaling every base so, x0 in the first
     third-order subproblem too, saved more steps, but 3 of 64 kinematic paths at N = 2000 then ran out of
-    Newton steps.)"""
+    Newton steps.)
+
+    With moving ends (x_0 or x_N fixed above 0) the rows are affine, not linear, in a scale of the interior: a
+    profile scaled down brakes from a moving end within one segment, and no uniform profile leaves it. There
+    the candidates (for those paths only: the others' start is the one above) are also each base's interior
+    scaled about the fixed ends, F + lambda D (F: the ends, D: the base's interior), at lambda 0.99, 0.9 and
+    0.5 of the way up from the smallest to the largest lambda <= 1 that keeps every row strict (an interval:
+    the rows are affine in lambda; `_affine_fit`), and the profiles `extra` (m'', N+1) as they are (stage 0:
+    TOPP-RA's passes part of the way up, `reach.jerk_free_estimate`)."""
     cap = a["cap"]
     n1 = bases.shape[1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
@@ -798,9 +863,11 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
     largest = lambda b: constraints.power_cap(_apply(G, b).ravel(), lo.ravel(), hi.ravel(), 1.0)  # c: lo < c G b < hi
     c_max = largest(uniform)
     first = jnp.clip(jnp.floor(-jnp.log2(jnp.maximum(c_max, 1e-300))) + 1, 1, 36)  # 0.5^first < c_max
+    free = jnp.concatenate([bases, uniform[None]])  # moving ends: what is scaled about the ends (see below)
     if lifted is not None:
         rungs = (0.5 ** (first + jnp.arange(2)))[:, None, None] * uniform
         lifted = jnp.maximum(lifted[None], rungs).reshape(-1, n1)
+        free = jnp.concatenate([free, lifted])
         # a lifted profile that the rows do not allow is scaled down to the largest multiple that they do (they
         # are linear in the scale), unless that is below FIT_MIN of it: then it is too far off to be a good start
         fit = jax.vmap(largest)(lifted)
@@ -811,6 +878,25 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None):
                              (0.5 ** (first + jnp.arange(4)))[:, None] * uniform[None]])
     cands = jnp.where(inner, jnp.maximum(cands, xmin * 1.5), 0.0)
     ok = jax.vmap(lambda y: _strictly_inside(y, G, lo, hi))(cands)
+    if "ends" in a:
+        fixed = _fixed(a)
+        moving = _moving(a)
+        rest = jnp.where(inner, cands, fixed)  # the candidates above at the fixed ends (the same where at rest)
+        held, weight = _blends(a)  # (W, N+1) each: held = fixed where the weight is 1 at the ends, w = 1 inside
+        base = (weight[:, None] * jnp.where(inner, free, 0.0)[None]).reshape(-1, n1)  # (W m, N+1)
+        held = jnp.repeat(held, free.shape[0], axis=0)
+        fits = jax.vmap(lambda f, d: _affine_fit(G, lo, hi, f, d))(held, base)  # (W m, 2)
+        low, high = jnp.maximum(fits[:, 0], 0.0), jnp.minimum(fits[:, 1], 1.0)
+        lam = low[None] + FIT_SHARES[:, None] * (high - low)[None]  # (F, W m)
+        scaled = (held[None] + lam[..., None] * base[None]).reshape(-1, n1)
+        more = scaled if extra is None else jnp.concatenate([scaled, jnp.where(inner, extra, fixed)])
+        good = jax.vmap(lambda y: _strictly_inside(y, G, lo, hi))(more) & moving
+        cands = jnp.concatenate([jnp.where(moving, rest, cands), more])
+        ok = jnp.concatenate([jnp.where(moving, jax.vmap(lambda y: _strictly_inside(y, G, lo, hi))(rest), ok), good])
+        # a start within rounding of a row (lambda's interval can be that narrow) broke its solve: where some
+        # candidate keeps CENTRAL of every row's terms as slack, the fastest of those
+        central = jax.vmap(lambda y: jnp.min(_relative_slack(G, lo, hi, y)) >= CENTRAL)(cands)
+        ok = jnp.where(moving & jnp.any(ok & central), ok & central, ok)
     times = jnp.where(ok, jax.vmap(lambda y: jnp.sum(timing.segment_times(y, a["delta"])))(cands), jnp.inf)
     return cands[jnp.argmin(times)], jnp.any(ok)
 
@@ -882,9 +968,27 @@ class _Plan:
 
 
 def _xmin(a):
+    """The interior's smallest x (as `slp._x_min`): min(X_MIN, cap / 2), raised to the floor next to a moving
+    end; 0 at the end nodes (which `constraints.Second.linear` reads as fixed)."""
     n1 = a["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
-    return jnp.where(inner, jnp.minimum(slp.X_MIN, 0.5 * a["cap"]), 0.0)
+    low = jnp.minimum(slp.X_MIN, 0.5 * a["cap"])
+    if "floor" in a:
+        low = jnp.maximum(low, a["floor"])
+    return jnp.where(inner, low, 0.0)
+
+
+def _fixed(a):
+    """The fixed end states as a profile (N+1,): x_0, x_N of moving ends (0 at rest), 0 inside."""
+    n1 = a["cap"].shape[0]
+    if "ends" not in a:
+        return jnp.zeros(n1)
+    return jnp.zeros(n1).at[0].set(a["ends"][0]).at[-1].set(a["ends"][1])
+
+
+def _moving(a):
+    """Whether a path has a moving end (a static False without the "ends" array)."""
+    return jnp.any(a["ends"] > 0) if "ends" in a else False
 
 
 def _initial(a, plan):
@@ -893,11 +997,17 @@ def _initial(a, plan):
     zero, no = jnp.asarray(0), jnp.asarray(False)
     y = jnp.zeros(n1)
     if plan.first:  # where the jerk-free subproblem chooses its lazy rows (see `_open`)
-        y = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], _xmin(a))
+        y = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], _xmin(a), a.get("ends"))
         y = jnp.where(jnp.all(jnp.isfinite(y)), y, jnp.where(jnp.isfinite(a["cap"]), 0.25 * a["cap"], 1.0))
-    return dict(phase=zero, xbar=jnp.zeros(n1), y=y, feas=no, it=zero, steps=zero, ok=no,
-                infeasible=no, again=no, t_old=jnp.asarray(jnp.inf), rnd=zero, mu2=jnp.zeros((2, plan.s2, n1)),
-                mu3=jnp.zeros((2, plan.s3, n1)), mu_root=jnp.zeros((2, plan.sr, n1)), mu_cap=jnp.zeros(n1))
+        if "ends" in a:
+            inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
+            y = jnp.where(inner, y, _fixed(a))
+    st = dict(phase=zero, xbar=_fixed(a) if "ends" in a else jnp.zeros(n1), y=y, feas=no, it=zero, steps=zero, ok=no,
+              infeasible=no, again=no, t_old=jnp.asarray(jnp.inf), rnd=zero, mu2=jnp.zeros((2, plan.s2, n1)),
+              mu3=jnp.zeros((2, plan.s3, n1)), mu_root=jnp.zeros((2, plan.sr, n1)), mu_cap=jnp.zeros(n1))
+    if "floor" in a:
+        st["mu_floor"] = jnp.zeros(n1)
+    return st
 
 
 def _open(a, st, plan, stage, k):
@@ -906,7 +1016,10 @@ def _open(a, st, plan, stage, k):
     the k per node of least slack at a point: xbar (stage 0: the estimate of `reach`, which, lifted, is also a
     start), or, re-solving, the last solution y, which then warms the start."""
     xmin, n1 = _xmin(a), a["cap"].shape[0]
-    sel, lifted = jnp.zeros((1, n1), jnp.int32), None
+    sel, lifted, extra = jnp.zeros((1, n1), jnp.int32), None, None
+    if "ends" in a:  # moving ends: TOPP-RA's passes, part of the way up each node's interval, also start it
+        extra = jnp.stack([reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], xmin, a["ends"], share)
+                           for share in REACH_SHARES]) if stage == 0 else None
     if stage == 0:
         G, lo, hi = _rows(a, None, False, xmin)
         bases = jnp.where(st["again"], st["y"], 0.0)[None]
@@ -920,7 +1033,7 @@ def _open(a, st, plan, stage, k):
     if k:
         sel = _select(G, lo, hi, point, k)
         G, lo, hi = _gather(G, lo, hi, sel)
-    y0, found = _interior_start(bases, G, lo, hi, a, xmin, lifted)
+    y0, found = _interior_start(bases, G, lo, hi, a, xmin, lifted, extra)
     sub = {**_subproblem(G, lo, hi), "sel": sel}
     return sub, _centre_start(sub, y0, a["delta"]), found
 
@@ -949,6 +1062,8 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
     if stage == 0:
         st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_root=roots(z), mu_cap=z[0, -1],
                   again=jnp.asarray(False), rnd=jnp.asarray(0))
+        if "mu_floor" in st:
+            st["mu_floor"] = z[1, -1]
         if not plan.outer:  # the jerk-free optimum is the answer
             return _where(again, retry, {**st, "phase": jnp.asarray(2), "ok": done})
         final = ~done | (outer == 0)
@@ -966,6 +1081,8 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
              "again": jnp.asarray(False), "phase": jnp.where(final, 2, 1)}
     moved.update(mu2=z[:, :s2], mu_cap=z[0, -1], mu3=jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]),
                  mu_root=roots(z))
+    if "mu_floor" in st:
+        moved["mu_floor"] = z[1, -1]
     return _where(again, retry, moved)
 
 
@@ -1039,9 +1156,16 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
         trips, rounds = trips + t, rounds + r
     n1, b = arrays["cap"].shape[-1], arrays["cap"].shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
-    return dict(x=jnp.where(inner, st["xbar"], 0.0), ok=st["ok"], infeasible=st["infeasible"],
-                newton=st["steps"], outer=st["it"], gap=jnp.where(st["ok"], tol, jnp.inf), mu2=st["mu2"],
-                mu3=st["mu3"], mu_root=st["mu_root"], mu_cap=st["mu_cap"], chunk_steps=jnp.full(b, trips), chunk_rounds=jnp.full(b, rounds))
+    fixed = 0.0
+    if "ends" in arrays:
+        fixed = jnp.zeros((b, n1)).at[:, 0].set(arrays["ends"][:, 0]).at[:, -1].set(arrays["ends"][:, 1])
+    out = dict(x=jnp.where(inner, st["xbar"], fixed), ok=st["ok"], infeasible=st["infeasible"],
+               newton=st["steps"], outer=st["it"], gap=jnp.where(st["ok"], tol, jnp.inf), mu2=st["mu2"],
+               mu3=st["mu3"], mu_root=st["mu_root"], mu_cap=st["mu_cap"], chunk_steps=jnp.full(b, trips),
+               chunk_rounds=jnp.full(b, rounds))
+    if "mu_floor" in st:
+        out["mu_floor"] = st["mu_floor"]
+    return out
 
 
 GPU_CHUNK = 10000  # paths vmapped together on an accelerator

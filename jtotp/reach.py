@@ -28,12 +28,19 @@ def _bounds(c, d):
     return jnp.max(jnp.where(c < 0, r, -jnp.inf), axis=axes), jnp.min(jnp.where(c > 0, r, jnp.inf), axis=axes)
 
 
-def jerk_free_estimate(G, lo, hi, cap, xmin):
+def jerk_free_estimate(G, lo, hi, cap, xmin, ends=None, share=None):
     """The estimate x (N+1,) for second-order row sets lo <= G . (x_{c-1}, x_c, x_{c+1}) <= hi centred at the
     nodes c (G (3, S, N+1), lo and hi (S, N+1); rows at c < N on (x_c, x_{c+1}), at N on x_{N-1}), the interior
-    bounds xmin <= x <= cap and x_0 = x_N = 0. It may be infinite (e.g. without velocity limits)."""
+    bounds xmin <= x <= cap and x_0 = x_N = 0, or with `ends` (2,) the fixed x_0, x_N of moving ends (the
+    backward pass from K_N = {x_N}, the forward one from x_0). It may be infinite (e.g. without velocity limits).
+    `share` (None: the largest x_{k+1}): the forward pass takes x_{k+1} that share of the way up its interval
+    instead, strictly inside every row where the interval is not a point: a start for the interior-point
+    solver (where the maximum velocity curve binds, see above, the interval may be empty: then it is no start)."""
     n1 = cap.shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
+    zero = jnp.zeros(())
+    e0, en = (zero, zero) if ends is None else (ends[0], ends[-1])
+    fixed = 0.0 if ends is None else jnp.zeros(n1).at[0].set(e0).at[-1].set(en)
     # pair k = (x_k, x_{k+1}), k < N: set j bounds x_{k+1} between gl_j - a_j x_k and gu_j - a_j x_k if q_j != 0,
     # and bounds x_k alone if q_j = 0
     p, q, rlo, rhi = G[1, :, :-1], G[2, :, :-1], lo[:, :-1], hi[:, :-1]
@@ -44,9 +51,12 @@ def jerk_free_estimate(G, lo, hi, cap, xmin):
     gl = jnp.where(free, -jnp.inf, jnp.where(q > 0, rlo, rhi) / qs)
     no = jnp.inf * jnp.ones_like(p)
     x_lo, x_hi = _bounds(jnp.stack([p, -p]), jnp.where(free, jnp.stack([rhi, -rlo]), jnp.stack([no, no])))
-    x_lo, x_hi = jnp.maximum(x_lo, jnp.where(inner, xmin, 0.0)[:-1]), jnp.minimum(x_hi, jnp.where(inner, cap, 0.0)[:-1])
-    # the rows centred at N bound x_{N-1} alone (x_N = 0)
-    end_lo, end_hi = _bounds(jnp.concatenate([G[0, :, -1], -G[0, :, -1]]), jnp.concatenate([hi[:, -1], -lo[:, -1]]))
+    x_lo = jnp.maximum(x_lo, jnp.where(inner, xmin, fixed)[:-1])
+    x_hi = jnp.minimum(x_hi, jnp.where(inner, cap, fixed)[:-1])
+    # the rows centred at N bound x_{N-1} alone (x_N fixed: 0, or a moving end's, whose term moves to the bounds)
+    end_hi_rhs, end_lo_rhs = (hi[:, -1], lo[:, -1]) if ends is None else (hi[:, -1] - G[1, :, -1] * en,
+                                                                          lo[:, -1] - G[1, :, -1] * en)
+    end_lo, end_hi = _bounds(jnp.concatenate([G[0, :, -1], -G[0, :, -1]]), jnp.concatenate([end_hi_rhs, -end_lo_rhs]))
     x_lo, x_hi = x_lo.at[-1].max(end_lo), x_hi.at[-1].min(end_hi)
 
     def backward(k_next, node):
@@ -57,15 +67,21 @@ def jerk_free_estimate(G, lo, hi, cap, xmin):
         k_now = jnp.maximum(x_lo_k, lo1), jnp.minimum(x_hi_k, hi1)
         return k_now, k_now
 
-    zero = jnp.zeros(())
-    _, (low, up) = jax.lax.scan(backward, (zero, zero), (a.T, gu.T, gl.T, x_lo, x_hi), reverse=True)
-    low, up = jnp.concatenate([low, jnp.zeros(1)]), jnp.concatenate([up, jnp.zeros(1)])  # K_0..K_N
+    _, (low, up) = jax.lax.scan(backward, (en, en), (a.T, gu.T, gl.T, x_lo, x_hi), reverse=True)
+    last = jnp.zeros(1) if ends is None else en[None]
+    low, up = jnp.concatenate([low, last]), jnp.concatenate([up, last])  # K_0..K_N
 
     def forward(x, node):
         a_k, gu_k, gl_k, low_next, up_next = node
         top = jnp.minimum(up_next, jnp.min(gu_k - a_k * x))
-        y = jnp.maximum(top, jnp.maximum(low_next, jnp.max(gl_k - a_k * x)))  # where they cross: the lower ends
+        bottom = jnp.maximum(low_next, jnp.max(gl_k - a_k * x))
+        if share is None:
+            y = jnp.maximum(top, bottom)  # where they cross: the lower ends
+        else:
+            y = jnp.where(top > bottom, bottom + share * (top - bottom), bottom)
         return y, y
 
-    _, x = jax.lax.scan(forward, zero, (a.T, gu.T, gl.T, low[1:], up[1:]))
-    return jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
+    _, x = jax.lax.scan(forward, e0, (a.T, gu.T, gl.T, low[1:], up[1:]))
+    if ends is None:
+        return jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
+    return jnp.concatenate([e0[None], x[:-1], en[None]])

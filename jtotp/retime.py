@@ -67,7 +67,8 @@ def _signature(p: constraints.Problem) -> tuple:
     """What the IPM's compiled program for a batch's rows depends on on a CPU (`IpmBackend._first_call` pads
     every batch to one group): the grid's size and each family's name, columns and form."""
     second = tuple((f.name, np.shape(f.self_)[-1], f.root is None, f.at) for f in p.second)
-    return np.shape(p.x_cap)[-1], second, tuple((f.name, np.shape(f.coef)[-1]) for f in p.third)
+    return (np.shape(p.x_cap)[-1], second, tuple((f.name, np.shape(f.coef)[-1]) for f in p.third),
+            p.ends is not None)  # moving ends: the packed arrays hold the ends and floors (`ipm.pack`)
 
 
 def _backend(backend, n_paths: int, third_order: str = "slp"):
@@ -246,7 +247,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     a moving end is x_0 (x_N) = |v|^2 / |q'|^2, held fixed. Its acceleration is the path's at that constant speed
     (sddot = 0: q'' sdot^2, zero on a straight line): with jerk or torque-rate limits the acceleration ramps from
     and to it within them, as at rest (the ramp rows bound x_1 and x_{N-1} from both sides); without them the
-    first and last segments' acceleration starts at once. Supported with HiGHS (backend None picks it).
+    first and last segments' acceleration starts at once. Both backends, per path of a batch (at rest and moving
+    paths in one call); backend None chooses as for paths at rest.
     `start_speed`, `end_speed` instead: joint speeds |qd| [rad/s] (a number, or (B,)) along the tangent there.
     """
     deadline = None
@@ -303,10 +305,6 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if tool and (robot is None or robot.tool_site is None):
             raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
                              "(Robot.default(), or Robot.from_file(..., tool_site=name))")
-    if moving_ends:
-        if getattr(backend, "batched", False) or backend == "ipm":
-            raise ValueError("start_velocity / end_velocity need backend='highs' (or None)")
-        backend = HighsBackend() if backend is None else backend
     bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
     bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +
                         " (compiled once per machine)")
@@ -410,17 +408,25 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
         return run
 
+    def too_fast(i, p):
+        """(None, INFEASIBLE, message) where path i's start or end state is faster than its caps allow, else
+        None (either backend: such a state is not the solver's to find)."""
+        if p.ends is None or not np.any(p.ends > p.x_cap[[0, -1]]):
+            return None
+        k = 0 if p.ends[0] > p.x_cap[0] else len(batch.s) - 1
+        return None, Status.INFEASIBLE, (
+            f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
+            f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
+            f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
+
     def solve_one(i, derate=None):
         done = screen(i)
         if done is not None:
             return done
         p = build([(i, derate or {})]).take(0)
-        if p.ends is not None and np.any(p.ends > p.x_cap[[0, -1]]):
-            k = 0 if p.ends[0] > p.x_cap[0] else len(batch.s) - 1
-            return None, Status.INFEASIBLE, (
-                f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
-                f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
-                f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
+        fast = too_fast(i, p)
+        if fast is not None:
+            return fast
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order, deadline=deadline))
 
@@ -435,7 +441,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
-                outs = _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals)
+                outs = _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals,
+                                      guarded(too_fast))
                 bar.update(len(items))
                 return outs
             bar.set_description(f"{desc}: HiGHS")
@@ -469,8 +476,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity
 
 
-def _solve_batched(items, screen, build, finish_one, backend, duals):
-    """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`)."""
+def _solve_batched(items, screen, build, finish_one, backend, duals, too_fast=lambda i, p: None):
+    """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`); a path
+    whose end state `too_fast` refuses gets that status (the backend's solution of it is not read)."""
     outs = [screen(item[0]) for item in items]
     todo = [k for k, out in enumerate(outs) if out is None]
     if not todo:
@@ -483,7 +491,8 @@ def _solve_batched(items, screen, build, finish_one, backend, duals):
             outs[k] = None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
         return outs
     for j, (k, sol) in enumerate(zip(todo, sols)):
-        outs[k] = finish_one(items[k][0], problems.take(j), sol)
+        p = problems.take(j)
+        outs[k] = too_fast(items[k][0], p) or finish_one(items[k][0], p, sol)
     return outs
 
 

@@ -1,7 +1,8 @@
 """Start and end states other than rest (retime's start_velocity / end_velocity): a one-joint line against
 Ruckig's time-optimal motion from the same state (second order, and with a jerk limit from zero acceleration), a
 path split in two and rejoined at the split's speed, the limits recomputed from scipy's spline, from the 1 kHz
-samples' finite differences and MuJoCo C, and the errors at the boundary."""
+samples' finite differences and MuJoCo C, and the errors at the boundary. Each against its reference with both
+backends (HiGHS and the interior-point method), and a batch of paths at rest and moving in one IPM call."""
 
 import importlib.resources
 
@@ -29,23 +30,28 @@ def ruckig_duration(v0, v1, jerk=np.inf):
     return traj.duration
 
 
+BACKENDS = pytest.mark.parametrize("backend", ["highs", "ipm"])
+
+
+@BACKENDS
 @pytest.mark.parametrize("v0,v1", [(1.0, 0.0), (2.0, 0.0), (0.0, 1.5), (1.0, 1.5)])
-def test_line_from_a_moving_state_matches_ruckig(v0, v1):
-    res = jtotp.retime(LINE, LIMITS, n_grid=400, start_velocity=[v0], end_velocity=[v1])
+def test_line_from_a_moving_state_matches_ruckig(v0, v1, backend):
+    res = jtotp.retime(LINE, LIMITS, n_grid=400, start_velocity=[v0], end_velocity=[v1], backend=backend)
     assert res.ok, res.message
     t_ref = ruckig_duration(v0, v1)
     assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
     np.testing.assert_allclose([res.qd[0, 0], res.qd[-1, 0]], [v0, v1], rtol=1e-12)
     ratios, _ = worst_ratios(LINE, res.s, res.x, v=V, a=A)
     assert max(ratios.values()) <= 1 + 1e-9
-    traj = res.sample(1000.0)  # the time law starts and ends at the given speeds
-    np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2)
+    traj = res.sample(1000.0)  # the time law starts and ends at the given speeds (at rest: to rounding)
+    np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2, atol=1e-12)
 
 
+@BACKENDS
 @pytest.mark.parametrize("v0,v1", [(0.5, 0.0), (2.0, 0.0), (0.0, 1.0), (1.0, 1.0), (1.9, 0.3)])
-def test_jerk_limited_line_from_a_moving_state_matches_ruckig(v0, v1):
+def test_jerk_limited_line_from_a_moving_state_matches_ruckig(v0, v1, backend):
     lim = LIMITS.replace(jerk=J)
-    res = jtotp.retime(LINE, lim, n_grid=400, start_velocity=[v0], end_velocity=[v1])
+    res = jtotp.retime(LINE, lim, n_grid=400, start_velocity=[v0], end_velocity=[v1], backend=backend)
     assert res.ok, res.message
     t_ref = ruckig_duration(v0, v1, J)
     assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
@@ -55,10 +61,10 @@ def test_jerk_limited_line_from_a_moving_state_matches_ruckig(v0, v1):
     assert max(ratios.values()) <= 1 + 1e-9, ratios
 
 
-@pytest.mark.parametrize("v0,v1", [(0.5, 0.0), (1.9, 0.3)])
-def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1):
+@pytest.mark.parametrize("v0,v1,backend", [(0.5, 0.0, "highs"), (1.9, 0.3, "highs"), (1.9, 0.3, "ipm")])
+def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1, backend):
     res = jtotp.retime(LINE, LIMITS.replace(jerk=J), n_grid=200, start_velocity=[v0], end_velocity=[v1],
-                       dense_check=1000.0)
+                       dense_check=1000.0, backend=backend)
     assert res.ok, res.message
     traj = res.sample(1000.0)
     t, q = traj.t[:-1], traj.q[:-1, 0]  # uniform steps (the last sample is at t = T exactly)
@@ -70,23 +76,25 @@ def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1):
     assert np.max(np.abs(jerk[:20])) > 0.5 * J  # the jerk limit shapes the start
 
 
-def test_jerk_limited_line_split_at_its_cruise_speed():
+@BACKENDS
+def test_jerk_limited_line_split_at_its_cruise_speed(backend):
     lim = LIMITS.replace(jerk=J)
-    whole = jtotp.retime(LINE, lim, n_grid=400)
+    whole = jtotp.retime(LINE, lim, n_grid=400, backend=backend)
     half = np.array([[0.0], [L / 2]])
-    first = jtotp.retime(half, lim, n_grid=200, end_velocity=[V])  # the line cruises at V in its middle
-    second = jtotp.retime(half, lim, n_grid=200, start_velocity=[V])
+    first = jtotp.retime(half, lim, n_grid=200, end_velocity=[V], backend=backend)  # it cruises at V in its middle
+    second = jtotp.retime(half, lim, n_grid=200, start_velocity=[V], backend=backend)
     assert whole.ok and first.ok and second.ok, (first.message, second.message)
     total = float(first.duration) + float(second.duration)
     assert abs(total / float(whole.duration) - 1) <= 0.005, (total, float(whole.duration))
 
 
-def test_split_path_rejoined_at_the_split_speed():
+@BACKENDS
+def test_split_path_rejoined_at_the_split_speed(backend):
     w = np.random.default_rng(3).uniform(-1, 1, (6, 3))
     s = np.linspace(0.0, 1.0, 401)
     q, dq, ddq = spline_derivatives(w, s)
     lim = jtotp.Limits(velocity=[1.0, 1.5, 2.0], acceleration=(-4.0, 6.0))
-    whole = jtotp.retime(jtotp.SampledPath(s, q, dq, ddq), lim)
+    whole = jtotp.retime(jtotp.SampledPath(s, q, dq, ddq), lim, backend=backend)
     assert whole.ok, whole.message
     k = 200
     qd_split = dq[k] * np.sqrt(whole.x[k])
@@ -94,7 +102,7 @@ def test_split_path_rejoined_at_the_split_speed():
     for part, ends in ((slice(0, k + 1), dict(end_velocity=qd_split)), (slice(k, None), dict(start_velocity=qd_split))):
         # the same geometry, each half parametrised over [0, 1]: q'(sigma) = q'(s) / 2, q'' / 4
         half = jtotp.SampledPath(2 * (s[part] - s[part][0]), q[part], dq[part] / 2, ddq[part] / 4)
-        res = jtotp.retime(half, lim, **ends)
+        res = jtotp.retime(half, lim, backend=backend, **ends)
         assert res.ok, res.message
         halves.append(float(res.duration))
     total = sum(halves)
@@ -102,8 +110,9 @@ def test_split_path_rejoined_at_the_split_speed():
     assert total <= float(whole.duration) * 1.01, (total, float(whole.duration))
 
 
+@BACKENDS
 @pytest.mark.parametrize("third", [False, True], ids=["second-order", "jerk-and-torque-rate"])
-def test_torque_limits_from_a_moving_start(third):
+def test_torque_limits_from_a_moving_start(third, backend):
     robot = jtotp.Robot.default()
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
     w = example_paths()[0]
@@ -111,8 +120,8 @@ def test_torque_limits_from_a_moving_start(third):
     lim = lim if third else lim.replace(jerk=None, torque_rate=None)
     s = np.linspace(0.0, 1.0, 101)
     _, dq, _ = spline_derivatives(w, s)  # scipy's tangent: parallel to jtotp's to rounding
-    rest = jtotp.retime(w, lim, robot=robot)
-    res = jtotp.retime(w, lim, robot=robot, start_velocity=dq[0] * 0.5)
+    rest = jtotp.retime(w, lim, robot=robot, backend=backend)
+    res = jtotp.retime(w, lim, robot=robot, start_velocity=dq[0] * 0.5, backend=backend)
     assert rest.ok and res.ok, res.message
     assert res.duration < rest.duration  # a running start saves time
     tau = joint_torques(model, w, res.s, res.x, robot.qpos_index, robot.dof_index)
@@ -130,12 +139,13 @@ def test_torque_limits_from_a_moving_start(third):
         assert np.max(np.abs(ramp) / lim.torque_rate) > 0.1  # a real ramp (the start's torque is not held)
 
 
-def test_infeasible_end_states_say_where_and_why():
-    fast = jtotp.retime(LINE, LIMITS, start_velocity=[2.5])
+@BACKENDS
+def test_infeasible_end_states_say_where_and_why(backend):
+    fast = jtotp.retime(LINE, LIMITS, start_velocity=[2.5], backend=backend)
     assert fast.status == jtotp.Status.INFEASIBLE
     assert "start state at node 0 (s = 0)" in fast.message and "velocity limit of joint 'q0'" in fast.message
     short = np.array([[0.0], [0.01]])  # braking from 2 rad/s at 10 rad/s^2 takes 0.2 rad
-    res = jtotp.retime(short, LIMITS, start_velocity=[2.0])
+    res = jtotp.retime(short, LIMITS, start_velocity=[2.0], backend=backend)
     assert res.status == jtotp.Status.INFEASIBLE
     assert "the acceleration limit of joint 'q0' at node" in res.message and "(s = " in res.message, res.message
 
@@ -148,9 +158,6 @@ def test_bad_boundary_states_are_errors():
         jtotp.retime(w, LIMITS, end_velocity=[-1.0, -1.0])
     with pytest.raises(ValueError, match=r"shape \(2,\) or \(1, 2\)"):
         jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0, 1.0])
-    for lim in (LIMITS, LIMITS.replace(jerk=100.0)):
-        with pytest.raises(ValueError, match="backend='highs'"):
-            jtotp.retime(w, lim, start_velocity=[1.0, 1.0], backend="ipm")
     with pytest.raises(ValueError, match="start_velocity and start_speed: give one of them"):
         jtotp.retime(w, LIMITS, start_velocity=[1.0, 1.0], start_speed=1.0)
     with pytest.raises(ValueError, match="end_speed must be finite and >= 0"):
@@ -158,6 +165,31 @@ def test_bad_boundary_states_are_errors():
     np.testing.assert_array_equal(jtotp.retime(w, LIMITS, start_speed=2.0).x,  # |qd| along the tangent
                                   jtotp.retime(w, LIMITS, start_velocity=[np.sqrt(2.0)] * 2).x)
     np.testing.assert_array_equal(jtotp.retime(w, LIMITS, start_velocity=[0.0, 0.0]).x, jtotp.retime(w, LIMITS).x)
+
+
+def test_ipm_batch_of_paths_at_rest_and_moving():
+    """One backend="ipm" call with paths at rest and moving (a start, an end, both; jerk-limited, so the ramps
+    and floors of the moving ends are in): each path's T is its own one-path solve's, the paths at rest are
+    those of a call without moving ends, and T agrees with HiGHS's to 1e-6 (consistency; the references are
+    the tests above)."""
+    lim = LIMITS.replace(jerk=J)
+    lines = np.stack([LINE * f for f in (1.0, 0.8, 1.2, 1.0, 0.9)])
+    v0 = np.array([[0.0], [1.0], [0.0], [1.9], [0.0]])
+    v1 = np.array([[0.0], [0.0], [1.5], [0.3], [0.0]])
+    res = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, end_velocity=v1, backend="ipm")
+    assert np.all(res.ok), res.message
+    np.testing.assert_allclose(res.qd[:, 0, 0], v0[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(res.qd[:, -1, 0], v1[:, 0], rtol=1e-12)
+    for i in range(len(lines)):
+        one = jtotp.retime(lines[i], lim, n_grid=100, start_velocity=v0[i], end_velocity=v1[i], backend="ipm")
+        assert one.ok, one.message
+        np.testing.assert_allclose(float(res.duration[i]), float(one.duration), rtol=1e-9)
+    at_rest = [0, 4]
+    rest = jtotp.retime(lines[at_rest], lim, n_grid=100, backend="ipm")
+    np.testing.assert_allclose(res.duration[at_rest], rest.duration, rtol=1e-12)
+    np.testing.assert_allclose(res.x[at_rest], rest.x, rtol=1e-9, atol=1e-12)
+    highs = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, end_velocity=v1, backend="highs")
+    np.testing.assert_allclose(res.duration, highs.duration, rtol=1e-6)
 
 
 def test_motion_time_from_moving_ends_matches_central_differences():
