@@ -195,7 +195,7 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
     there as they are and rearranged there (`_pack_on_device`: the same values, jax arrays); on a CPU in numpy.
     A family with sqrt terms (`constraints.Second.root`) is kept as its Second's arrays (B, N+1, J), grouped by
     its root node (`Second.at`), for `_rows` to linearise (`Second.linear`) at each subproblem's point; such
-    batches are packed in numpy."""
+    batches are packed in numpy. Moving ends (`Problem.ends`, `x_floor`) add the arrays of `_with_ends`."""
     roots = any(f.root is not None for f in problems.second)
     if (device if device is not None else jax.default_backend() != "cpu") and not roots:
         return _with_ends(_pack_on_device(problems), problems)
@@ -849,12 +849,16 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None, extra=None):
     Newton steps.)
 
     With moving ends (x_0 or x_N fixed above 0) the rows are affine, not linear, in a scale of the interior: a
-    profile scaled down brakes from a moving end within one segment, and no uniform profile leaves it. There
-    the candidates (for those paths only: the others' start is the one above) are also each base's interior
-    scaled about the fixed ends, F + lambda D (F: the ends, D: the base's interior), at lambda 0.99, 0.9 and
-    0.5 of the way up from the smallest to the largest lambda <= 1 that keeps every row strict (an interval:
-    the rows are affine in lambda; `_affine_fit`), and the profiles `extra` (m'', N+1) as they are (stage 0:
-    TOPP-RA's passes part of the way up, `reach.jerk_free_estimate`)."""
+    profile scaled down brakes from a moving end within one segment, and no uniform profile leaves it. For
+    those paths only (the others' start is the one above, bit for bit) the candidates are also, for each base
+    (the uniform profile and the lifted ones included) and each blend of `_blends`, held + lambda w base (held:
+    the moving ends' x near them, w rising from 0 there), lambda FIT_SHARES of the way up from the smallest to
+    the largest lambda in [0, 1] that keeps every row strict (an interval: the rows are affine in lambda;
+    `_affine_fit`), and the profiles `extra` (m'', N+1) as they are (stage 0: TOPP-RA's passes part of the way
+    up, `reach.jerk_free_estimate`); the fastest of those that keep CENTRAL of every row as slack, else the
+    fastest strict one. (The fastest alone, lambda 0.99 of its interval, was often within rounding of a row
+    near the end, whose solve then broke down or ran out of Newton steps on the jerk-limited line of
+    tests/test_boundary.py.)"""
     cap = a["cap"]
     n1 = bases.shape[1]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
