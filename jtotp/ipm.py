@@ -61,6 +61,8 @@ LAZY_ROUNDS = 8  # re-solves with violated rows swapped in
 VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
 FIT_MIN = 0.3  # see `_interior_start`
+NO_START = ("the interior-point backend found no strictly feasible start for this path's rows next to its moving "
+            "start or end (the path may still be feasible: backend='highs' needs no start); no profile kept")
 REACH_SHARES = (0.5, 0.1)  # moving ends: the shares of `reach.jerk_free_estimate` that also start stage 0
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 ROOT_FIELDS = ("self", "other", "lower", "upper", "up", "lo")  # a family with sqrt terms: its Second's arrays
@@ -110,7 +112,8 @@ class IpmBackend:
         """The solver's raw outputs (numpy, per path) for packed arrays (`pack(problems).arrays`); chunk_steps and
         chunk_rounds are the loop trips of each path's chunk (see `_stage`)."""
         out = self._run(arrays, self.rows_per_node)
-        retry = np.flatnonzero(~out["ok"] & ~out["infeasible"])
+        unstarted = out.get("no_start", np.zeros_like(out["ok"]))  # moving ends: every row would not start it either
+        retry = np.flatnonzero(~out["ok"] & ~out["infeasible"] & ~unstarted)
         if self.rows_per_node and retry.size:
             again = self._run({k: v[retry] for k, v in arrays.items()}, 0)
             for k in out:
@@ -318,6 +321,11 @@ def _pack_jit(delta, cap, second, third, b, n1):
 def unpack(packed: Packed, out: dict, problems: constraints.Problem, duals: bool) -> list:
     sols = []
     for i in range(len(problems.x_cap)):
+        if "no_start" in out and out["no_start"][i]:  # moving ends: not known to be infeasible
+            sols.append(slp.Solution(x=np.zeros(problems.n + 1), lp_status=str(slp.LPStatus.ERROR), converged=False,
+                                     iterations=int(out["newton"][i]), gap=np.inf, feasible=False,
+                                     counted="Newton steps", message=NO_START))
+            continue
         status = str(slp.LPStatus.INFEASIBLE if out["infeasible"][i] else slp.LPStatus.OPTIMAL)
         mult = None
         if duals and out["ok"][i]:
@@ -1011,6 +1019,12 @@ def _initial(a, plan):
               mu3=jnp.zeros((2, plan.s3, n1)), mu_root=jnp.zeros((2, plan.sr, n1)), mu_cap=jnp.zeros(n1))
     if "floor" in a:
         st["mu_floor"] = jnp.zeros(n1)
+    if "ends" in a:  # K_0 of TOPP-RA's backward pass: a moving start outside it proves the rows infeasible
+        _, (low, up) = reach.jerk_free_estimate(a["a2"], a["lo2"], a["hi2"], a["cap"], _xmin(a), a["ends"],
+                                                start_set=True)
+        e0 = a["ends"][0]
+        st["reachable"] = (low <= e0 + 1e-9 * jnp.abs(e0)) & (e0 <= up + 1e-9 * jnp.abs(up))
+        st["no_start"] = no
     return st
 
 
@@ -1066,6 +1080,9 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
     if stage == 0:
         st.update(xbar=y, infeasible=~found, mu2=z[:, :s2], mu_root=roots(z), mu_cap=z[0, -1],
                   again=jnp.asarray(False), rnd=jnp.asarray(0))
+        if "no_start" in st:  # moving ends: no start is infeasibility only where K_0 proves it (`_initial`)
+            unknown = ~found & _moving(a) & st["reachable"]
+            st.update(infeasible=~found & ~unknown, no_start=unknown)
         if "mu_floor" in st:
             st["mu_floor"] = z[1, -1]
         if not plan.outer:  # the jerk-free optimum is the answer
@@ -1081,12 +1098,15 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
     final = ~again & (stop | (it >= outer))
     ok = st["ok"] & done & found & jnp.where(final, (feas | found) & (it < outer), True)
     moved = {**st, "xbar": jnp.where(found, x_next, xbar), "feas": feas | found, "it": it, "ok": ok,
-             "infeasible": st["infeasible"] | (~found & ~feas), "t_old": t_new, "rnd": jnp.asarray(0),
+             "infeasible": st["infeasible"] | (~found & ~feas & ~jnp.asarray(_moving(a))) if "ends" in a else
+             st["infeasible"] | (~found & ~feas), "t_old": t_new, "rnd": jnp.asarray(0),
              "again": jnp.asarray(False), "phase": jnp.where(final, 2, 1)}
     moved.update(mu2=z[:, :s2], mu_cap=z[0, -1], mu3=jnp.stack([z[0, s2:s2 + s3], z[1, s2 + s3:s2 + 2 * s3]]),
                  mu_root=roots(z))
     if "mu_floor" in st:
         moved["mu_floor"] = z[1, -1]
+    if "no_start" in st:  # a moving path whose first third-order subproblem has no start: not known infeasible
+        moved["no_start"] = st["no_start"] | (~found & ~feas & _moving(a))
     return _where(again, retry, moved)
 
 
@@ -1169,6 +1189,8 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
                chunk_rounds=jnp.full(b, rounds))
     if "mu_floor" in st:
         out["mu_floor"] = st["mu_floor"]
+    if "no_start" in st:
+        out["no_start"] = st["no_start"]
     return out
 
 

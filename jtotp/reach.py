@@ -28,14 +28,16 @@ def _bounds(c, d):
     return jnp.max(jnp.where(c < 0, r, -jnp.inf), axis=axes), jnp.min(jnp.where(c > 0, r, jnp.inf), axis=axes)
 
 
-def jerk_free_estimate(G, lo, hi, cap, xmin, ends=None, share=None):
+def jerk_free_estimate(G, lo, hi, cap, xmin, ends=None, share=None, start_set=False):
     """The estimate x (N+1,) for second-order row sets lo <= G . (x_{c-1}, x_c, x_{c+1}) <= hi centred at the
     nodes c (G (3, S, N+1), lo and hi (S, N+1); rows at c < N on (x_c, x_{c+1}), at N on x_{N-1}), the interior
     bounds xmin <= x <= cap and x_0 = x_N = 0, or with `ends` (2,) the fixed x_0, x_N of moving ends (the
     backward pass from K_N = {x_N}, the forward one from x_0). It may be infinite (e.g. without velocity limits).
     `share` (None: the largest x_{k+1}): the forward pass takes x_{k+1} that share of the way up its interval
     instead, strictly inside every row where the interval is not a point: a start for the interior-point
-    solver (where the maximum velocity curve binds, see above, the interval may be empty: then it is no start)."""
+    solver (where the maximum velocity curve binds, see above, the interval may be empty: then it is no start).
+    With `start_set`, also K_0 = (L_0, U_0): it holds every x_0 from which the end state can be reached under
+    these rows (it leaves rows out, never adds any), so an x_0 outside it proves the rows infeasible."""
     n1 = cap.shape[0]
     inner = (jnp.arange(n1) > 0) & (jnp.arange(n1) < n1 - 1)
     zero = jnp.zeros(())
@@ -83,5 +85,7 @@ def jerk_free_estimate(G, lo, hi, cap, xmin, ends=None, share=None):
 
     _, x = jax.lax.scan(forward, e0, (a.T, gu.T, gl.T, low[1:], up[1:]))
     if ends is None:
-        return jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
-    return jnp.concatenate([e0[None], x[:-1], en[None]])
+        out = jnp.concatenate([jnp.zeros(1), x[:-1], jnp.zeros(1)])
+    else:
+        out = jnp.concatenate([e0[None], x[:-1], en[None]])
+    return (out, (low[0], up[0])) if start_set else out

@@ -153,6 +153,8 @@ def status_of(sol: Solution, note: str) -> tuple[Status, str]:
     if sol.timed_out and sol.lp_status == LPStatus.OPTIMAL:
         return Status.TIME_LIMIT, (f"time limit reached after {sol.iterations} {sol.counted} (gap {sol.gap:.1e}); "
                                    "best feasible iterate kept")
+    if sol.lp_status == LPStatus.ERROR and sol.message:
+        return Status.SOLVER_ERROR, sol.message
     if sol.lp_status == LPStatus.ERROR:
         return Status.SOLVER_ERROR, (f"the LP solver failed after {sol.iterations} {sol.counted}; best feasible "
                                      "iterate kept")

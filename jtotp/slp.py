@@ -53,6 +53,7 @@ class Solution:
     counted: str = "LPs"  # what `iterations` counts ("Newton steps" for the interior-point backend)
     timed_out: bool = False  # stopped at the deadline before converging (x is its best feasible iterate)
     culprit: tuple | None = None  # infeasible: `worst_row` at the slowest profile tried
+    message: str | None = None  # a solver failure's own words (`result.status_of`)
 
 
 @dataclasses.dataclass(frozen=True)

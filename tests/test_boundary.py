@@ -192,6 +192,27 @@ def test_ipm_batch_of_paths_at_rest_and_moving():
     np.testing.assert_allclose(res.duration, highs.duration, rtol=1e-6)
 
 
+def test_ipm_without_a_start_says_so_and_leaves_the_batch_alone():
+    """A short jerk-limited line that must brake hard from its moving start: HiGHS solves it; the IPM's starts
+    (profiles that leave the moving end smoothly) may all violate its rows. Then the path is SOLVER_ERROR with
+    the IPM's own words (not INFEASIBLE: nothing proves it), and the batch's other path is solved as alone."""
+    lim = LIMITS.replace(jerk=J)
+    lines = np.stack([np.array([[0.0], [0.4]]), LINE])
+    v0 = np.array([[1.5], [1.0]])
+    highs = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend="highs")
+    assert np.all(highs.ok), highs.message
+    res = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend="ipm")
+    if res.ok[0]:  # a start found: the same optimum
+        np.testing.assert_allclose(res.duration[0], highs.duration[0], rtol=1e-6)
+    else:
+        assert res.status[0] == jtotp.Status.SOLVER_ERROR, res.message[0]
+        assert "no strictly feasible start" in res.message[0] and "backend='highs'" in res.message[0]
+    assert res.ok[1], res.message[1]
+    one = jtotp.retime(LINE, lim, n_grid=100, start_velocity=v0[1], backend="ipm")
+    np.testing.assert_allclose(res.duration[1], one.duration, rtol=1e-9)
+    np.testing.assert_allclose(res.duration[1], highs.duration[1], rtol=1e-6)
+
+
 def test_motion_time_from_moving_ends_matches_central_differences():
     """motion_time's start_speed / end_speed: dT/d(speeds) and dT/d(waypoints) (through the ends' x = (speed /
     |q'|)^2, the ramps from them and T itself) against central differences, on a jerk-limited line and on two
