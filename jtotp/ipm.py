@@ -26,7 +26,8 @@ whatever the solution violates and re-solves; paths whose reduced problems do no
 every row. A Newton step costs about linearly in the rows kept.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
 strictly interior start (e.g. gravity beyond the torque limits) is INFEASIBLE; one that runs out of its budget
-is MAX_ITER.
+is MAX_ITER. With a moving start or end (`_with_ends`) no start is INFEASIBLE only where TOPP-RA's backward pass
+proves it (`_initial`), else SOLVER_ERROR (NO_START): the starts there are heuristics (`_interior_start`).
 The loops are flat: a path's phase (jerk-free, outer iteration, lazy round) is part of its state, and each
 iteration steps every path of a vmapped chunk, which starts its next subproblem as soon as its last one ends
 (nested loops under vmap would make every path wait for the slowest at each level). The subproblems come in
