@@ -215,7 +215,7 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     ((B, dof) arrays) are split with the paths, and so are per-path end states (`start_velocity`, `end_velocity`
     (B, dof), `start_speed`, `end_speed` (B,)): they are checked here for the whole batch, against each path's
     tangent too, with `retime`'s errors, before any shard is sent. The result equals `jtotp.retime`'s with the same
-    backend (with moving ends HiGHS, as there)."""
+    backend."""
     w = np.asarray(waypoints, np.float64)
     if w.ndim != 3 or len(w) == 0:
         raise ValueError(f"waypoints: retime_ray takes a batch (B, W, dof) with B >= 1, got shape {w.shape}; "
@@ -230,8 +230,6 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     retime_kwargs.pop("progress", None)  # a bar per worker would only clutter the driver's log
     given = retime_kwargs.pop("backend", None)
     ends = _check_ends(w, retime_kwargs)  # bad end states too, with the whole batch's path indices
-    if ends.moving:
-        given = ends_mod.backend(given)  # HiGHS, as retime takes for moving ends
     ray = connect(address)
     bounds = [(a, min(a + int(shard), len(w))) for a in range(0, len(w), int(shard))]
     pool = _pool(ray, actors, cpus_per_actor, gpus_per_actor, len(bounds))
@@ -289,7 +287,7 @@ class _DatasetSolver:
     def __init__(self, limits, robot, kwargs, n_paths, rate_hz, ends=None):
         self.limits, self.robot, self.n_paths, self.rate_hz = limits, robot, n_paths, rate_hz
         self.kwargs = dict(kwargs)
-        self.given = self.backend = self.kwargs.pop("backend", None)
+        self.backend = self.kwargs.pop("backend", None)
         self.ends = dict(ends or {})  # the keywords' end states, one for every row
         self.resolved = False
 
@@ -318,10 +316,8 @@ class _DatasetSolver:
         cols = {}
         for idx in groups.values():
             ends = self._ends(batch, n, np.array(idx))
-            moving = any(np.any(np.asarray(v) != 0) for v in ends.values())
-            backend = ends_mod.backend(self.given) if moving else self.backend  # HiGHS, as retime takes then
             res = retime(np.stack([rows[i] for i in idx]), limits.take(np.array(idx)), robot=self.robot,
-                         **dict(kwargs, backend=backend), **ends)
+                         **dict(kwargs, backend=self.backend), **ends)
             for k, v in _rows(res, self.rate_hz).items():
                 col = cols.setdefault(k, [None] * n)
                 for j, i in enumerate(idx):
@@ -363,8 +359,7 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
     others. Rows have no fixed position in a streamed dataset, so per-path arrays are not taken as keywords. The
     keywords are checked here; a column's values, and every velocity against its path's tangent, by `retime` in
     the worker (a bad one raises its ValueError there, which stops the dataset's execution; "path i" counts the
-    rows of one waypoint count within that batch). Rows with moving ends are solved with HiGHS (backend=None;
-    an IPM given is refused).
+    rows of one waypoint count within that batch). Rows with moving ends take the backend as `retime` does.
     The actors that `retime_ray` keeps warm are released first (see `release`)."""
     _ray()
     if rate_hz is not None and not rate_hz > 0:
@@ -379,8 +374,7 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
             raise ValueError(f"{k}: retime_dataset takes one {one} for every row, got shape {np.shape(v)}; per-row "
                              f"values come as a column {k!r}")
     dof = {len(v) for k, v in ends.items() if not k.endswith("speed")}
-    if ends_mod.check((1, 2, max(dof, default=1)), **ends).moving:
-        retime_kwargs["backend"] = ends_mod.backend(retime_kwargs.get("backend"))  # HiGHS, as retime takes then
+    ends_mod.check((1, 2, max(dof, default=1)), **ends)
     release()  # retime_ray's warm actors would hold the CPUs (GPUs) that Ray Data's actors wait for
     n_paths = ds.count() if retime_kwargs.get("backend") is None else 0
     retime_kwargs.pop("progress", None)

@@ -246,8 +246,8 @@ def test_retime_ray_with_moving_ends_equals_local(one_node, ends_paths):
 
 
 def test_retime_ray_refuses_a_bad_end_before_sending(ends_paths, monkeypatch):
-    """A velocity off its path's tangent (path 4, in the second shard), or the IPM with a moving end: the
-    ValueError of `jtotp.retime` for the whole batch, raised before Ray is even reached."""
+    """A velocity off its path's tangent (path 4, in the second shard), or another bad end state: the ValueError
+    of `jtotp.retime` for the whole batch, raised before Ray is even reached."""
     w, unit = ends_paths
     monkeypatch.setattr(distributed, "connect", lambda *a: pytest.fail("retime_ray reached Ray"))
     bad = 0.1 * unit[:, 0]
@@ -258,8 +258,7 @@ def test_retime_ray_refuses_a_bad_end_before_sending(ends_paths, monkeypatch):
     with pytest.raises(ValueError) as ray_error:
         distributed.retime_ray(w, ENDS_LIMITS, shard=4, n_grid=N_GRID, start_velocity=bad)
     assert str(ray_error.value) == str(local.value)
-    for ends, match in ((dict(start_speed=0.3, backend="ipm"), "need backend='highs'"),
-                        (dict(start_speed=[0.1, 0.2]), r"one per path \(6,\)"),
+    for ends, match in ((dict(start_speed=[0.1, 0.2]), r"one per path \(6,\)"),
                         (dict(end_speed=-1.0), "end_speed must be finite and >= 0"),
                         (dict(start_speed=0.1, start_velocity=unit[:, 0]), "give one of them")):
         with pytest.raises(ValueError, match=match):
