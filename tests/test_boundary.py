@@ -77,13 +77,12 @@ def test_jerk_limited_moving_start_samples_within_the_limits(v0, v1, a0, backend
     assert np.max(np.abs(jerk[:20])) > 0.5 * J  # the jerk limit shapes the start
 
 
-@BACKENDS
-def test_jerk_limited_line_split_at_its_cruise_speed(backend):
+def test_jerk_limited_line_split_at_its_cruise_speed():  # HiGHS (the IPM: the Ruckig and torque tests)
     lim = LIMITS.replace(jerk=J)
-    whole = jtotp.retime(LINE, lim, n_grid=400, backend=backend)
+    whole = jtotp.retime(LINE, lim, n_grid=400)
     half = np.array([[0.0], [L / 2]])
-    first = jtotp.retime(half, lim, n_grid=200, end_velocity=[V], backend=backend)  # it cruises at V in its middle
-    second = jtotp.retime(half, lim, n_grid=200, start_velocity=[V], backend=backend)
+    first = jtotp.retime(half, lim, n_grid=200, end_velocity=[V])  # it cruises at V in its middle
+    second = jtotp.retime(half, lim, n_grid=200, start_velocity=[V])
     assert whole.ok and first.ok and second.ok, (first.message, second.message)
     total = float(first.duration) + float(second.duration)
     assert abs(total / float(whole.duration) - 1) <= 0.005, (total, float(whole.duration))
@@ -112,9 +111,9 @@ def test_split_path_rejoined_at_the_split_speed(backend):
 
 
 @pytest.mark.parametrize("third,sddot,backend", [(False, None, "highs"), (True, None, "highs"),
-                                                (True, 1.0, "highs"), (False, None, "ipm"), (True, None, "ipm")],
+                                                (True, 1.0, "highs"), (True, None, "ipm")],
                          ids=["second-order", "jerk-and-torque-rate", "jerk-and-torque-rate-accelerating",
-                              "second-order-ipm", "jerk-and-torque-rate-ipm"])
+                              "jerk-and-torque-rate-ipm"])
 def test_torque_limits_from_a_moving_start(third, sddot, backend):
     robot = jtotp.Robot.default()
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
