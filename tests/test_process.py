@@ -84,7 +84,8 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
 def test_the_ipm_switches_to_its_tuned_form_compiled_by_a_process_of_its_own(tmp_path):
     """The IPM's tuned form (XLA's while loops compiled whole, `_xla.whole_loops`) is compiled by a background
     process of jtotp's own, with its flags in that process only; the user's process switches to it once it is on
-    disk, and it gives the same motion times."""
+    disk, and it gives the same motion times (to 1e-12, with the same Newton counts: loops compiled whole may
+    round differently, seen 1 ulp) and statuses."""
     code = PRELUDE + """
 import jtotp
 from jtotp import _cache, ipm
@@ -102,7 +103,7 @@ names = os.listdir(os.environ["JTOTP_CACHE_DIR"])
 out["files"] = sorted(f.split("-")[0] + f.split(".", 1)[1] for f in names if f.startswith("ipm"))
 tuned = call()
 default = jtotp.retime(paths, limits, robot=robot, n_grid=20)  # a small batch: the IPM, its tuned form on disk
-out.update(default="Newton" in default.message[0], after=forms(), same=bool(np.array_equal(plain.duration, tuned.duration)), ok=tuned.ok.tolist(),
+out.update(default="Newton" in default.message[0], after=forms(), same=float(np.max(np.abs(tuned.duration / plain.duration - 1))) <= 1e-12 and plain.iterations.tolist() == tuned.iterations.tolist(), ok=tuned.ok.tolist(),
            flags=os.environ.get("XLA_FLAGS") == flags)
 print(json.dumps(out))
 """
