@@ -209,7 +209,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     itself must lie within the acceleration and torque limits, and with a jerk limit a start that decelerates
     (an end that accelerates) must be turnable before its speed reaches zero (sdot_e >= sddot_e^2 / (2 j), j
     the path's jerk bound min_j J_j / |q'_j|, to first order in the path's curvature); else the path is
-    INFEASIBLE with a message naming the limit. HiGHS only, as moving ends; `motion_time` does not take them.
+    INFEASIBLE with a message naming the limit. HiGHS only (the IPM refuses them); `motion_time` does not take
+    them.
     """
     deadline = None
     if time_limit is not None:
@@ -357,25 +358,18 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
         return run
 
-    def too_fast(i, p):
-        """(None, INFEASIBLE, message) where path i's start or end state is faster than its caps allow, else
-        None (either backend: such a state is not the solver's to find)."""
-        if p.ends is None or not np.any(p.ends > p.x_cap[[0, -1]]):
+    def end_state(i, p):
+        """(None, INFEASIBLE, message) where path i's start or end state is one that no profile leaves or reaches
+        (faster than its caps, a given acceleration beyond a limit, or no speed next to it that meets its ramp),
+        else None (either backend: such a state is not the solver's to find)."""
+        if p.ends is None:
             return None
-        k = 0 if p.ends[0] > p.x_cap[0] else len(batch.s) - 1
-        return None, Status.INFEASIBLE, (
-            f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
-            f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
-            f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
-
-    def solve_one(i, derate=None):
-        done = screen(i)
-        if done is not None:
-            return done
-        p = build([(i, derate or {})]).take(0)
-        fast = too_fast(i, p)
-        if fast is not None:
-            return fast
+        if np.any(p.ends > p.x_cap[[0, -1]]):
+            k = 0 if p.ends[0] > p.x_cap[0] else len(batch.s) - 1
+            return None, Status.INFEASIBLE, (
+                f"the {'start' if k == 0 else 'end'} state at node {k} (s = {batch.s[k]:g}) is faster than the "
+                f"{_cap_name(i, k)} allows: path speed sdot {np.sqrt(ends[i, k and 1]):.6g}, at most "
+                f"{np.sqrt(p.x_cap[k]) / tau[i]:.6g}")
         if accel is not None:
             over = ends_mod.state_excess(batch, i, ends[i], accel[i], bounds,
                                          names, tuple(v is not None for v in given.acceleration))
@@ -393,6 +387,16 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"{np.sqrt(ends[i, e]):.6g}, sddot {accel[i, e]:.6g}) cannot be met at node {k} (s = "
                 f"{batch.s[k]:g}) at any speed there: the {segment} segment's acceleration cannot be that far from "
                 f"the {end}'s")
+        return None
+
+    def solve_one(i, derate=None):
+        done = screen(i)
+        if done is not None:
+            return done
+        p = build([(i, derate or {})]).take(0)
+        fast = end_state(i, p)
+        if fast is not None:
+            return fast
         return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order, deadline=deadline))
 
@@ -408,7 +412,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
                 outs = _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals,
-                                      guarded(too_fast))
+                                      guarded(end_state))
                 bar.update(len(items))
                 return outs
             bar.set_description(f"{desc}: HiGHS")
@@ -441,9 +445,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity
 
 
-def _solve_batched(items, screen, build, finish_one, backend, duals, too_fast=lambda i, p: None):
+def _solve_batched(items, screen, build, finish_one, backend, duals, end_state=lambda i, p: None):
     """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`); a path
-    whose end state `too_fast` refuses gets that status (the backend's solution of it is not read)."""
+    whose end state `end_state` refuses gets that status (the backend's solution of it is not read)."""
     outs = [screen(item[0]) for item in items]
     todo = [k for k, out in enumerate(outs) if out is None]
     if not todo:
@@ -457,7 +461,7 @@ def _solve_batched(items, screen, build, finish_one, backend, duals, too_fast=la
         return outs
     for j, (k, sol) in enumerate(zip(todo, sols)):
         p = problems.take(j)
-        outs[k] = too_fast(items[k][0], p) or finish_one(items[k][0], p, sol)
+        outs[k] = end_state(items[k][0], p) or finish_one(items[k][0], p, sol)
     return outs
 
 
