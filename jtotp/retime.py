@@ -22,7 +22,7 @@ from . import path as path_mod
 from . import _cache, constraints, dense, result, samples, slp, trajectory
 from . import ends as ends_mod
 from .backend import HighsBackend
-from .ipm import IpmBackend
+from .ipm import NO_START, IpmBackend
 from .limits import TOOL_KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
@@ -351,9 +351,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         return (p, sol), status, message
 
     def guarded(f):
-        def run(*args):
+        def run(*args, **kwargs):
             try:
-                return f(*args)
+                return f(*args, **kwargs)
             except Exception as e:  # one path's failure must not take the batch down
                 return None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"
         return run
@@ -389,7 +389,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 f"the {end}'s")
         return None
 
-    def solve_one(i, derate=None):
+    def solve_one(i, derate=None, using=None):
         done = screen(i)
         if done is not None:
             return done
@@ -397,8 +397,20 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         fast = end_state(i, p)
         if fast is not None:
             return fast
-        return finish_one(i, p, slp.solve(p, backend, tol=tol, max_iter=max_iter, duals=duals,
+        return finish_one(i, p, slp.solve(p, using or backend, tol=tol, max_iter=max_iter, duals=duals,
                                           third_order=third_order, deadline=deadline))
+
+    def rescued(items, outs):
+        """outs, with the paths that the batched backend could not start (`NO_START`: a moving end that its
+        interior starts do not leave within the rows, not known to be infeasible) solved again by HiGHS, which
+        needs no start; their messages say so."""
+        run = guarded(solve_one)
+        for k, out in enumerate(outs):
+            if out[1] == Status.SOLVER_ERROR and out[0] is not None and out[0][1].message == NO_START:
+                again = run(*items[k], using=HighsBackend())
+                outs[k] = again[:2] + (f"{again[2]} (solved by HiGHS: the interior-point backend found no strictly "
+                                       "feasible start next to its moving start or end)",)
+        return outs
 
     workers = workers or _cache.cpu_cores()
     pool, deferred = None, []  # deferred: started once the solve is done (`_WhenCompiled.choose`)
@@ -411,8 +423,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
-                outs = _solve_batched(items, guarded(screen), build, guarded(finish_one), backend, duals,
-                                      guarded(end_state))
+                outs = rescued(items, _solve_batched(items, guarded(screen), build, guarded(finish_one), backend,
+                                                     duals, guarded(end_state)))
                 bar.update(len(items))
                 return outs
             bar.set_description(f"{desc}: HiGHS")

@@ -197,22 +197,28 @@ def test_ipm_batch_of_paths_at_rest_and_moving():
     np.testing.assert_allclose(res.duration, highs.duration, rtol=1e-6)
 
 
-def test_ipm_without_a_start_says_so_and_leaves_the_batch_alone():
-    """A short jerk-limited line that must brake hard from its moving start: HiGHS solves it; the IPM's starts
-    (profiles that leave the moving end smoothly) may all violate its rows. Then the path is SOLVER_ERROR with
-    the IPM's own words (not INFEASIBLE: nothing proves it), and the batch's other path is solved as alone."""
+def test_ipm_without_a_start_hands_the_path_to_highs_and_leaves_the_batch_alone():
+    """A short jerk-limited line that must brake hard from its moving start: the IPM's starts (profiles that
+    leave the moving end smoothly) all violate its rows, and nothing proves it infeasible. `retime` then solves
+    that path by HiGHS (which needs no start) and says so; the batch's other path is solved as alone."""
     lim = LIMITS.replace(jerk=J)
     lines = np.stack([np.array([[0.0], [0.4]]), LINE])
     v0 = np.array([[1.5], [1.0]])
     highs = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend="highs")
     assert np.all(highs.ok), highs.message
-    res = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend="ipm")
-    if res.ok[0]:  # a start found: the same optimum
-        np.testing.assert_allclose(res.duration[0], highs.duration[0], rtol=1e-6)
-    else:
-        assert res.status[0] == jtotp.Status.SOLVER_ERROR, res.message[0]
-        assert "no strictly feasible start" in res.message[0] and "backend='highs'" in res.message[0]
-    assert res.ok[1], res.message[1]
+    seen = []
+
+    class Recording(jtotp.IpmBackend):
+        def solve_batch(self, problems, duals=False):
+            seen.append(super().solve_batch(problems, duals))
+            return seen[-1]
+
+    res = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend=Recording())
+    from jtotp.ipm import NO_START  # the case: the IPM alone has no start for path 0, and one for path 1
+    assert [sol.message == NO_START for sol in seen[0]] == [True, False]
+    assert res.ok[0] and "solved by HiGHS" in res.message[0], res.message[0]
+    np.testing.assert_allclose(res.duration[0], highs.duration[0], rtol=1e-12)
+    assert res.ok[1] and "HiGHS" not in res.message[1], res.message[1]
     one = jtotp.retime(LINE, lim, n_grid=100, start_velocity=v0[1], backend="ipm")
     np.testing.assert_allclose(res.duration[1], one.duration, rtol=1e-9)
     np.testing.assert_allclose(res.duration[1], highs.duration[1], rtol=1e-6)
