@@ -2,7 +2,7 @@
 
 One row per measured figure: {figure, value, unit, peer, peer_value, ratio, threads, device, commit, command}
 (peer fields null), e.g. figure "GPU end to end, jerk 1000, B = 10000" in paths/s. Rows of a variant other than
-the defaults or the chosen options ("best") name it; rows with an error or with paths not OK are left out.
+the defaults or the chosen options ("best") name it, and GPU rows of the IPM name the paths per chunk in effect; rows with an error or with paths not OK are left out.
 """
 import json
 import sys
@@ -15,13 +15,16 @@ def rows_of(result):
         if "error" in r or r.get("ok", r["B"]) != r["B"]:
             continue
         parts = [KIND[r["kind"]].format("GPU" if result.get("platform") == "gpu" else result.get("platform", "?").upper())]
-        if r.get("variant") not in (None, "default", "best", "cr"):
-            parts[0] += f" ({r['variant']}: {json.dumps(r.get('opts', {}))}{', rows packed in numpy' if r.get('host_pack') else ''})"
+        opts = {k: v for k, v in r.get("opts", {}).items() if k != "chunk"}  # the chunk is its own part below
+        if r.get("variant") not in (None, "default", "best", "cr") and (opts or r.get("host_pack")):
+            parts[0] += f" ({r['variant']}: {json.dumps(opts)}{', rows packed in numpy' if r.get('host_pack') else ''})"
         if "jerk" in r and r["kind"] != "host":
             parts.append(f"jerk {r['jerk']:g}")
         parts.append(f"B = {r['B']}")
         if r["N"] != 100:
             parts.append(f"N = {r['N']}")
+        if r["kind"] in ("ipm", "e2e") and result.get("platform") == "gpu":  # the chunk in effect (GPU_CHUNK then)
+            parts.append(f"chunks of {min(r.get('opts', {}).get('chunk') or result['defaults']['GPU_CHUNK'], r['B'])}")
         yield dict(figure=", ".join(parts), value=round(r["paths_per_s"], 1), unit="paths/s", peer=None,
                    peer_value=None, ratio=None, threads=None, device=result["device"], commit=result["commit"],
                    command=result["command"])

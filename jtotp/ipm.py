@@ -33,7 +33,7 @@ iteration steps every path of a vmapped chunk, which starts its next subproblem 
 (nested loops under vmap would make every path wait for the slowest at each level). The subproblems come in
 three sizes (jerk-free rows; `rows_per_node`, then LATER_ROWS lazy rows per node), one stage each, so a chunk
 waits for its slowest path twice. On a CPU the chunks hold one path each and run one after another, up to
-CPU_GROUP of them per call, in calls spread over threads; on a GPU the paths are vmapped in chunks of 10000
+CPU_GROUP of them per call, in calls spread over threads; on a GPU the paths are vmapped in chunks of 1000
 (GPU_CHUNK), the rows are packed there, and the Newton systems are solved by block cyclic reduction
 (`_cr_factor`: log2 N levels of elementwise work instead of scans of N dependent steps; GPU_SOLVER).
 """
@@ -1195,7 +1195,10 @@ def _flat(arrays, newton, outer, tol, rows_per_node, run=True, unroll=1, share=N
     return out
 
 
-GPU_CHUNK = 10000  # paths vmapped together on an accelerator
+# paths vmapped together on an accelerator: a chunk steps until its slowest path ends, so larger chunks wait
+# longer. Measured on one H100 (benchmarks/results/gpu_*_chunks.json, d556990), B = 10000, jerk 1000: 3,023 paths/s
+# in chunks of 1000, 2,737 of 2000, 1,865 of 10000 (jerk 100: 1,498 and 1,640 in chunks of 1000 and 2000)
+GPU_CHUNK = 1000
 GPU_UNROLL = 1  # on an accelerator: node rows per loop iteration of the banded factorisation's scans
 GPU_SHARE = None  # on an accelerator: the share of `_stage` (None: BATCHED)
 GPU_SOLVER = "cr"  # on an accelerator: the Newton systems' solver (see `_centre_step`)
