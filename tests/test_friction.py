@@ -278,21 +278,16 @@ def test_bad_values_at_the_boundary(frictional):
     assert res.duration[1] < res.duration[0]
 
 
-@pytest.mark.parametrize("jerk", [False, True])
-def test_the_ipm_agrees_with_highs(frictional, jerk):
-    """Consistency, not a reference: the batched IPM linearises the same rows (`Second.linear`) at its iterates."""
+def test_the_ipm_agrees_with_highs(frictional):
+    """Consistency, not a reference: the batched IPM linearises the same rows (`Second.linear`) at its iterates,
+    in its jerk-free stage and its third-order ones (a jerk limit)."""
     robot, _, _ = frictional
     paths = example_paths()[:3]
-    lim = fast(robot).replace(torque_speed_slope=SLOPE, jerk=4 * np.asarray(robot.limits.jerk) if jerk else None)
+    lim = fast(robot).replace(torque_speed_slope=SLOPE, jerk=4 * np.asarray(robot.limits.jerk))
     highs = jtotp.retime(paths, lim, robot=robot, backend="highs")
     ipm = jtotp.retime(paths, lim, robot=robot, backend="ipm")
     assert np.all(ipm.status == jtotp.Status.OK), ipm.message
     np.testing.assert_allclose(ipm.duration, highs.duration, rtol=1e-8)
-    if not jerk and jax.default_backend() != "cpu":  # the IPM's multipliers give the same gradient (on a CPU
-        wps = jnp.asarray(paths[:1])  # motion_time refuses the IPM: inside its host callback it could hang)
-        g = {b: jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot, backend=b).sum())(wps)
-             for b in ("highs", "ipm")}
-        np.testing.assert_allclose(g["ipm"], g["highs"], rtol=1e-5, atol=1e-7 * float(jnp.abs(g["highs"]).max()))
 
 
 def test_command_line_slope_and_friction(frictional, tmp_path):

@@ -344,13 +344,13 @@ def test_the_device_packing_equals_the_numpy_packing():
 
 
 def test_the_accelerator_options_give_the_per_path_results(chunk_case):
-    """The accelerator's defaults run on a CPU (a vmapped chunk, unrolled scans or block cyclic reduction, a
-    larger share of paths ending before all move on, the device packing) give the CPU path's statuses and times."""
+    """The accelerator's defaults run on a CPU (a vmapped chunk, block cyclic reduction) give the CPU path's
+    statuses and times. (Unrolled scans: `test_the_ipm_kernels_equal_their_plain_forms`; shares:
+    `test_vmapped_chunks_give_the_per_path_results`; the device packing: `test_the_device_packing_equals_the_numpy_packing`.)"""
     robot, paths, limits, torque, one = chunk_case
-    for opts in (dict(unroll=8, share=0.25), dict(solver="cr")):
-        got = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(chunk=5, **opts))
-        np.testing.assert_array_equal(got.status, one.status)
-        np.testing.assert_allclose(got.duration, one.duration, rtol=1e-10)
+    got = jtotp.retime(paths, limits, robot=robot, backend=jtotp.IpmBackend(chunk=5, solver="cr"))
+    np.testing.assert_array_equal(got.status, one.status)
+    np.testing.assert_allclose(got.duration, one.duration, rtol=1e-10)
 
 
 def test_one_sided_jerk_limits_hold_in_both_backends():

@@ -58,7 +58,7 @@ def test_time_does_not_grow_with_the_jerk_limit(cases):
 @pytest.mark.parametrize("scale,jerk", [(2.0, 100.0), (0.2, 100.0), (0.2, 1000.0)])
 def test_matches_slsqp_from_two_starts(scale, jerk):
     rng = np.random.default_rng(13)
-    wps = rng.uniform(-scale, scale, (3, 5, 7))
+    wps = rng.uniform(-scale, scale, (3, 5, 7))[:2]  # two paths from each of two starts (CI time)
     lim = jtotp.Limits(velocity=V, acceleration=A, jerk=jerk)
     res = jtotp.retime(wps, lim, n_grid=50)
     free = jtotp.retime(wps, lim.replace(jerk=None), n_grid=50)

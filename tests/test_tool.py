@@ -119,39 +119,29 @@ EPS = 1e-5
 
 
 def test_gradient_matches_central_differences(panda):
+    """Tool speed and tool acceleration at once, both binding (one gradient program for both: CI time): the
+    waypoints' gradient and dT/d(tool_speed) against central differences. The tool-acceleration families' 13
+    direction rows and their far-end rows (jerk_sides="both": both families) reach the gradient: their
+    multipliers have one column per direction."""
     robot, _, paths = panda
     wps = jnp.asarray(paths[:2])
-    lim = robot.limits.replace(jerk=None, torque_rate=None, tool_speed=jnp.asarray(0.5))
-    T, status = jtotp.motion_time(wps, lim, robot=robot, has_aux=True)
-    assert np.all(status == jtotp.Status.OK)
-    grad = jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot).sum())(wps)
-    d = jnp.asarray(np.random.default_rng(0).normal(size=wps.shape)) * 0.1
-    f = lambda w: jtotp.motion_time(w, lim, robot=robot, tol=FD_TOL)
-    fd = (f(wps + EPS * d) - f(wps - EPS * d)) / (2 * EPS)
-    np.testing.assert_allclose(jnp.sum(grad * d, axis=(1, 2)), fd, rtol=1e-4)
-    g = jax.grad(lambda v: jtotp.motion_time(wps, lim.replace(tool_speed=v), robot=robot).sum())(lim.tool_speed)
-    t = lambda v: float(jtotp.motion_time(wps, lim.replace(tool_speed=v), robot=robot, tol=FD_TOL).sum())
-    fd_v = (t(0.5 * (1 + EPS)) - t(0.5 * (1 - EPS))) / (2 * 0.5 * EPS)
-    assert g < 0
-    np.testing.assert_allclose(g, fd_v, rtol=1e-4)
-
-
-def test_tool_acceleration_gradient_matches_central_differences(panda):
-    """The tool-acceleration families' 13 direction rows and their far-end rows (jerk_sides="both": both
-    families) reach the gradient: their multipliers have one column per direction."""
-    robot, _, paths = panda
-    wps = jnp.asarray(paths[:1])
-    lim = robot.limits.replace(jerk=None, torque_rate=None, tool_acceleration=jnp.asarray(2.0))
+    lim = robot.limits.replace(jerk=None, torque_rate=None, tool_speed=jnp.asarray(0.5),
+                               tool_acceleration=jnp.asarray(2.0))
     kw = dict(robot=robot, jerk_sides="both")
     T, status = jtotp.motion_time(wps, lim, has_aux=True, **kw)
     assert np.all(status == jtotp.Status.OK)
-    free = jtotp.motion_time(wps, lim.replace(tool_acceleration=None), **kw)
-    assert np.all(T > free * (1 + 1e-3))  # the limit binds
+    for kind in ("tool_speed", "tool_acceleration"):  # each limit binds
+        assert np.all(T > jtotp.motion_time(wps, lim.replace(**{kind: None}), **kw) * (1 + 1e-3)), kind
     grad = jax.grad(lambda w: jtotp.motion_time(w, lim, **kw).sum())(wps)
-    d = jnp.asarray(np.random.default_rng(1).normal(size=wps.shape)) * 0.1
+    d = jnp.asarray(np.random.default_rng(0).normal(size=wps.shape)) * 0.1
     f = lambda w: jtotp.motion_time(w, lim, tol=FD_TOL, **kw)
     fd = (f(wps + EPS * d) - f(wps - EPS * d)) / (2 * EPS)
     np.testing.assert_allclose(jnp.sum(grad * d, axis=(1, 2)), fd, rtol=1e-4)
+    g = jax.grad(lambda v: jtotp.motion_time(wps, lim.replace(tool_speed=v), **kw).sum())(lim.tool_speed)
+    t = lambda v: float(jtotp.motion_time(wps, lim.replace(tool_speed=v), tol=FD_TOL, **kw).sum())
+    fd_v = (t(0.5 * (1 + EPS)) - t(0.5 * (1 - EPS))) / (2 * 0.5 * EPS)
+    assert g < 0
+    np.testing.assert_allclose(g, fd_v, rtol=1e-4)
 
 
 def test_command_line_tool_speed(panda, tmp_path, capsys):
