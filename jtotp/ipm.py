@@ -26,8 +26,11 @@ whatever the solution violates and re-solves; paths whose reduced problems do no
 every row. A Newton step costs about linearly in the rows kept.
 The duals z of the last subproblem are the KKT multipliers that the sensitivity API needs. A path with no
 strictly interior start (e.g. gravity beyond the torque limits) is INFEASIBLE; one that runs out of its budget
-is MAX_ITER. With a moving start or end (`_with_ends`) no start is INFEASIBLE only where TOPP-RA's backward pass
-proves it (`_initial`), else SOLVER_ERROR (NO_START): the starts there are heuristics (`_interior_start`).
+is MAX_ITER. With a moving start or end, or a given acceleration at one (`_with_ends`), no start is INFEASIBLE only
+where TOPP-RA's backward pass proves it (`_initial`), else SOLVER_ERROR (NO_START): the starts there are heuristics
+(`_interior_start`, `_blends`). The rows are `constraints.problem`'s in every case: a given acceleration enters
+them only through the ramps' caps and floors on x_1 and x_{N-1} (`constraints.ramp_interval`), which the packed
+bounds carry as they carry a moving end's.
 The loops are flat: a path's phase (jerk-free, outer iteration, lazy round) is part of its state, and each
 iteration steps every path of a vmapped chunk, which starts its next subproblem as soon as its last one ends
 (nested loops under vmap would make every path wait for the slowest at each level). The subproblems come in
@@ -63,7 +66,8 @@ VIOLATION = 1e-9  # relative slack below which an omitted row counts as violated
 BATCHED = 1 / 32  # share of a chunk's paths whose subproblems end before they all move on (see `_stage`)
 FIT_MIN = 0.3  # see `_interior_start`
 NO_START = ("the interior-point backend found no strictly feasible start for this path's rows next to its moving "
-            "start or end (the path may still be feasible: backend='highs' needs no start); no profile kept")
+            "or accelerating start or end (the path may still be feasible: backend='highs' needs no start); no "
+            "profile kept")
 REACH_SHARES = (0.5, 0.1)  # moving ends: the shares of `reach.jerk_free_estimate` that also start stage 0
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 ROOT_FIELDS = ("self", "other", "lower", "upper", "up", "lo")  # a family with sqrt terms: its Second's arrays
@@ -262,14 +266,18 @@ def _with_ends(packed: Packed, problems: constraints.Problem) -> Packed:
     "ends" (B, 2), those fixed values (0 for an end at rest), and "floor" (B, N+1), the lower bounds on x next to
     them (`Problem.x_floor`). The fixed values stay in the profile x at nodes 0 and N, which every step keeps
     (their direction is 0): the rows' terms in them, the first and last segments' times and the mean steps'
-    tangents are then those of the fixed states, with no copy of the rows. Without these arrays (every path
-    from rest to rest) the solver's program is the one it was."""
+    tangents are then those of the fixed states, with no copy of the rows. With given accelerations
+    (`Problem.accel`) also "accel" (B, 2), the ends' u_0, u_N: the rows hold them already (the ramps' caps and
+    floors), the interior start reads them (`_blends`). Without these arrays (every path from rest to rest) the
+    solver's program is the one it was, and without "accel" the one of moving ends."""
     if problems.ends is None and problems.x_floor is None:
         return packed
     b, n1 = np.shape(problems.x_cap)
     ends = np.zeros((b, 2)) if problems.ends is None else np.broadcast_to(np.asarray(problems.ends, np.float64), (b, 2))
     floor = np.zeros((b, n1)) if problems.x_floor is None else np.broadcast_to(np.asarray(problems.x_floor), (b, n1))
-    return Packed({**packed.arrays, "ends": np.array(ends), "floor": np.array(floor)}, packed.layout)
+    extra = {} if problems.accel is None else {"accel": np.array(np.broadcast_to(np.asarray(problems.accel,
+                                                                                           np.float64), (b, 2)))}
+    return Packed({**packed.arrays, "ends": np.array(ends), "floor": np.array(floor), **extra}, packed.layout)
 
 
 def _pack_on_device(problems: constraints.Problem) -> Packed:
@@ -819,7 +827,14 @@ def _blends(a):
     and the held part
     (1 - w_start) x_0 + (1 - w_end) x_N, so that held + lambda w base holds each end's speed near it and runs
     at lambda times a base's inside: scaled down, its rows leave the end smoothly (third-order rows too), where
-    the base's own interior scaled about the ends brakes within one segment. (W, N+1) each."""
+    the base's own interior scaled about the ends brakes within one segment. (W, N+1) each.
+
+    With given end accelerations ("accel": u_0, u_N) the held part leaves each end with its own acceleration
+    too: x_0 (x_N) is replaced by `_turn`'s curve, which leaves it with x's slope 2 u_0 in s (arrives with
+    2 u_N) and turns that slope to 0 as fast as a share of the ramp's jerk allows, for each share of TURNS: (T W,
+    N+1) each. (The constant x_0 left the end at u = 0: next to an end that accelerates the ramp's interval on
+    x_1, around x_0 + 2 Delta_0 u_0, excludes it.) An end that accelerates from rest is moving here: its weight
+    rises from 0 too."""
     s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(a["delta"])])
     t = s / s[-1]
     d = jnp.asarray(BLENDS)[:, None]
@@ -827,10 +842,44 @@ def _blends(a):
     rise = lambda u: jnp.where(d > 0, step(u / jnp.where(d > 0, d, 1.0)), jnp.where(u > 0, 1.0, 0.0))
     e0, en = a["ends"][0], a["ends"][1]  # an end at rest keeps the base's own start (weight 1 inside)
     inside = lambda u: jnp.where(u > 0, 1.0, 0.0)
-    w_start = jnp.where(e0 > 0, rise(t[None]), inside(t[None]))
-    w_end = jnp.where(en > 0, rise(1 - t[None]), inside(1 - t[None]))
-    held = (1 - w_start) * e0 + (1 - w_end) * en
-    return held, w_start * w_end
+    if "accel" not in a:
+        w_start = jnp.where(e0 > 0, rise(t[None]), inside(t[None]))
+        w_end = jnp.where(en > 0, rise(1 - t[None]), inside(1 - t[None]))
+        held = (1 - w_start) * e0 + (1 - w_end) * en
+        return held, w_start * w_end
+    u0, un = a["accel"][0], a["accel"][1]
+    w_start = jnp.where((e0 > 0) | (u0 != 0), rise(t[None]), inside(t[None]))
+    w_end = jnp.where((en > 0) | (un != 0), rise(1 - t[None]), inside(1 - t[None]))
+    turns = jnp.asarray(TURNS)[:, None, None]  # (T, 1, 1): each blend with each turn
+    start = _turn(e0, u0, s, a["delta"][0], a["floor"][1], a["cap"][1], turns)
+    end = _turn(en, -un, s[-1] - s, a["delta"][-1], a["floor"][-2], a["cap"][-2], turns)
+    held = (1 - w_start[None]) * start + (1 - w_end[None]) * end
+    return held.reshape(-1, len(t)), jnp.broadcast_to(w_start * w_end, held.shape).reshape(-1, len(t))
+
+
+TURNS = (0.5, 0.25, 0.125)  # given end accelerations: shares of the ramp's interval that `_turn` takes
+# (each a candidate: on the split path of tests/test_boundary.py, resampled to 201 nodes, 0.5 alone left two
+# joins without a start that 0.25 started, and 0.1 alone one of them)
+
+
+def _turn(x_e, u, r, step, floor, cap, share):
+    """x at the distances r (N+1,) in s from an end in state (x_e, u) (u: half x's slope in r going away from
+    the end: u_0 at the start, -u_N at the end) that leaves the end with that slope and turns it to 0 at a
+    constant rate over a length r1: x_e + 2 u (r - r^2 / (2 r1)) up to r1, then constant; for each `share`
+    (T, 1, 1): (T, 1, N+1). The rate comes from the ramp's interval (floor, cap) on x at the node next to the
+    end (r = step; `constraints.ramp_interval`), which lies about the root a = x_e + 2 u step and is as wide as
+    the jerk of the ramp allows: the turn puts that node `share` of the way from a to the interval's end on the
+    turn's side, u step^2 / r1 = share (a - floor) where u > 0 (below a), share (cap - a) where u < 0 (above).
+    Where u < 0, x falls by |u| r1: r1 is cut to (1 - share / 2) x_e / |u| (above rest, a faster turn than the
+    ramp's: `_interior_start` checks every candidate against the rows). Where u = 0, or without such room (no
+    third-order ramp), x_e + 2 u r (x_e at u = 0: the blends of a moving end)."""
+    root = x_e + 2 * u * step
+    room = jnp.where(u > 0, root - floor, cap - root)
+    ok = (u != 0) & (room > 0) & jnp.isfinite(room)
+    r1 = jnp.where(ok, jnp.abs(u) * step * step / (share * jnp.where(ok, room, 1.0)), jnp.inf)
+    r1 = jnp.where(u < 0, jnp.minimum(r1, (1 - share / 2) * x_e / jnp.where(u < 0, -u, 1.0)), r1)
+    c = jnp.minimum(r, r1)
+    return x_e + 2 * u * (c - c * c / (2 * jnp.where(jnp.isfinite(r1), r1, 1.0)) * jnp.isfinite(r1))
 
 
 def _affine_fit(G, lo, hi, fixed, free):
@@ -857,11 +906,12 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None, extra=None):
     third-order subproblem too, saved more steps, but 3 of 64 kinematic paths at N = 2000 then ran out of
     Newton steps.)
 
-    With moving ends (x_0 or x_N fixed above 0) the rows are affine, not linear, in a scale of the interior: a
-    profile scaled down brakes from a moving end within one segment, and no uniform profile leaves it. For
+    With moving ends (x_0 or x_N fixed above 0, or a given acceleration at an end: `_moving`) the rows are
+    affine, not linear, in a scale of the interior: a profile scaled down brakes from a moving end within one
+    segment, and no uniform profile leaves it. For
     those paths only (the others' start is the one above, bit for bit) the candidates are also, for each base
     (the uniform profile and the lifted ones included) and each blend of `_blends`, held + lambda w base (held:
-    the moving ends' x near them, w rising from 0 there), lambda FIT_SHARES of the way up from the smallest to
+    the moving ends' x near them, leaving a given acceleration's end with its slope; w rising from 0 there), lambda FIT_SHARES of the way up from the smallest to
     the largest lambda in [0, 1] that keeps every row strict (an interval: the rows are affine in lambda;
     `_affine_fit`), and the profiles `extra` (m'', N+1) as they are (stage 0: TOPP-RA's passes part of the way
     up, `reach.jerk_free_estimate`); the fastest of those that keep CENTRAL of every row as slack, else the
@@ -1000,7 +1050,10 @@ def _fixed(a):
 
 
 def _moving(a):
-    """Whether a path has a moving end (a static False without the "ends" array)."""
+    """Whether a path has a moving end, or one with a given acceleration other than zero (a static False without
+    the "ends" array)."""
+    if "accel" in a:
+        return jnp.any(a["ends"] > 0) | jnp.any(a["accel"] != 0)
     return jnp.any(a["ends"] > 0) if "ends" in a else False
 
 
