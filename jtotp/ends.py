@@ -6,7 +6,7 @@ which the constraint rows start from (`constraints.batch_problems`'s `ends`, `se
 checked against the path here too, and their path acceleration u = sddot at s = 0 and s = 1 (`Ends.u`,
 `constraints.batch_problems`'s `accel`), from which the third-order ramps run.
 
-Given accelerations need HiGHS (`backend`); moving ends at the path's own acceleration take either backend.
+Both backends take moving ends and given accelerations (the rows carry them: `constraints.problem`).
 `Ends.take` slices per-path values with their paths (shards, groups)."""
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ ANGLE_TOL = 1e-6  # rad: how far a start or end velocity may point off the path'
 ACCEL_TOL = 1e-6  # how far (relative to its size) a start or end acceleration may lie off the path's
 NAMES = ("start_velocity", "end_velocity", "start_speed", "end_speed")
 ACCEL_NAMES = ("start_acceleration", "end_acceleration")
-BACKEND_NEEDED = "start_acceleration / end_acceleration need backend='highs' (or None)"
 
 
 def _traced(value) -> bool:
@@ -275,12 +274,3 @@ def refuse_accelerations(kwargs: dict, where: str) -> None:
     if given:
         raise ValueError(f"{where} does not take {' / '.join(given)} yet: call jtotp.retime for such end states")
 
-
-def backend(backend):
-    """The backend for given end accelerations: HiGHS (also for None); the batched IPM is refused (it takes moving
-    ends at the path's own acceleration, `start_velocity` / `start_speed`, not given accelerations)."""
-    from .backend import HighsBackend
-
-    if getattr(backend, "batched", False) or backend == "ipm":
-        raise ValueError(BACKEND_NEEDED)
-    return HighsBackend() if backend is None else backend

@@ -69,7 +69,8 @@ def _signature(p: constraints.Problem) -> tuple:
     every batch to one group): the grid's size and each family's name, columns and form."""
     second = tuple((f.name, np.shape(f.self_)[-1], f.root is None, f.at) for f in p.second)
     return (np.shape(p.x_cap)[-1], second, tuple((f.name, np.shape(f.coef)[-1]) for f in p.third),
-            p.ends is not None)  # moving ends: the packed arrays hold the ends and floors (`ipm.pack`)
+            p.ends is not None, p.accel is not None)  # moving ends: the packed arrays hold the ends and
+    # floors, given accelerations also the ends' u (`ipm._with_ends`)
 
 
 def _backend(backend, n_paths: int, third_order: str = "slp"):
@@ -209,8 +210,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     itself must lie within the acceleration and torque limits, and with a jerk limit a start that decelerates
     (an end that accelerates) must be turnable before its speed reaches zero (sdot_e >= sddot_e^2 / (2 j), j
     the path's jerk bound min_j J_j / |q'_j|, to first order in the path's curvature); else the path is
-    INFEASIBLE with a message naming the limit. HiGHS only (the IPM refuses them); `motion_time` does not take
-    them.
+    INFEASIBLE with a message naming the limit. Both backends, per path of a batch (paths at rest, moving and
+    accelerating in one call; backend None chooses as for moving ends); the IPM may find no start next to an
+    accelerating end where HiGHS needs none (then that path is SOLVER_ERROR, saying so). `motion_time` does
+    not take them.
     """
     deadline = None
     if time_limit is not None:
@@ -259,8 +262,6 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if tool and (robot is None or robot.tool_site is None):
             raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
                              "(Robot.default(), or Robot.from_file(..., tool_site=name))")
-    if given.accelerating:  # the IPM takes moving ends, not given accelerations (yet)
-        backend = ends_mod.backend(backend)
     bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
     bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +
                         " (compiled once per machine)")

@@ -352,8 +352,6 @@ def test_bad_end_accelerations_are_errors():
         jtotp.retime(w, jerk, end_acceleration=[np.nan, 0.0])
     with pytest.raises(ValueError, match="backwards"):  # from rest it must point forward along the path
         jtotp.retime(w, jerk, start_acceleration=[-1.0, -1.0])
-    with pytest.raises(ValueError, match="backend='highs'"):
-        jtotp.retime(w, jerk, start_acceleration=[1.0, 1.0], backend="ipm")
     # on a curved path the given acceleration must carry q'' sdot^2 (scipy's spline: jtotp's to rounding)
     curved = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]])
     _, dq, ddq = spline_derivatives(curved, np.array([0.0]))
