@@ -265,14 +265,16 @@ def ruckig_state_duration(v0, a0, v1, a1):
     return traj.duration
 
 
+@BACKENDS
 @pytest.mark.parametrize("v0,a0,v1,a1", [(0.5, -5.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0), (0.5, 5.0, 0.0, 0.0),
                                          (0.0, 5.0, 0.0, 0.0), (1.0, 0.0, 1.0, -5.0), (1.9, -8.0, 0.3, 4.0)])
-def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a0, v1, a1):
+def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a0, v1, a1, backend):
     """start_acceleration / end_acceleration: the line from and to states with an acceleration (from rest too)
     against Ruckig's time-optimal motion between the same states; the nodes' values from scipy's spline within
-    the limits, the ramps from and to the given accelerations included; the samples start and end there."""
+    the limits, the ramps from and to the given accelerations included; the samples start and end there. Both
+    backends (the IPM's program with accelerations is compiled once for these shapes, and shared below)."""
     res = jtotp.retime(LINE, LIMITS.replace(jerk=J), n_grid=400, start_velocity=[v0], end_velocity=[v1],
-                       start_acceleration=[a0], end_acceleration=[a1])
+                       start_acceleration=[a0], end_acceleration=[a1], backend=backend)
     assert res.ok, res.message
     t_ref = ruckig_state_duration(v0, a0, v1, a1)
     assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
@@ -283,6 +285,55 @@ def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a
     traj = res.sample(1000.0)
     np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2, atol=1e-12)
     np.testing.assert_allclose([traj.qdd[0, 0], traj.qdd[-1, 0]], [a0, a1], rtol=1e-2, atol=1e-12)
+
+
+def test_ipm_batch_of_paths_at_rest_moving_and_accelerating():
+    """One backend="ipm" call with paths at rest, moving (no acceleration given) and accelerating (from rest, and
+    from and to moving states), jerk-limited at the Ruckig test's shapes (its compiled program): every path
+    solves, starts and ends in its given state, its T agrees with HiGHS's to 1e-7 (consistency; the references
+    are the Ruckig tests above), and the paths without a given acceleration have the T of a call without
+    accelerations (the moving-end program)."""
+    lim = LIMITS.replace(jerk=J)
+    lines = np.stack([LINE * f for f in (1.0, 0.8, 1.2, 1.0, 0.9)])
+    v0 = np.array([[0.0], [1.0], [0.0], [1.9], [0.5]])
+    v1 = np.array([[0.0], [0.0], [1.5], [0.3], [0.0]])
+    a0 = np.array([[0.0], [0.0], [5.0], [-8.0], [0.0]])  # a zero on a line: the path's own (q'' = 0)
+    a1 = np.array([[0.0], [0.0], [0.0], [4.0], [-5.0]])
+    kw = dict(n_grid=400, start_velocity=v0, end_velocity=v1, start_acceleration=a0, end_acceleration=a1)
+    res = jtotp.retime(lines, lim, backend="ipm", **kw)
+    assert np.all(res.ok), res.message
+    np.testing.assert_allclose(res.qd[:, [0, -1], 0], np.concatenate([v0, v1], axis=1), rtol=1e-12)
+    q1 = lines[:, -1, 0][:, None]  # q' along each line
+    np.testing.assert_allclose(res.end_sddot, np.concatenate([a0, a1], axis=1) / q1, rtol=1e-12, atol=1e-12)
+    highs = jtotp.retime(lines, lim, backend="highs", **kw)
+    np.testing.assert_allclose(res.duration, highs.duration, rtol=1e-7)
+    plain = jtotp.retime(lines[:2], lim, n_grid=400, start_velocity=v0[:2], end_velocity=v1[:2], backend="ipm")
+    np.testing.assert_allclose(res.duration[:2], plain.duration, rtol=1e-9)
+    traj = res.sample(1000.0)  # the samples leave and reach the given accelerations
+    for i in (2, 3, 4):
+        np.testing.assert_allclose(traj.qdd[i, [0, traj.lengths[i] - 1], 0], [a0[i, 0], a1[i, 0]], rtol=1e-2,
+                                   atol=1e-12)
+
+
+def test_ipm_without_a_start_next_to_an_accelerating_end_says_so():
+    """A short jerk-limited line from a fast accelerating start: HiGHS solves it; the IPM's starts (profiles
+    that leave the end with its acceleration, `ipm._turn`) may all violate its rows. Then the path is
+    SOLVER_ERROR with the IPM's own words, and the batch's other path is solved as alone."""
+    lim = LIMITS.replace(jerk=J)
+    lines = np.stack([LINE * 0.2, LINE])  # 0.4 rad from 1.5 rad/s, accelerating at 3 rad/s^2
+    v0, a0 = np.array([[1.5], [0.5]]), np.array([[3.0], [-5.0]])
+    kw = dict(n_grid=400, start_velocity=v0, start_acceleration=a0)
+    highs = jtotp.retime(lines, lim, backend="highs", **kw)
+    assert np.all(highs.ok), highs.message
+    res = jtotp.retime(lines, lim, backend="ipm", **kw)
+    if res.ok[0]:  # a start found: the same optimum
+        np.testing.assert_allclose(res.duration[0], highs.duration[0], rtol=1e-7)
+    else:
+        assert res.status[0] == jtotp.Status.SOLVER_ERROR, res.message[0]
+        assert "no strictly feasible start" in res.message[0] and "accelerating" in res.message[0], res.message[0]
+        assert "backend='highs'" in res.message[0]
+    assert res.ok[1], res.message[1]
+    np.testing.assert_allclose(res.duration[1], highs.duration[1], rtol=1e-7)
 
 
 def test_second_order_line_from_an_accelerating_state():
