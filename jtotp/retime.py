@@ -212,8 +212,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     the path's jerk bound min_j J_j / |q'_j|, to first order in the path's curvature); else the path is
     INFEASIBLE with a message naming the limit. Both backends, per path of a batch (paths at rest, moving and
     accelerating in one call; backend None chooses as for moving ends); the IPM may find no start next to an
-    accelerating end where HiGHS needs none (then that path is SOLVER_ERROR, saying so). `motion_time` does
-    not take them.
+    accelerating end where HiGHS needs none (then that path is SOLVER_ERROR, saying so, or INFEASIBLE where
+    TOPP-RA's backward pass proves it). `motion_time` does not take them.
     """
     deadline = None
     if time_limit is not None:

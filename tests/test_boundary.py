@@ -1,8 +1,9 @@
 """Start and end states other than rest (retime's start_velocity / end_velocity): a one-joint line against
 Ruckig's time-optimal motion from the same state (second order, and with a jerk limit from zero acceleration), a
 path split in two and rejoined at the split's speed, the limits recomputed from scipy's spline, from the 1 kHz
-samples' finite differences and MuJoCo C, and the errors at the boundary. Each against its reference with both
-backends (HiGHS and the interior-point method), and a batch of paths at rest and moving in one IPM call."""
+samples' finite differences and MuJoCo C, and the errors at the boundary; given start and end accelerations
+against Ruckig's motion between the same states. Each against its reference, most with both backends (HiGHS and the
+interior-point method), and batches of paths at rest, moving and accelerating in one IPM call."""
 
 import importlib.resources
 
