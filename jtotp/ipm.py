@@ -908,10 +908,10 @@ def _interior_start(bases, G, lo, hi, a, xmin, lifted=None, extra=None):
 
     With moving ends (x_0 or x_N fixed above 0, or a given acceleration at an end: `_moving`) the rows are
     affine, not linear, in a scale of the interior: a profile scaled down brakes from a moving end within one
-    segment, and no uniform profile leaves it. For
-    those paths only (the others' start is the one above, bit for bit) the candidates are also, for each base
-    (the uniform profile and the lifted ones included) and each blend of `_blends`, held + lambda w base (held:
-    the moving ends' x near them, leaving a given acceleration's end with its slope; w rising from 0 there), lambda FIT_SHARES of the way up from the smallest to
+    segment, and no uniform profile leaves it. For those paths only (the others' start is the one above, bit
+    for bit) the candidates are also, for each base (the uniform profile and the lifted ones included) and each
+    blend of `_blends`, held + lambda w base (held: the moving ends' x near them, or a curve that leaves an end
+    with its given acceleration; w rising from 0 there), lambda FIT_SHARES of the way up from the smallest to
     the largest lambda in [0, 1] that keeps every row strict (an interval: the rows are affine in lambda;
     `_affine_fit`), and the profiles `extra` (m'', N+1) as they are (stage 0: TOPP-RA's passes part of the way
     up, `reach.jerk_free_estimate`); the fastest of those that keep CENTRAL of every row as slack, else the
