@@ -1,8 +1,9 @@
 """Start and end states other than rest (retime's start_velocity / end_velocity): a one-joint line against
 Ruckig's time-optimal motion from the same state (second order, and with a jerk limit from zero acceleration), a
 path split in two and rejoined at the split's speed, the limits recomputed from scipy's spline, from the 1 kHz
-samples' finite differences and MuJoCo C, and the errors at the boundary. Each against its reference with both
-backends (HiGHS and the interior-point method), and a batch of paths at rest and moving in one IPM call."""
+samples' finite differences and MuJoCo C, and the errors at the boundary; given start and end accelerations
+against Ruckig's motion between the same states. Each against its reference, most with both backends (HiGHS and the
+interior-point method), and batches of paths at rest, moving and accelerating in one IPM call."""
 
 import importlib.resources
 
@@ -13,6 +14,7 @@ import ruckig
 
 import jtotp
 from jtotp.examples import example_paths
+from jtotp.ipm import NO_START
 from reference import joint_torques, spline_derivatives, steps, worst_ratios
 
 V, A, J, L = 2.0, 10.0, 100.0, 2.0
@@ -197,6 +199,18 @@ def test_ipm_batch_of_paths_at_rest_and_moving():
     np.testing.assert_allclose(res.duration, highs.duration, rtol=1e-6)
 
 
+def recording_ipm():
+    """An IpmBackend that keeps the solutions it returns (before `retime` reads them), and that list."""
+    seen = []
+
+    class Recording(jtotp.IpmBackend):
+        def solve_batch(self, problems, duals=False):
+            seen.append(super().solve_batch(problems, duals))
+            return seen[-1]
+
+    return Recording(), seen
+
+
 def test_ipm_without_a_start_hands_the_path_to_highs_and_leaves_the_batch_alone():
     """A short jerk-limited line that must brake hard from its moving start: the IPM's starts (profiles that
     leave the moving end smoothly) all violate its rows, and nothing proves it infeasible. `retime` then solves
@@ -206,16 +220,9 @@ def test_ipm_without_a_start_hands_the_path_to_highs_and_leaves_the_batch_alone(
     v0 = np.array([[1.5], [1.0]])
     highs = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend="highs")
     assert np.all(highs.ok), highs.message
-    seen = []
-
-    class Recording(jtotp.IpmBackend):
-        def solve_batch(self, problems, duals=False):
-            seen.append(super().solve_batch(problems, duals))
-            return seen[-1]
-
-    res = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend=Recording())
-    from jtotp.ipm import NO_START  # the case: the IPM alone has no start for path 0, and one for path 1
-    assert [sol.message == NO_START for sol in seen[0]] == [True, False]
+    ipm, seen = recording_ipm()
+    res = jtotp.retime(lines, lim, n_grid=100, start_velocity=v0, backend=ipm)
+    assert [sol.message == NO_START for sol in seen[0]] == [True, False]  # the case: the IPM alone starts path 1 only
     assert res.ok[0] and "solved by HiGHS" in res.message[0], res.message[0]
     np.testing.assert_allclose(res.duration[0], highs.duration[0], rtol=1e-12)
     assert res.ok[1] and "HiGHS" not in res.message[1], res.message[1]
@@ -271,14 +278,16 @@ def ruckig_state_duration(v0, a0, v1, a1):
     return traj.duration
 
 
+@BACKENDS
 @pytest.mark.parametrize("v0,a0,v1,a1", [(0.5, -5.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0), (0.5, 5.0, 0.0, 0.0),
                                          (0.0, 5.0, 0.0, 0.0), (1.0, 0.0, 1.0, -5.0), (1.9, -8.0, 0.3, 4.0)])
-def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a0, v1, a1):
+def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a0, v1, a1, backend):
     """start_acceleration / end_acceleration: the line from and to states with an acceleration (from rest too)
     against Ruckig's time-optimal motion between the same states; the nodes' values from scipy's spline within
-    the limits, the ramps from and to the given accelerations included; the samples start and end there."""
+    the limits, the ramps from and to the given accelerations included; the samples start and end there. Both
+    backends (the IPM's program with accelerations is compiled once for these shapes, and shared below)."""
     res = jtotp.retime(LINE, LIMITS.replace(jerk=J), n_grid=400, start_velocity=[v0], end_velocity=[v1],
-                       start_acceleration=[a0], end_acceleration=[a1])
+                       start_acceleration=[a0], end_acceleration=[a1], backend=backend)
     assert res.ok, res.message
     t_ref = ruckig_state_duration(v0, a0, v1, a1)
     assert abs(float(res.duration) / t_ref - 1) <= 0.005, (float(res.duration), t_ref)
@@ -289,6 +298,54 @@ def test_jerk_limited_line_from_a_moving_accelerating_state_matches_ruckig(v0, a
     traj = res.sample(1000.0)
     np.testing.assert_allclose([traj.qd[0, 0], traj.qd[-1, 0]], [v0, v1], rtol=1e-2, atol=1e-12)
     np.testing.assert_allclose([traj.qdd[0, 0], traj.qdd[-1, 0]], [a0, a1], rtol=1e-2, atol=1e-12)
+
+
+def test_ipm_batch_of_paths_at_rest_moving_and_accelerating():
+    """One backend="ipm" call with paths at rest, moving (no acceleration given) and accelerating (from rest, and
+    from and to moving states), jerk-limited at the Ruckig test's shapes (its compiled program): every path
+    solves, starts and ends in its given state, its T agrees with HiGHS's to 1e-7 (consistency; the references
+    are the Ruckig tests above), and the paths without a given acceleration have the T of a call without
+    accelerations (the moving-end program)."""
+    lim = LIMITS.replace(jerk=J)
+    lines = np.stack([LINE * f for f in (1.0, 0.8, 1.2, 1.0, 0.9)])
+    v0 = np.array([[0.0], [1.0], [0.0], [1.9], [0.5]])
+    v1 = np.array([[0.0], [0.0], [1.5], [0.3], [0.0]])
+    a0 = np.array([[0.0], [0.0], [5.0], [-8.0], [0.0]])  # a zero on a line: the path's own (q'' = 0)
+    a1 = np.array([[0.0], [0.0], [0.0], [4.0], [-5.0]])
+    kw = dict(n_grid=400, start_velocity=v0, end_velocity=v1, start_acceleration=a0, end_acceleration=a1)
+    res = jtotp.retime(lines, lim, backend="ipm", **kw)
+    assert np.all(res.ok), res.message
+    np.testing.assert_allclose(res.qd[:, [0, -1], 0], np.concatenate([v0, v1], axis=1), rtol=1e-12)
+    q1 = lines[:, -1, 0][:, None]  # q' along each line
+    np.testing.assert_allclose(res.end_sddot, np.concatenate([a0, a1], axis=1) / q1, rtol=1e-12, atol=1e-12)
+    highs = jtotp.retime(lines, lim, backend="highs", **kw)
+    np.testing.assert_allclose(res.duration, highs.duration, rtol=1e-7)
+    plain = jtotp.retime(lines[:2], lim, n_grid=400, start_velocity=v0[:2], end_velocity=v1[:2], backend="ipm")
+    np.testing.assert_allclose(res.duration[:2], plain.duration, rtol=1e-9)
+    traj = res.sample(1000.0)  # the samples leave and reach the given accelerations
+    for i in (2, 3, 4):
+        np.testing.assert_allclose(traj.qdd[i, [0, traj.lengths[i] - 1], 0], [a0[i, 0], a1[i, 0]], rtol=1e-2,
+                                   atol=1e-12)
+
+
+def test_ipm_without_a_start_next_to_an_accelerating_end_hands_it_to_highs():
+    """A short jerk-limited line from a fast accelerating start: the IPM's starts (profiles that leave the end
+    with its acceleration, `ipm._turn`) all violate its rows, and nothing proves it infeasible: `retime` solves
+    it by HiGHS and says so; the batch's other path is solved by the IPM."""
+    lim = LIMITS.replace(jerk=J)
+    lines = np.stack([LINE * 0.2, LINE])  # 0.4 rad from 1.5 rad/s, accelerating at 3 rad/s^2
+    v0, a0 = np.array([[1.5], [0.5]]), np.array([[3.0], [-5.0]])
+    kw = dict(n_grid=400, start_velocity=v0, start_acceleration=a0)
+    highs = jtotp.retime(lines, lim, backend="highs", **kw)
+    assert np.all(highs.ok), highs.message
+    ipm, seen = recording_ipm()
+    res = jtotp.retime(lines, lim, backend=ipm, **kw)
+    assert [sol.message == NO_START for sol in seen[0]] == [True, False]
+    assert "accelerating" in NO_START
+    assert res.ok[0] and "solved by HiGHS" in res.message[0], res.message[0]
+    np.testing.assert_allclose(res.duration[0], highs.duration[0], rtol=1e-12)
+    assert res.ok[1] and "HiGHS" not in res.message[1], res.message[1]
+    np.testing.assert_allclose(res.duration[1], highs.duration[1], rtol=1e-7)
 
 
 def test_second_order_line_from_an_accelerating_state():
@@ -358,8 +415,6 @@ def test_bad_end_accelerations_are_errors():
         jtotp.retime(w, jerk, end_acceleration=[np.nan, 0.0])
     with pytest.raises(ValueError, match="backwards"):  # from rest it must point forward along the path
         jtotp.retime(w, jerk, start_acceleration=[-1.0, -1.0])
-    with pytest.raises(ValueError, match="backend='highs'"):
-        jtotp.retime(w, jerk, start_acceleration=[1.0, 1.0], backend="ipm")
     # on a curved path the given acceleration must carry q'' sdot^2 (scipy's spline: jtotp's to rounding)
     curved = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]])
     _, dq, ddq = spline_derivatives(curved, np.array([0.0]))
