@@ -195,7 +195,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     (sddot = 0: q'' sdot^2, zero on a straight line): with jerk or torque-rate limits the acceleration ramps from
     and to it within them, as at rest (the ramp rows bound x_1 and x_{N-1} from both sides); without them the
     first and last segments' acceleration starts at once. Both backends, per path of a batch (at rest and moving
-    paths in one call); backend None chooses as for paths at rest.
+    paths in one call); backend None chooses as for paths at rest. A path whose moving end the IPM's interior
+    starts cannot leave within the rows (`ipm.NO_START`, not proven infeasible) is solved by HiGHS instead.
     `start_speed`, `end_speed` instead: joint speeds |qd| [rad/s] (a number, or (B,)) along the tangent there.
     `start_acceleration`, `end_acceleration`: joint accelerations (dof,) or (B, dof) at s = 0 and s = 1 (default:
     the path's at constant speed as above; at rest zero), for replanning from an accelerating robot and for
@@ -212,8 +213,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     the path's jerk bound min_j J_j / |q'_j|, to first order in the path's curvature); else the path is
     INFEASIBLE with a message naming the limit. Both backends, per path of a batch (paths at rest, moving and
     accelerating in one call; backend None chooses as for moving ends); the IPM may find no start next to an
-    accelerating end where HiGHS needs none (then that path is SOLVER_ERROR, saying so, or INFEASIBLE where
-    TOPP-RA's backward pass proves it). `motion_time` does not take them.
+    accelerating end where HiGHS needs none (then that path is INFEASIBLE where TOPP-RA's backward pass proves
+    it, else solved by HiGHS, its message saying so). `motion_time` does not take them.
     """
     deadline = None
     if time_limit is not None:
