@@ -193,16 +193,17 @@ def _limits_of(limits: Limits, robot) -> Limits:
 def _check_ends(w: np.ndarray, retime_kwargs: dict) -> ends_mod.Ends:
     """The batch's end states (popped from `retime_kwargs`), checked as `retime` checks them for the whole batch:
     shapes and values, and each velocity against its path's tangent at s = 0 and s = 1 (the spline that `retime`
-    samples, evaluated at the ends only), so that an error names the path's index in the batch and comes before
-    anything is sent."""
-    ends_mod.refuse_accelerations(retime_kwargs, "retime_ray")
-    ends = ends_mod.check(w.shape, **{k: retime_kwargs.pop(k, None) for k in ends_mod.NAMES})
-    if ends.given and retime_kwargs.get("bc_type", "not-a-knot") in path_mod.BC_TYPES:  # else: retime's error
-        grid = np.array([0.0, 0.5, 1.0])  # the ends' q' do not depend on the grid
+    samples, evaluated at the ends only), and each acceleration against the path there, so that an error names the
+    path's index in the batch and comes before anything is sent."""
+    ends = ends_mod.check(w.shape, **{k: retime_kwargs.pop(k, None) for k in ends_mod.NAMES + ends_mod.ACCEL_NAMES})
+    if (ends.given or ends.accelerating) and retime_kwargs.get("bc_type", "not-a-knot") in path_mod.BC_TYPES:
+        grid = np.array([0.0, 0.5, 1.0])  # the ends' q', q'' do not depend on the grid (else: retime's error)
         with jax.enable_x64(True):
             batch, _ = samples.sample(w, retime_kwargs.get("knots"), None, grid,
                                       retime_kwargs.get("bc_type", "not-a-knot"), None, True)
-        ends.x(batch.dq[:, [0, -1]], batch.valid)
+        x = ends.x(batch.dq[:, [0, -1]], batch.valid)
+        if ends.accelerating:
+            ends.u(batch.dq[:, [0, -1]], batch.ddq[:, [0, -1]], x, batch.valid)
     return ends
 
 
@@ -213,7 +214,7 @@ def retime_ray(waypoints, limits: Limits, *, robot=None, shard: int = 256, addre
     `cpus_per_actor` CPUs (HiGHS's threads) and `gpus_per_actor` GPUs each, gathered in input order. Connects to
     `address` (as `ray.init`; None: RAY_ADDRESS or a local Ray) unless Ray is initialised. Per-path limits
     ((B, dof) arrays) are split with the paths, and so are per-path end states (`start_velocity`, `end_velocity`
-    (B, dof), `start_speed`, `end_speed` (B,)): they are checked here for the whole batch, against each path's
+    (B, dof), `start_speed`, `end_speed` (B,), `start_acceleration`, `end_acceleration` (B, dof)): they are checked here for the whole batch, against each path's
     tangent too, with `retime`'s errors, before any shard is sent. The result equals `jtotp.retime`'s with the same
     backend."""
     w = np.asarray(waypoints, np.float64)
@@ -294,7 +295,7 @@ class _DatasetSolver:
     def _ends(self, batch: dict, n: int, idx) -> dict:
         """The end states of the rows `idx`: a column of that name (one value per row) or the keyword's."""
         out = dict(self.ends)
-        for name in ends_mod.NAMES:
+        for name in ends_mod.NAMES + ends_mod.ACCEL_NAMES:
             if name in batch:
                 out[name] = np.array([np.asarray(v, np.float64) for v in batch[name]]).reshape(n, -1)[idx]
                 out[name] = out[name][:, 0] if name.endswith("speed") else out[name]
@@ -353,8 +354,8 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
     come as columns (`_limit_columns`). With `backend=None` the backend is `retime`'s for a batch of the dataset's
     size (`ds.count()`, from metadata for Parquet); where that is "the IPM once compiled" each worker decides once,
     on its first batch (its machine's disk cache), so pass `backend=` for one solver throughout a cluster.
-    Moving end states, as in `retime`: a keyword `start_velocity`, `end_velocity` ((dof,)), `start_speed`,
-    `end_speed` (a number) holds for every row; per-row values come as columns of those names (a (dof,) array
+    Moving end states, as in `retime`: a keyword `start_velocity`, `end_velocity`, `start_acceleration`,
+    `end_acceleration` ((dof,)), `start_speed`, `end_speed` (a number) holds for every row; per-row values come as columns of those names (a (dof,) array
     or a number per row, 0 for rest; a column replaces the keyword), passed through to the output like the
     others. Rows have no fixed position in a streamed dataset, so per-path arrays are not taken as keywords. The
     keywords are checked here; a column's values, and every velocity against its path's tangent, by `retime` in
@@ -366,10 +367,10 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
         raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
-    ends_mod.refuse_accelerations(retime_kwargs, "retime_dataset")
-    ends = {k: retime_kwargs.pop(k) for k in ends_mod.NAMES if retime_kwargs.get(k) is not None}
+    ends = {k: retime_kwargs.pop(k) for k in ends_mod.NAMES + ends_mod.ACCEL_NAMES if retime_kwargs.get(k) is not None}
     for k, v in ends.items():
-        one = "joint speed (a number)" if k.endswith("speed") else "joint velocity (dof,)"
+        one = ("joint speed (a number)" if k.endswith("speed") else
+               f"joint {'acceleration' if k.endswith('acceleration') else 'velocity'} (dof,)")
         if np.ndim(v) != (0 if k.endswith("speed") else 1):
             raise ValueError(f"{k}: retime_dataset takes one {one} for every row, got shape {np.shape(v)}; per-row "
                              f"values come as a column {k!r}")

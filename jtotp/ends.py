@@ -265,12 +265,3 @@ def state_excess(batch, i: int, x, u, bounds, names, given=(True, True)):
                         f"{names[j]!r} is beyond its {kind} limit {lim:.6g} at s = {e}: the "
                         f"{('start', 'end')[e]} state itself must lie within the {kind} limits")
     return None
-
-
-def refuse_accelerations(kwargs: dict, where: str) -> None:
-    """A ValueError where `kwargs` give start_acceleration / end_acceleration to an entry point that does not
-    take them yet (`where`: its name)."""
-    given = [k for k in ACCEL_NAMES if kwargs.get(k) is not None]
-    if given:
-        raise ValueError(f"{where} does not take {' / '.join(given)} yet: call jtotp.retime for such end states")
-

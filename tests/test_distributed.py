@@ -227,13 +227,15 @@ def ends_paths():
 
 def test_retime_ray_with_moving_ends_equals_local(one_node, ends_paths):
     """Per-path start speeds (some paths at rest) and end velocities (some rows zero), sliced with their paths
-    into shards of 4 and of 5, against `jtotp.retime` of the whole batch; then one speed for every path."""
+    into shards of 4 and of 5, against `jtotp.retime` of the whole batch; then one speed for every path; then
+    per-path start accelerations (from rest) in shards of 3."""
     w, unit = ends_paths
     kw = dict(n_grid=N_GRID, backend="highs")
     cases = [dict(start_speed=np.array([0.3, 0.5, 0.0, 0.2, 0.0, 0.4]),
                   end_velocity=np.array([0.2, 0.3, 0.0, 0.0, 0.1, 0.0])[:, None] * unit[:, 1]),
-             dict(end_speed=0.25, start_velocity=0.1 * unit[:, 0])]
-    for ends, shard in zip(cases, (4, 5)):
+             dict(end_speed=0.25, start_velocity=0.1 * unit[:, 0]),
+             dict(start_acceleration=2.0 * unit[:, 0], end_speed=0.2)]  # from rest, accelerating along the path
+    for ends, shard in zip(cases, (4, 5, 3)):
         ref = jtotp.retime(w, ENDS_LIMITS, **kw, **ends)
         assert ref.status[1] == jtotp.Status.INVALID_INPUT and np.sum(ref.ok) == 5, ref.message
         res = distributed.retime_ray(w, ENDS_LIMITS, shard=shard, **kw, **ends)
@@ -265,21 +267,33 @@ def test_retime_ray_refuses_a_bad_end_before_sending(ends_paths, monkeypatch):
             jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, **ends)
         with pytest.raises(ValueError, match=match):
             distributed.retime_ray(w, ENDS_LIMITS, n_grid=N_GRID, **ends)
-    with pytest.raises(ValueError, match="retime_ray does not take start_acceleration yet"):  # retime's only
-        distributed.retime_ray(w, ENDS_LIMITS, n_grid=N_GRID, start_acceleration=np.zeros(w.shape[-1]))
+    off = 2.0 * unit[:, 0]
+    off[3] = [0.0, 2.0, 0.0]  # an acceleration from rest off path 3's tangent
+    with pytest.raises(ValueError) as local:
+        jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, start_acceleration=off)
+    assert "start_acceleration of path 3 is not an acceleration along the path" in str(local.value)
+    with pytest.raises(ValueError) as ray_error:
+        distributed.retime_ray(w, ENDS_LIMITS, shard=4, n_grid=N_GRID, start_acceleration=off)
+    assert str(ray_error.value) == str(local.value)
 
 
 def test_retime_dataset_with_moving_ends(one_node, ends_paths):
-    """Per-row start speeds as a column (some 0: at rest) and one end speed for every row as a keyword, against
-    `jtotp.retime`; a per-row array as a keyword is refused (rows have no fixed order)."""
-    w, _ = ends_paths
+    """Per-row start speeds and start accelerations as columns (some speeds 0: at rest) and one end speed for
+    every row as a keyword, against `jtotp.retime`; a per-row array as a keyword is refused (rows have no fixed order)."""
+    w, unit = ends_paths
     start = np.array([0.3, 0.5, 0.0, 0.2, 0.0, 0.4])
-    ds = ray.data.from_items([dict(id=i, start_speed=start[i], waypoints=w[i]) for i in range(len(w))][::-1],
-                             override_num_blocks=2)
+    accel = np.zeros((len(w), 3))  # per-row start accelerations along the path: q'' sdot^2 + q' sddot
+    for i in np.flatnonzero(np.all(np.isfinite(w), axis=(1, 2))):
+        _, dq, ddq = spline_derivatives(w[i], np.array([0.0]))
+        accel[i] = ddq[0] * (start[i] / np.linalg.norm(dq[0])) ** 2 + dq[0] * 0.5
+    ds = ray.data.from_items([dict(id=i, start_speed=start[i], start_acceleration=accel[i], waypoints=w[i])
+                              for i in range(len(w))][::-1], override_num_blocks=2)
     out = distributed.retime_dataset(ds, ENDS_LIMITS, batch_size=4, actors=1, n_grid=N_GRID, end_speed=0.25,
                                      backend="highs").take_all()
     got = sorted(out, key=lambda o: o["id"])
-    ref = jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, backend="highs", start_speed=start, end_speed=0.25)
+    ref = jtotp.retime(w, ENDS_LIMITS, n_grid=N_GRID, backend="highs", start_speed=start, end_speed=0.25,
+                       start_acceleration=accel)
+    assert np.sum(ref.ok) == 5 and np.all(ref.end_sddot[ref.ok, 0] > 0.4), ref.message  # they do accelerate
     np.testing.assert_array_equal([o["status"] for o in got], ref.status)
     np.testing.assert_allclose([o["duration"] for o in got], ref.duration, rtol=1e-9, atol=0)
     np.testing.assert_array_equal([o["start_speed"] for o in got], start)  # passed through
