@@ -1,6 +1,7 @@
-"""The gradient's program compiled with XLA's default LLVM optimisation and at level 0 (`jtotp._xla.GRADIENT`):
-compile time (each form traced and compiled afresh, alternated) and run time for one bundled path (torque and
-jerk limits, N = 100), the forms' calls alternated in one process, median and spread.
+"""The gradient's reverse pass through MJX (`Robot.pull_back_program`, the part of a gradient step that
+`jtotp._xla.GRADIENT` compiles at LLVM's optimisation level 0) compiled with XLA's default and at level 0: compile
+time (each form traced and compiled afresh, alternated) and run time of one call on the states of one bundled path
+(N = 100: 101 states in calls of `Robot.vjp_chunk`), the forms' calls alternated in one process, median and spread.
 
 Run: python benchmarks/gradient_options.py [--rounds 2] [--calls 15]. Writes results/gradient_options.json.
 """
@@ -17,29 +18,21 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jtotp  # noqa: E402
-from jtotp import _cache, _xla, sensitivity  # noqa: E402
+from jtotp import _cache, _xla, samples  # noqa: E402
 from jtotp.examples import example_paths  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 
 
-def gradient_arguments(robot, limits, waypoints):
-    """The arguments of the gradient's program in a `value_and_grad(motion_time)` step (captured from one)."""
-    captured = {}
-    program = sensitivity._gradients
-    original = program._load_or_compile
-
-    def grab(key, args, kwargs, static, tuned_process=False):
-        captured.update(args=args, static=static)
-        return original(key, args, kwargs, static, tuned_process)
-
-    program._load_or_compile = grab
-    try:
-        program.clear_cache()
-        jax.value_and_grad(lambda w: jtotp.motion_time(w, limits, robot=robot))(waypoints)
-    finally:
-        del program._load_or_compile
-    return captured["args"], captured["static"]
+def pull_back_arguments(robot, waypoints):
+    """The pull-back's inputs for one path: its states (q, q', q'') on the default grid, in the chunk size of a
+    gradient step, and cotangents of m, c, g (random: the run time does not depend on them)."""
+    b, _ = samples.sample(waypoints, None, 100, None, "not-a-knot", None, merge=False)
+    n = robot.vjp_chunk
+    states = [np.asarray(a[0, :n]) for a in (b.q, b.dq, b.ddq)]
+    states = [np.concatenate([a, np.repeat(a[:1], n - len(a), 0)]) for a in states]  # padded as in_chunks does
+    cot = list(np.random.default_rng(0).normal(size=(3, n, robot.dof)))
+    return states + cot, -(-len(b.s) // n)
 
 
 def main():
@@ -49,16 +42,15 @@ def main():
     parser.add_argument("--out", default=str(HERE / "results"))
     args = parser.parse_args()
     robot = jtotp.Robot.default()
-    limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
-    inputs, static = gradient_arguments(robot, limits, jnp.asarray(example_paths()[0]))
+    inputs, calls_per_path = pull_back_arguments(robot, example_paths()[0])
+    fn = robot.pull_back_program().fn
     forms = {"default": dict(_xla.MJX or {}), "level 0": _xla.GRADIENT}
     compile_s, exes = {k: [] for k in forms}, {}
     for _ in range(args.rounds):
         for name, options in forms.items():
             jax.clear_caches()  # trace afresh, as a new process would
             t0 = time.perf_counter()
-            lowered = jax.jit(sensitivity._lagrangian_gradients, static_argnames=("static",),
-                              compiler_options=options).lower(*inputs, **static)
+            lowered = jax.jit(fn, compiler_options=options).lower(*inputs)
             t1 = time.perf_counter()
             exes[name] = lowered.compile()
             compile_s[name].append((t1 - t0, time.perf_counter() - t1))
@@ -73,7 +65,8 @@ def main():
     rows = {name: dict(lower_s=[c[0] for c in compile_s[name]], compile_s=[c[1] for c in compile_s[name]],
                        run_ms_median=1e3 * float(np.median(run_s[name])),
                        run_ms_spread=[1e3 * min(run_s[name]), 1e3 * max(run_s[name])]) for name in forms}
-    summary = dict(forms=rows, max_abs_diff=float(jnp.max(jnp.abs(outs["default"] - outs["level 0"]))),
+    summary = dict(forms=rows, states_per_call=robot.vjp_chunk, calls_per_path=calls_per_path,
+                   max_abs_diff=float(jnp.max(jnp.abs(outs["default"] - outs["level 0"]))),
                    run_ratio=rows["level 0"]["run_ms_median"] / rows["default"]["run_ms_median"],
                    compile_ratio=float(np.median(rows["level 0"]["compile_s"]) / np.median(rows["default"]["compile_s"])),
                    command="python benchmarks/gradient_options.py", jax=jax.__version__,

@@ -97,6 +97,7 @@ class Program:
 
     def __init__(self, fn, name: str, static_argnames=(), compiler_options=None, tuned=None):
         self.name = name
+        self.fn = fn
         self.tuned = tuned
         self.static = tuple(static_argnames)
         self.jitted = jax.jit(fn, static_argnames=self.static, compiler_options=compiler_options)

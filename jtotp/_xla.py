@@ -17,9 +17,9 @@ def _jax_version() -> tuple:
 
 MJX = {"xla_cpu_use_fusion_emitters": False} if _jax_version() < (0, 11) else None
 
-# The gradient's program (reverse mode through MJX) at LLVM's optimisation level 0: a path optimiser meets its
-# compilation at its first step. Measured on one bundled path (2 cores, benchmarks/README.md): about half the
-# compile time; the run 1.45x the default's (85 against 123 ms median)
+# The gradient's reverse pass through MJX (`Robot.pull_back_program`) at LLVM's optimisation level 0: a path
+# optimiser meets its compilation at its first step. Measured on the states of one bundled path (2 cores,
+# benchmarks/README.md): 13.6 against 23.7 s to compile; a call of 32 states 7.8 against 2.6 ms
 GRADIENT = {**(MJX or {}), "xla_backend_optimization_level": 0}
 
 

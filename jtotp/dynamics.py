@@ -280,14 +280,18 @@ class Robot:
 
     @functools.cached_property
     def _tool(self):
+        return self._shared(f"tool-{self.tool_site}", lambda: _cache.Program(
+            jax.vmap(self._tool_node), f"mjx-tool-{self.key[:16]}-{self.tool_site}", compiler_options=_xla.MJX))
+
+    @functools.cached_property
+    def _tool_node(self):
+        """(v, a) (3,) of the tool site at one node from q, q', q'' (dof,): the one definition behind the rows
+        (`tool_coefficients`) and the gradient's (`tool_terms`, `tool_cotangents`)."""
+        import mujoco
+
         if self.tool_site is None:
             raise ValueError("this robot has no tool site: load it with Robot.from_file(..., tool_site=name) for "
                              "tool_speed / tool_acceleration limits")
-        return self._shared(f"tool-{self.tool_site}", self._tool_function)
-
-    def _tool_function(self):
-        import mujoco
-
         mjx, mx = _mjx(), self._mjx_model
         qadr, _, template = self._constants
         site = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, self.tool_site)
@@ -302,20 +306,19 @@ class Robot:
             velocity = lambda q, dq: jax.jvp(position, (q,), (dq,))[1]
             return jax.jvp(velocity, (q, dq), (dq, ddq))
 
-        return _cache.Program(jax.vmap(node), f"mjx-tool-{self.key[:16]}-{self.tool_site}",
-                              compiler_options=_xla.MJX)
+        return node
 
     def tool_terms(self, q, dq, ddq):
         """(v, a) of the tool site, each (..., 3), for jax arrays (..., dof), traceable and differentiable (the
         sensitivity's): its velocity is v sdot and its acceleration a sdot^2 + v sddot along a path q(s)
         (v = J q', a = J q'' + (dJ/dq q') q', J the site's translational Jacobian, world frame)."""
         shape = q.shape[:-1] + (3,)
-        v, a = self._tool(*(a.reshape(-1, self.dof) for a in (q, dq, ddq)))
+        v, a = jax.vmap(self._tool_node)(*(a.reshape(-1, self.dof) for a in (q, dq, ddq)))
         return v.reshape(shape), a.reshape(shape)
 
     def tool_coefficients(self, q, dq, ddq):
         """`tool_terms` for numpy arrays (..., dof), in chunks as `coefficients`: (v, a), each (..., 3)."""
-        return self._chunked(self._tool, q, dq, ddq)
+        return self._chunked(self._tool, self.chunk, q, dq, ddq)
 
     def inverse_coefficients(self, q, dq, ddq):
         """(m, c, g) like `coefficients` (the same definition, `_node`), traceable and differentiable (the
@@ -326,22 +329,59 @@ class Robot:
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""
-        return self._chunked(self._coefficients, q, dq, ddq)
+        return self._chunked(self._coefficients, self.chunk, q, dq, ddq)
 
-    def _chunked(self, program, q, dq, ddq):
-        """program's outputs (..., width) for numpy states (..., dof), in chunks of `chunk` states (`_cache.in_chunks`:
-        one compilation for every batch shape, and a state's terms whatever batch it came in)."""
-        q, dq, ddq = (np.asarray(a, np.float64) for a in (q, dq, ddq))  # numpy: no conversion to compile
-        if q.shape[-1] != self.dof:
+    def coefficient_cotangents(self, q, dq, ddq, cotangent):
+        """The pull-back of cotangents (of m, c, g, each (..., dof)) through `_node` to q, q', q'' (..., dof)
+        each: reverse mode through MJX in a program of its own, shared by every gradient of this model (limits,
+        grids and families differ only in what comes before it)."""
+        return self._pull_back("coefficients", q, dq, ddq, cotangent)
+
+    def tool_cotangents(self, q, dq, ddq, cotangent):
+        """`coefficient_cotangents` for the tool site's (v, a) (cotangents (..., 3) each)."""
+        return self._pull_back("tool", q, dq, ddq, cotangent)
+
+    def _pull_back(self, name, q, dq, ddq, cotangent):
+        arrays, program = (q, dq, ddq, *cotangent), self.pull_back_program(name)
+        if any(isinstance(a, jax.core.Tracer) for a in arrays):  # inside a user's jit or vmap: traced into it
+            return tuple(a.reshape(q.shape) for a in program.fn(*(a.reshape(-1, a.shape[-1]) for a in arrays)))
+        return self._chunked(program, self.vjp_chunk, *arrays)
+
+    def pull_back_program(self, name: str = "coefficients"):
+        """The compiled pull-back through `_node` ("coefficients") or the tool site's node ("tool"): a
+        `_cache.Program` of (q, q', q'', *cotangents) (n, width) each, shared by the robots of this model."""
+        if name == "coefficients":
+            node, tag = self._node, "coefficients"
+        else:
+            node, tag = self._tool_node, f"tool-{self.tool_site}"
+        return self._shared(f"{tag}-vjp", lambda: _cache.Program(
+            functools.partial(_pull, node), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT))
+
+    def _chunked(self, program, chunk, q, *rest):
+        """program's outputs (..., width) for numpy arrays (..., width) (states first), in chunks of `chunk` rows
+        (`_cache.in_chunks`: one compilation for every batch shape, and a state's terms whatever batch it came in)."""
+        arrays = [np.asarray(a, np.float64) for a in (q, *rest)]  # numpy: no conversion to compile
+        if arrays[0].shape[-1] != self.dof:
             raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the path has "
-                             f"{q.shape[-1]} columns; pass waypoints with one column per retimed joint")
-        out = _cache.in_chunks(program, self.chunk, [a.reshape(-1, self.dof) for a in (q, dq, ddq)])
-        return tuple(a.reshape(q.shape[:-1] + a.shape[-1:]) for a in out)
+                             f"{arrays[0].shape[-1]} columns; pass waypoints with one column per retimed joint")
+        out = _cache.in_chunks(program, chunk, [a.reshape(-1, a.shape[-1]) for a in arrays])
+        return tuple(a.reshape(arrays[0].shape[:-1] + a.shape[-1:]) for a in out)
 
     @property
     def chunk(self) -> int:
         """States per compiled MJX call (a larger chunk suits an accelerator)."""
         return 1024 if jax.default_backend() == "cpu" else 65536
+
+    @property
+    def vjp_chunk(self) -> int:
+        """States per compiled MJX pull-back call: small on a CPU, where one path of a gradient step (N = 100) is
+        101 states, and a reverse pass over padding costs as much as one over the path."""
+        return 32 if jax.default_backend() == "cpu" else 65536
+
+
+def _pull(node, q, dq, ddq, *cotangent):
+    """Reverse mode through a node function vmapped over states (n, dof): the cotangents of q, q', q''."""
+    return jax.vjp(jax.vmap(node), q, dq, ddq)[1](tuple(cotangent))
 
 
 def _friction_values(value, dof: int, name: str) -> np.ndarray:

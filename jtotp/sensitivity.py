@@ -16,13 +16,14 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from . import _cache, _xla, constraints, timing
+from . import _cache, constraints, timing
 from . import ends as ends_mod
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
 from .retime import solve_batch
-from .samples import check_knots, grid_points, spline_of
+from . import samples as samples_mod
+from .samples import check_knots, grid_points, spline_chunk, spline_of
 
 
 def _bounds(limits: Limits, dof: int):
@@ -59,15 +60,16 @@ class _Static:
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
-    """d/dtheta of each path's Lagrangian along dtheta, as gradient . dtheta with the per-path gradients from one
-    jitted VJP (cached across calls; the dot product is linear in dtheta, so grad, jvp and jacfwd all use it).
+    """d/dtheta of each path's Lagrangian along dtheta, as gradient . dtheta with the per-path gradients of
+    `_lagrangian_gradients` (compiled programs, cached; the dot product is linear in dtheta, so grad, jvp and
+    jacfwd all use it).
     Paths are the leading axis of waypoints, x, mu and ok (added here for a single path)."""
     (waypoints, leaves, speeds), (dw, dleaves, dspeeds) = theta, dtheta
     single = waypoints.ndim == 2
     if single:
         waypoints, dw, x, mu, ok, speeds, dspeeds = (jax.tree_util.tree_map(lambda a: a[None], v)
                                                      for v in (waypoints, dw, x, mu, ok, speeds, dspeeds))
-    g_w, g_leaves, g_speeds = _gradients(waypoints, leaves, speeds, x, mu, ok, static=static)
+    g_w, g_leaves, g_speeds = _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static)
     out = jnp.sum(g_w * dw, axis=(-1, -2))
     for g, d in zip(g_leaves, dleaves):
         out = out + jnp.sum((g * d).reshape(g.shape[0], -1), axis=1)
@@ -76,35 +78,83 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
     return out[0] if single else out
 
 
-def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static):
+def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static: _Static):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof), with the limits broadcast to
-    one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) each."""
-    per_path = [jnp.broadcast_to(leaf, (waypoints.shape[0],) + leaf.shape) for leaf in leaves]
-    total = lambda w, lv, sp: jnp.sum(_batch_lagrangian(w, lv, sp, x, mu, ok, static))
-    return jax.grad(total, argnums=(0, 1, 2))(waypoints, per_path, speeds)
+    one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) each.
 
-
-_gradients = _cache.Program(_lagrangian_gradients, "gradient", static_argnames=("static",),
-                            compiler_options=_xla.GRADIENT)
-
-
-def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
-    """Each path's Lagrangian sum_i mu_i G_i(x, theta) (B,): `constraints.lagrangian` of the rows that
-    `constraints.problem` builds from the spline's q', q'' and, with a robot, MJX's m, c, g (every node, one
-    inverse-dynamics call: static shapes). `leaves` carry a leading path axis (one copy of the limits per path).
-    With moving ends (`speeds`, the given ones of start and end, (B,) each) the ends' x = (speed / |q'|)^2 depend
-    on theta: they replace x*'s ends, the rows run from them, and T(x) itself joins the Lagrangian."""
+    In stages, each a program of its own (cached, compiled once): the spline's states q, q', q''; the robot's
+    terms (MJX's m, c, g and the tool's v, a, as the solver's rows have them); the Lagrangian's gradient in the
+    states and terms (`_term_gradients`, no MJX: what differs between limit sets, families and grids); the terms'
+    cotangents pulled back through MJX to the states (`Robot.coefficient_cotangents`: one reverse pass per robot
+    model, shared by every gradient of it); and the states' cotangents through the spline to the waypoints."""
+    # jnp here would stage into the caller's differentiation trace: with concrete inputs (no user jit or vmap)
+    # the stages run as compiled programs on numpy arrays, and jnp is used only where everything is traced
+    traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves((waypoints, leaves, speeds, x, mu)))
+    xp = jnp if traced else np
     # a failed path (NaN waypoints, ...) is replaced by a harmless one: zero gradient, never NaN
-    safe = jnp.where(ok[..., None, None], waypoints, jnp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
-    s = np.asarray(static.s)
-    knots = None if static.knots is None else jnp.asarray(static.knots)
-    q, dq, ddq = jax.vmap(lambda w: _samples(w, jnp.asarray(s), knots, static.bc_type))(safe)
-    terms = {"path": (dq, ddq, jnp.zeros_like(dq))}
-    if static.robot is not None:
-        terms["dynamics"] = static.robot.inverse_coefficients(q, dq, ddq)  # (m, c, g)
+    ok = xp.asarray(ok)
+    safe = xp.where(ok[..., None, None], waypoints, xp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
+    s = xp.asarray(static.s)
+    knots = None if static.knots is None else xp.asarray(static.knots)
+    if traced:
+        q, dq, ddq = _states_of(safe, s, knots, static.bc_type)
+    else:
+        p = _cache.in_chunks(samples_mod._sample_batch, spline_chunk(), [safe], s, knots,
+                             bc_type=static.bc_type)[2]  # the forward solve's own program
+        q, dq, ddq = p.q, p.dq, p.ddq
+    terms, robot = {}, static.robot
+    if robot is not None:
+        terms["dynamics"] = (robot.inverse_coefficients if traced else robot.coefficients)(q, dq, ddq)
     if any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names):
-        terms["tool"] = static.robot.tool_terms(q, dq, ddq)  # (v, a)
-    dof = waypoints.shape[-1]
+        terms["tool"] = (robot.tool_terms if traced else robot.tool_coefficients)(q, dq, ddq)
+    g_terms, (g_dq, g_ddq), g_leaves, g_speeds = _term_gradients(terms, (dq, ddq), leaves, speeds, x, mu, ok,
+                                                                 static=static)
+    cot = [xp.zeros_like(q), xp.asarray(g_dq), xp.asarray(g_ddq)]
+    for name, pull in (("dynamics", "coefficient_cotangents"), ("tool", "tool_cotangents")):
+        if name in terms:
+            pulled = getattr(robot, pull)(q, dq, ddq, [xp.asarray(g) for g in g_terms[name]])
+            cot = [a + b for a, b in zip(cot, pulled)]
+    if traced:
+        g_w = _spline_pull_back(safe, *cot, s, knots, static.bc_type)
+    else:
+        g_w = _cache.in_chunks(_spline_cotangents, spline_chunk(), [safe, *cot], s, knots, bc_type=static.bc_type)
+    return xp.where(ok[..., None, None], g_w, 0.0), g_leaves, g_speeds
+
+
+def _term_gradient_program(terms, path, leaves, speeds, x, mu, ok, static):
+    """Gradients of the paths' Lagrangians (summed) wrt the robot's terms {name: tuple of (B, N+1, width)}, the
+    path's (q', q'') (B, N+1, dof) each, the limits (one copy per path, (B, *leaf)) and the end speeds (B,)."""
+    per_path = [jnp.broadcast_to(leaf, (x.shape[0],) + leaf.shape) for leaf in leaves]
+    total = lambda t, p, lv, sp: jnp.sum(_batch_lagrangian(t, p, lv, sp, x, mu, ok, static))
+    return jax.grad(total, argnums=(0, 1, 2, 3))(terms, path, per_path, speeds)
+
+
+_term_gradients = _cache.Program(_term_gradient_program, "gradient", static_argnames=("static",))
+
+
+def _states_of(waypoints, s, knots, bc_type):
+    """q, q', q'' (B, N+1, dof) each of the paths' splines on s."""
+    return jax.vmap(lambda w: _samples(w, s, knots, bc_type))(waypoints)
+
+
+def _spline_pull_back(waypoints, cq, cdq, cddq, s, knots, bc_type):
+    """The states' cotangents (B, N+1, dof) each pulled back through the spline to the waypoints (B, W, dof)."""
+    return jax.vjp(lambda w: _states_of(w, s, knots, bc_type), waypoints)[1]((cq, cdq, cddq))[0]
+
+
+_spline_cotangents = _cache.Program(_spline_pull_back, "spline-vjp", static_argnames=("bc_type",))
+
+
+def _batch_lagrangian(terms, path, leaves, speeds, x, mu, ok, static: _Static):
+    """Each path's Lagrangian sum_i mu_i G_i(x, theta) (B,): `constraints.lagrangian` of the rows that
+    `constraints.problem` builds from the path's q', q'' (B, N+1, dof) each and, with a robot, MJX's m, c, g and
+    the tool's v, a (`terms`, as the solver's rows have them). `leaves` carry a leading path axis (one copy of the
+    limits per path). With moving ends (`speeds`, the given ones of start and end, (B,) each) the ends' x =
+    (speed / |q'|)^2 depend on theta: they replace x*'s ends, the rows run from them, and T(x) itself joins the
+    Lagrangian."""
+    dq, ddq = path
+    s = np.asarray(static.s)
+    dof = dq.shape[-1]
     moving = any(static.moving)
     ends = jnp.zeros(x.shape[:-1] + (2,))
     given = iter(speeds)
@@ -114,11 +164,11 @@ def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
     if moving:
         x = x.at[:, 0].set(ends[:, 0]).at[:, -1].set(ends[:, 1])
 
-    def one(terms, lv, xb, mb, eb):
+    def one(terms, dq, ddq, lv, xb, mb, eb):
         lower, upper, slope = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
-        quantities = {"path": constraints.Affine(*terms["path"])}
+        quantities = {"path": constraints.Affine(dq, ddq, jnp.zeros_like(dq))}
         if "dynamics" in terms:
-            quantities.update(constraints.dynamic_quantities(*terms["dynamics"], terms["path"][0], static.friction))
+            quantities.update(constraints.dynamic_quantities(*terms["dynamics"], dq, static.friction))
         if "tool" in terms:
             quantities.update(constraints.tool_quantities(*terms["tool"]))
         delta = jnp.asarray(np.diff(s))
@@ -127,7 +177,7 @@ def _batch_lagrangian(waypoints, leaves, speeds, x, mu, ok, static: _Static):
         value = constraints.lagrangian(p, xb, mb)
         return value + timing.total_time(xb, delta) if moving else value
 
-    return jax.vmap(one)(terms, leaves, x, mu, ends) * ok
+    return jax.vmap(one)(terms, dq, ddq, leaves, x, mu, ends) * ok
 
 
 def _samples(waypoints, s, knots, bc_type):

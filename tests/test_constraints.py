@@ -266,13 +266,13 @@ def test_every_consumer_reads_the_same_definitions(monkeypatch):
         return build(quantities, delta, scale(lower), scale(upper), names, select, slope, ends, accel)
 
     monkeypatch.setattr(constraints, "problem", halved)
-    jtotp.sensitivity._gradients.clear_cache()  # its compilation traced the unpatched definitions
+    jtotp.sensitivity._term_gradients.clear_cache()  # its compilation traced the unpatched definitions
     for backend in ("highs", "ipm"):
         got = jtotp.retime(wps, limits, n_grid=60, backend=backend).duration
         np.testing.assert_allclose(got, want[backend], rtol=1e-9)
     np.testing.assert_allclose(grad(limits), g_half, rtol=1e-6, atol=1e-9 * float(jnp.abs(g_half).max()))
     monkeypatch.undo()
-    jtotp.sensitivity._gradients.clear_cache()
+    jtotp.sensitivity._term_gradients.clear_cache()
 
 
 def test_a_failed_multiplier_solve_is_a_status_not_a_zero_gradient(monkeypatch):

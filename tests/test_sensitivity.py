@@ -83,6 +83,21 @@ def test_gradients_with_torque_limits(panda):
         check(g @ dv, fd)
 
 
+def test_gradients_of_one_robot_share_its_reverse_pass_through_mjx(panda):
+    """Other grids and limit families compile their Lagrangian's gradient again, never MJX's reverse pass (the
+    costly compilation, one per robot model): equal grads for equal inputs from either."""
+    from jtotp import _cache
+
+    robot, lim, wps = panda
+    grad = lambda lim, n: jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot, n_grid=n).sum())(wps[:2])
+    first = grad(lim.replace(torque_rate=None), 30)
+    before = len(_cache.COMPILED)
+    second = grad(lim, 40)
+    new = _cache.COMPILED[before:]
+    assert "gradient" in new and not any("-vjp-" in name for name in new), new
+    assert np.all(np.isfinite(second)) and np.any(second != 0) and np.any(first != second)
+
+
 def test_jit_vmap_and_batched_sum_agree():
     rng = np.random.default_rng(3)
     wps = jnp.asarray(rng.uniform(-1, 1, (4, 5, 3)))
