@@ -247,7 +247,9 @@ def _retime_parquet(args) -> int:
 
 
 def _ends(args) -> dict:
-    """--start-speed / --end-speed as `retime`'s start_speed / end_speed (checked as there: `ends.check_speed`)."""
+    """--start-speed / --end-speed as `retime`'s start_speed / end_speed (checked as there: `ends.check_speed`),
+    --start-acceleration / --end-acceleration as its start_acceleration / end_acceleration (dof,) (checked against
+    each path by `retime`, before its solve)."""
     from jtotp import ends
 
     for flag in ("start_speed", "end_speed"):
@@ -256,7 +258,15 @@ def _ends(args) -> dict:
             ends.check_speed(speed, flag, ())
         except ValueError:
             raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}") from None
-    return dict(start_speed=args.start_speed, end_speed=args.end_speed)
+    accelerations = {}
+    for flag in ("start_acceleration", "end_acceleration"):
+        text = getattr(args, flag)
+        try:
+            accelerations[flag] = None if text is None else np.atleast_1d(_vector(text))
+        except InputError:
+            raise InputError(f"--{flag.replace('_', '-')}: expected joint accelerations [rad/s^2], one per joint, "
+                             f"comma-separated, got {text!r}") from None
+    return dict(start_speed=args.start_speed, end_speed=args.end_speed, **accelerations)
 
 
 def _retime(args) -> int:
@@ -279,7 +289,10 @@ def _retime(args) -> int:
     dense = (args.rate or 1000.0) if args.dense_check else None
     ends = _ends(args)
     if args.ray is not None:  # one path goes as a batch of one
-        res = _distributed(args.ray).retime_ray(wps if wps.ndim == 3 else wps[None], limits, robot=robot,
+        batch = wps if wps.ndim == 3 else wps[None]
+        ends.update({k: None if v is None else np.broadcast_to(v, (len(batch),) + v.shape)  # per path on Ray
+                     for k, v in ends.items() if k.endswith("acceleration")})
+        res = _distributed(args.ray).retime_ray(batch, limits, robot=robot,
                                                 n_grid=args.n_grid, dense_check=dense, backend=args.backend, **ends)
         res = res if wps.ndim == 3 else res[0]
     else:
@@ -474,6 +487,12 @@ def main(argv=None) -> int:
     rt.add_argument("--end-speed", type=float, help="end moving: joint speed |qd| [rad/s] along the tangent at "
                     "the path's end (default: at rest). Both apply to every path, with --ray too; Parquet inputs "
                     "may instead hold per-path columns start_speed / end_speed")
+    for end in ("start", "end"):
+        rt.add_argument(f"--{end}-acceleration", help=f"joint accelerations qdd [rad/s^2] at the path's {end}, one per "
+                        "joint, comma-separated (default: the path's at constant speed; at rest zero). Along the "
+                        "path qdd = q'' sdot^2 + q' sddot: its part off the tangent q' must be q'' sdot^2 (from rest: "
+                        "none); every path, with --ray too (Parquet inputs may hold per-path columns "
+                        f"{end}_acceleration). A list that starts below zero needs '=': --{end}-acceleration=-1,2,...")
     rt.add_argument("--n-grid", type=int, default=100, help="grid segments in s (default 100)")
     rt.add_argument("--rate", type=float, help="sample the trajectories at this rate [Hz]; default: the grid")
     rt.add_argument("--dense-check", action=argparse.BooleanOptionalAction, default=True,

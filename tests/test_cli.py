@@ -332,6 +332,37 @@ def test_start_and_end_speed_along_the_tangent(inputs, capsys):
     assert "--start-speed: expected a speed >= 0" in capsys.readouterr().err
 
 
+def test_start_and_end_acceleration_as_the_api_takes_them(inputs, capsys):
+    """--start-acceleration / --end-acceleration: joint accelerations at the ends, as `retime`'s
+    start_acceleration / end_acceleration give: from rest along the tangent (scipy's spline), and at a moving end
+    the curvature's part q'' sdot^2 plus one along q'; one that leaves the path is exit 2 with retime's message."""
+    w = np.load(inputs / "paths.npz")["waypoints"][0]
+    np.savez(inputs / "one.npz", waypoints=w)
+    _, d1, d2 = spline_derivatives(w, np.array([0.0, 1.0]))
+    unit = d1 / np.linalg.norm(d1, axis=1, keepdims=True)
+    speed = 0.3  # the end's joint speed |qd|: sdot = speed / |q'|
+    x_end = (speed / np.linalg.norm(d1[1])) ** 2
+    start, end = 2.0 * unit[0], d2[1] * x_end - 0.2 * d1[1]  # from rest forward; the end decelerating
+    limits = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=20.0)  # the ramps bind at this jerk
+    args = ["retime", str(inputs / "one.npz"), "--velocity", "2", "--acceleration", "10", "--jerk", "20",
+            "--no-dense-check", "--end-speed", str(speed), "--out", str(inputs / "accel.npz")]
+    flag = lambda v: ",".join(repr(float(a)) for a in v)
+    # with "=": a list that starts with a minus sign is a value, not an option
+    assert main(args + [f"--start-acceleration={flag(start)}", f"--end-acceleration={flag(end)}"]) == 0, \
+        capsys.readouterr()
+    res = jtotp.retime(w, limits, end_speed=speed, start_acceleration=start, end_acceleration=end)
+    assert res.ok, res.message
+    out = np.load(inputs / "accel.npz")
+    np.testing.assert_allclose(out["duration"], res.duration, rtol=1e-9)
+    np.testing.assert_allclose(res.end_sddot, [2.0 / np.linalg.norm(d1[0]), -0.2], rtol=1e-9)  # taken as given
+    assert res.duration < jtotp.retime(w, limits, end_speed=speed).duration - 1e-3  # the head start shows
+    off = np.roll(unit[0], 1) - (np.roll(unit[0], 1) @ unit[0]) * unit[0]  # across the tangent: off the path
+    assert main(args + [f"--start-acceleration={flag(off)}"]) == 2
+    assert "start_acceleration of path 0 is not an acceleration along the path" in capsys.readouterr().err
+    assert main(args + ["--start-acceleration", "1,x"]) == 2
+    assert "--start-acceleration: expected joint accelerations" in capsys.readouterr().err
+
+
 def _write_inputs(d):
     (d / "ragged.json").write_text(json.dumps({"waypoints": [[[0, 0], [1, 1]], [[0, 0], [1, 1], [2, 2]]]}))
     (d / "short.json").write_text(json.dumps({"waypoints": [[0, 0, 0], [1, 1]]}))
