@@ -21,6 +21,7 @@ ANGLE_TOL = 1e-6  # rad: how far a start or end velocity may point off the path'
 ACCEL_TOL = 1e-6  # how far (relative to its size) a start or end acceleration may lie off the path's
 NAMES = ("start_velocity", "end_velocity", "start_speed", "end_speed")
 ACCEL_NAMES = ("start_acceleration", "end_acceleration")
+GIVEN = ("start_speed", "end_speed") + ACCEL_NAMES  # what `motion_time` takes and differentiates
 
 
 def _traced(value) -> bool:
@@ -57,6 +58,29 @@ def check_speed(value, name: str, batch: tuple):
     return (jnp if traced else np).broadcast_to(v, batch)
 
 
+def check_acceleration(value, name: str, shape: tuple):
+    """A start/end joint acceleration broadcast to `shape` (batch + (dof,)) (None: not given): (dof,) or one row
+    per path, finite; traced values (differentiated) keep their type and only their shape is checked."""
+    if value is None:
+        return None
+    traced = _traced(value)
+    v = jnp.asarray(value, jnp.float64) if traced else np.asarray(value, np.float64)
+    if v.shape not in (shape[-1:], tuple(shape)):
+        raise ValueError(f"{name}: expected joint accelerations of shape {shape[-1:]} or {tuple(shape)}, got {v.shape}")
+    if not traced and not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return (jnp if traced else np).broadcast_to(v, shape)
+
+
+def u_of_acceleration(a, tangent, curvature, x, xp=np):
+    """u = sddot (...,) of joint accelerations a (..., dof) along tangents q' and curvatures q'' (..., dof) at an
+    end of x = sdot^2 (...,): the component of a - q'' x along q', (a - q'' x) . q' / |q'|^2 (0 where q' = 0);
+    numpy, or jax.numpy with `xp=jnp` (differentiable). `acceleration_u` checks the rest."""
+    nt2 = xp.sum(tangent * tangent, axis=-1)
+    along = xp.sum((a - curvature * x[..., None]) * tangent, axis=-1)
+    return xp.where(nt2 > 0, along / xp.where(nt2 > 0, nt2, 1.0), 0.0)
+
+
 def x_of_speed(speed, norm, xp=np):
     """x = sdot^2 of joint speeds |qd| along tangents of norm |q'|: (speed / |q'|)^2, 0 where |q'| = 0 (numpy, or
     jax.numpy with `xp=jnp`: differentiable in both)."""
@@ -84,10 +108,8 @@ def acceleration_u(a, tangent, curvature, x, name: str, where: str, end: int):
     mismatch (within ACCEL_TOL of the largest of |a|, |q'' x| and |q' u|) and what the acceleration must be; and
     one at rest whose u points backwards (u < 0 at the start, u > 0 at the end: the path would be left or
     entered in reverse)."""
-    nt2 = np.sum(tangent * tangent, axis=1)
-    along = a - curvature * x[:, None]
-    u = np.where(nt2 > 0, np.sum(along * tangent, axis=1) / np.where(nt2 > 0, nt2, 1.0), 0.0)
-    off = along - tangent * u[:, None]
+    u = u_of_acceleration(a, tangent, curvature, x)
+    off = a - curvature * x[:, None] - tangent * u[:, None]
     size = np.maximum.reduce([np.linalg.norm(a, axis=1), np.linalg.norm(curvature * x[:, None], axis=1),
                               np.linalg.norm(tangent * u[:, None], axis=1)])
     mismatch = np.linalg.norm(off, axis=1)

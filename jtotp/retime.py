@@ -452,7 +452,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     for start in deferred:
         start()
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
-    multipliers = result.multipliers(batch, outs, tau, names, given.given) if duals else None  # floors: 0 at rest
+    multipliers = (result.multipliers(batch, outs, tau, names, given.given or given.accelerating) if duals
+                   else None)  # floors: 0 at rest
     return res, multipliers
 
 

@@ -56,7 +56,7 @@ class _Static:
     robot_key: str | None  # `Robot.key`: robots of one model share the compilation
     friction: tuple | None  # the robot's (damping, frictionloss) as tuples (`Robot.friction`), part of the key
     robot: object = dataclasses.field(compare=False, repr=False)  # its key and friction stand for it
-    moving: tuple = (False, False)  # whether start_speed / end_speed are given (the ends' speeds, differentiated)
+    given: tuple = (False,) * 4  # which of `ends.GIVEN` (end speeds, then accelerations) are given, differentiated
 
 
 def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
@@ -64,23 +64,22 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
     `_lagrangian_gradients` (compiled programs, cached; the dot product is linear in dtheta, so grad, jvp and
     jacfwd all use it).
     Paths are the leading axis of waypoints, x, mu and ok (added here for a single path)."""
-    (waypoints, leaves, speeds), (dw, dleaves, dspeeds) = theta, dtheta
+    (waypoints, leaves, given), (dw, dleaves, dgiven) = theta, dtheta
     single = waypoints.ndim == 2
     if single:
-        waypoints, dw, x, mu, ok, speeds, dspeeds = (jax.tree_util.tree_map(lambda a: a[None], v)
-                                                     for v in (waypoints, dw, x, mu, ok, speeds, dspeeds))
-    g_w, g_leaves, g_speeds = _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static)
+        waypoints, dw, x, mu, ok, given, dgiven = (jax.tree_util.tree_map(lambda a: a[None], v)
+                                                   for v in (waypoints, dw, x, mu, ok, given, dgiven))
+    g_w, g_leaves, g_given = _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static)
     out = jnp.sum(g_w * dw, axis=(-1, -2))
-    for g, d in zip(g_leaves, dleaves):
+    for g, d in zip(g_leaves + g_given, dleaves + list(dgiven)):
         out = out + jnp.sum((g * d).reshape(g.shape[0], -1), axis=1)
-    for g, d in zip(g_speeds, dspeeds):
-        out = out + g * d
     return out[0] if single else out
 
 
-def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static: _Static):
+def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof), with the limits broadcast to
-    one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) each.
+    one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) and accelerations
+    (B, dof) (`given`, as `_Static.given` says which).
 
     In stages, each a program of its own (cached, compiled once): the spline's states q, q', q''; the robot's
     terms (MJX's m, c, g and the tool's v, a, as the solver's rows have them); the Lagrangian's gradient in the
@@ -89,7 +88,7 @@ def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static: _Static)
     model, shared by every gradient of it); and the states' cotangents through the spline to the waypoints."""
     # jnp here would stage into the caller's differentiation trace: with concrete inputs (no user jit or vmap)
     # the stages run as compiled programs on numpy arrays, and jnp is used only where everything is traced
-    traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves((waypoints, leaves, speeds, x, mu)))
+    traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves((waypoints, leaves, given, x, mu)))
     xp = jnp if traced else np
     # a failed path (NaN waypoints, ...) is replaced by a harmless one: zero gradient, never NaN
     ok = xp.asarray(ok)
@@ -107,8 +106,8 @@ def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static: _Static)
         terms["dynamics"] = (robot.inverse_coefficients if traced else robot.coefficients)(q, dq, ddq)
     if any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names):
         terms["tool"] = (robot.tool_terms if traced else robot.tool_coefficients)(q, dq, ddq)
-    g_terms, (g_dq, g_ddq), g_leaves, g_speeds = _term_gradients(terms, (dq, ddq), leaves, speeds, x, mu, ok,
-                                                                 static=static)
+    g_terms, (g_dq, g_ddq), g_leaves, g_given = _term_gradients(terms, (dq, ddq), leaves, given, x, mu, ok,
+                                                                static=static)
     cot = [xp.zeros_like(q), xp.asarray(g_dq), xp.asarray(g_ddq)]
     for name, pull in (("dynamics", "coefficient_cotangents"), ("tool", "tool_cotangents")):
         if name in terms:
@@ -118,15 +117,15 @@ def _lagrangian_gradients(waypoints, leaves, speeds, x, mu, ok, static: _Static)
         g_w = _spline_pull_back(safe, *cot, s, knots, static.bc_type)
     else:
         g_w = _cache.in_chunks(_spline_cotangents, spline_chunk(), [safe, *cot], s, knots, bc_type=static.bc_type)
-    return xp.where(ok[..., None, None], g_w, 0.0), g_leaves, g_speeds
+    return xp.where(ok[..., None, None], g_w, 0.0), list(g_leaves), list(g_given)
 
 
-def _term_gradient_program(terms, path, leaves, speeds, x, mu, ok, static):
+def _term_gradient_program(terms, path, leaves, given, x, mu, ok, static):
     """Gradients of the paths' Lagrangians (summed) wrt the robot's terms {name: tuple of (B, N+1, width)}, the
-    path's (q', q'') (B, N+1, dof) each, the limits (one copy per path, (B, *leaf)) and the end speeds (B,)."""
+    path's (q', q'') (B, N+1, dof) each, the limits (one copy per path, (B, *leaf)) and the given end states."""
     per_path = [jnp.broadcast_to(leaf, (x.shape[0],) + leaf.shape) for leaf in leaves]
-    total = lambda t, p, lv, sp: jnp.sum(_batch_lagrangian(t, p, lv, sp, x, mu, ok, static))
-    return jax.grad(total, argnums=(0, 1, 2, 3))(terms, path, per_path, speeds)
+    total = lambda t, p, lv, gv: jnp.sum(_batch_lagrangian(t, p, lv, gv, x, mu, ok, static))
+    return jax.grad(total, argnums=(0, 1, 2, 3))(terms, path, per_path, given)
 
 
 _term_gradients = _cache.Program(_term_gradient_program, "gradient", static_argnames=("static",))
@@ -145,26 +144,31 @@ def _spline_pull_back(waypoints, cq, cdq, cddq, s, knots, bc_type):
 _spline_cotangents = _cache.Program(_spline_pull_back, "spline-vjp", static_argnames=("bc_type",))
 
 
-def _batch_lagrangian(terms, path, leaves, speeds, x, mu, ok, static: _Static):
+def _batch_lagrangian(terms, path, leaves, given, x, mu, ok, static: _Static):
     """Each path's Lagrangian sum_i mu_i G_i(x, theta) (B,): `constraints.lagrangian` of the rows that
     `constraints.problem` builds from the path's q', q'' (B, N+1, dof) each and, with a robot, MJX's m, c, g and
     the tool's v, a (`terms`, as the solver's rows have them). `leaves` carry a leading path axis (one copy of the
-    limits per path). With moving ends (`speeds`, the given ones of start and end, (B,) each) the ends' x =
-    (speed / |q'|)^2 depend on theta: they replace x*'s ends, the rows run from them, and T(x) itself joins the
-    Lagrangian."""
+    limits per path). With moving ends (`given`: the given end speeds (B,) and accelerations (B, dof), as
+    `static.given` says which) the ends' x = (speed / |q'|)^2 depend on theta: they replace x*'s ends, the rows
+    run from them, and T(x) itself joins the Lagrangian; the ends' path accelerations u = (a - q'' x) . q' /
+    |q'|^2 (`ends.acceleration_u`'s) set where the ramps start."""
     dq, ddq = path
     s = np.asarray(static.s)
     dof = dq.shape[-1]
-    moving = any(static.moving)
-    ends = jnp.zeros(x.shape[:-1] + (2,))
-    given = iter(speeds)
+    speeds, accelerating = any(static.given[:2]), any(static.given[2:])
+    moving = speeds or accelerating  # the rows of moving ends (at rest, with x = 0 and u = 0, rest's rows)
+    ends, accel = jnp.zeros(x.shape[:-1] + (2,)), jnp.zeros(x.shape[:-1] + (2,))
+    values = iter(given)
     for e, k in ((0, 0), (1, -1)):
-        if static.moving[e]:
-            ends = ends.at[:, e].set(ends_mod.x_of_speed(next(given), jnp.linalg.norm(dq[:, k], axis=-1), jnp))
-    if moving:
+        if static.given[e]:
+            ends = ends.at[:, e].set(ends_mod.x_of_speed(next(values), jnp.linalg.norm(dq[:, k], axis=-1), jnp))
+    for e, k in ((0, 0), (1, -1)):
+        if static.given[2 + e]:
+            accel = accel.at[:, e].set(ends_mod.u_of_acceleration(next(values), dq[:, k], ddq[:, k], ends[:, e], jnp))
+    if speeds:
         x = x.at[:, 0].set(ends[:, 0]).at[:, -1].set(ends[:, 1])
 
-    def one(terms, dq, ddq, lv, xb, mb, eb):
+    def one(terms, dq, ddq, lv, xb, mb, eb, ub):
         lower, upper, slope = _bounds(jax.tree_util.tree_unflatten(static.treedef, lv), dof)
         quantities = {"path": constraints.Affine(dq, ddq, jnp.zeros_like(dq))}
         if "dynamics" in terms:
@@ -173,11 +177,11 @@ def _batch_lagrangian(terms, path, leaves, speeds, x, mu, ok, static: _Static):
             quantities.update(constraints.tool_quantities(*terms["tool"]))
         delta = jnp.asarray(np.diff(s))
         p = constraints.problem(quantities, delta, lower, upper, static.names, select=False, slope=slope,
-                                ends=eb if moving else None)
+                                ends=eb if moving else None, accel=ub if accelerating else None)
         value = constraints.lagrangian(p, xb, mb)
-        return value + timing.total_time(xb, delta) if moving else value
+        return value + timing.total_time(xb, delta) if speeds else value
 
-    return jax.vmap(one)(terms, dq, ddq, leaves, x, mu, ends) * ok
+    return jax.vmap(one)(terms, dq, ddq, leaves, x, mu, ends, accel) * ok
 
 
 def _samples(waypoints, s, knots, bc_type):
@@ -189,7 +193,7 @@ def _samples(waypoints, s, knots, bc_type):
 def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int = 100, boundary_jerk: bool = True,
                 *, grid=None, bc_type: str = "not-a-knot", has_aux: bool = False, tol: float = 1e-9,
                 max_iter: int = 100, workers: int | None = None, backend=None, jerk_sides: str = "forward",
-                start_speed=None, end_speed=None):
+                start_speed=None, end_speed=None, start_acceleration=None, end_acceleration=None):
     """The optimal motion time T, () for one path (W, dof) or (B,) for a batch, differentiable in the waypoints
     (all of them, endpoints included) and in the limits (array fields of `limits`).
 
@@ -202,8 +206,10 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     `jerk_sides` as in `retime` ("both": the problem whose profiles `dense_check` starts from).
     `start_speed`, `end_speed`: moving ends as in `retime` (joint speeds |qd| [rad/s] along the tangent, a number
     or (B,); HiGHS), differentiable too: dT/d(speed), and the waypoints' gradient through the ends' x =
-    (speed / |q'|)^2 and the rows that start from them. The ends' accelerations are the path's at constant
-    speed: `retime`'s start_acceleration / end_acceleration are not taken here (not yet differentiated).
+    (speed / |q'|)^2 and the rows that start from them. `start_acceleration`, `end_acceleration`: the ends'
+    joint accelerations as in `retime` ((dof,) or (B, dof), checked along the path there; HiGHS),
+    differentiable: dT/d(acceleration) and the waypoints' gradient through the ends' u = (a - q'' x) . q' /
+    |q'|^2, the component along the tangent (where the solver checks that the rest is q'' x).
     """
     if not jax.config.jax_enable_x64:
         raise ValueError("motion_time needs float64: call jax.config.update('jax_enable_x64', True) first")
@@ -230,30 +236,33 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     leaves, treedef = jax.tree_util.tree_flatten(limits)
     leaves = [jnp.asarray(leaf, jnp.float64) for leaf in leaves]
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
-    moving = (start_speed is not None, end_speed is not None)
-    speeds = tuple(ends_mod.check_speed(v, name, batch)
-                   for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed")) if v is not None)
+    values = (start_speed, end_speed, start_acceleration, end_acceleration)
+    flags = tuple(v is not None for v in values)
+    check = lambda k, v, name: (ends_mod.check_speed(v, name, batch) if k < 2 else
+                                ends_mod.check_acceleration(v, name, batch + (dof,)))
+    given = tuple(check(k, v, name) for k, (v, name) in enumerate(zip(values, ends_mod.GIVEN)) if v is not None)
     ipm = backend == "ipm" or getattr(backend, "batched", False)
     if ipm and jax.default_backend() == "cpu":
         raise ValueError("motion_time on a CPU solves with HiGHS (backend='highs' or None): it runs the solver "
                          "inside a host callback, where the IPM's compiled program can wait forever on XLA's CPU "
                          "runtime (the process hung on 2 cores)")
-    if any(moving) and ipm:
-        raise ValueError("start_speed / end_speed need backend='highs' (or None)")
+    if any(flags) and ipm:
+        raise ValueError("start_speed / end_speed / start_acceleration / end_acceleration need backend='highs' "
+                         "(or None)")
     backend = "highs" if backend is None and jax.default_backend() == "cpu" else backend
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
               jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
               {k: jax.ShapeDtypeStruct(batch + f, jnp.float64)
-               for k, f in constraints.multiplier_shapes(names, n1, dof, any(moving)).items()})
+               for k, f in constraints.multiplier_shapes(names, n1, dof, any(flags)).items()})
     host = _Host(wp.ndim, [leaf.ndim for leaf in leaves], treedef, dict(
         knots=knots, n_grid=n_grid, grid=grid, boundary_jerk=boundary_jerk, bc_type=bc_type, robot=robot, tol=tol,
-        max_iter=max_iter, workers=workers, backend=backend, jerk_sides=jerk_sides), moving)
+        max_iter=max_iter, workers=workers, backend=backend, jerk_sides=jerk_sides), flags)
     friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
-                     None if robot is None else robot.key, friction, robot, moving)
+                     None if robot is None else robot.key, friction, robot, flags)
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
-                                         *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(speeds)],
+                                         *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(given)],
                                          vmap_method="expand_dims")
     ok = status == int(Status.OK)
 
@@ -266,7 +275,7 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
         theta, t_star = primals
         return t_star, _lagrangian_tangent(theta, tangents[0], x, mu, ok, static)
 
-    T = envelope((wp, leaves, speeds), T)
+    T = envelope((wp, leaves, given), T)
     return (T, status) if has_aux else T
 
 
@@ -274,11 +283,11 @@ class _Host:
     """The host side of `motion_time`: retimes the (possibly vmapped) inputs and returns arrays only. Hosts of equal
     settings are equal, so that JAX's dispatch of the callback (cached by it) compiles nothing on a later call."""
 
-    def __init__(self, wp_ndim, leaf_ndims, treedef, kwargs, moving=(False, False)):
+    def __init__(self, wp_ndim, leaf_ndims, treedef, kwargs, given=(False,) * 4):
         self.wp_ndim, self.leaf_ndims, self.treedef, self.kwargs = wp_ndim, leaf_ndims, treedef, kwargs
-        self.moving = moving  # which end speeds follow the limits' leaves among the arguments (per path)
+        self.given = given  # which of `ends.GIVEN` follow the limits' leaves among the arguments (per path)
         self._key = (wp_ndim, tuple(leaf_ndims), treedef, tuple(sorted((k, _hashable(v)) for k, v in kwargs.items())),
-                     moving)
+                     given)
 
     def __eq__(self, other):
         return isinstance(other, _Host) and self._key == other._key
@@ -289,7 +298,9 @@ class _Host:
     def __call__(self, wp, *args):
         wp = np.asarray(wp)
         leaves = [np.asarray(leaf) for leaf in args[:len(self.leaf_ndims)]]
-        given = [np.asarray(v) for v in args[len(self.leaf_ndims):]]  # the end speeds, shaped like the paths
+        names = [name for name, on in zip(ends_mod.GIVEN, self.given) if on]
+        trailing = [0 if name.endswith("speed") else 1 for name in names]  # a speed (), an acceleration (dof,)
+        given = [np.asarray(v) for v in args[len(self.leaf_ndims):]]  # shaped like the paths (and (dof,))
         extra = wp.ndim - self.wp_ndim  # leading axes added by vmap (expand_dims)
         lead = np.broadcast_shapes(wp.shape[:extra], *(leaf.shape[:leaf.ndim - nd]
                                                         for leaf, nd in zip(leaves, self.leaf_ndims)),
@@ -298,8 +309,7 @@ class _Host:
         wp = np.broadcast_to(wp, lead + wp.shape[extra:]).reshape((-1,) + wp.shape[extra:])
         leaves = [np.broadcast_to(leaf, lead + leaf.shape[leaf.ndim - nd:]).reshape((-1,) + leaf.shape[leaf.ndim - nd:])
                   for leaf, nd in zip(leaves, self.leaf_ndims)]
-        given = [np.broadcast_to(v, lead + per_path).reshape((-1,) + per_path) for v in given]
-        names = [name for name, on in zip(("start_speed", "end_speed"), self.moving) if on]
+        given = [np.broadcast_to(v, lead + v.shape[extra:]).reshape((-1,) + v.shape[extra:]) for v in given]
         groups = {}
         for e in range(wp.shape[0]):  # vmapped elements that share limits are solved as one batch
             groups.setdefault(tuple(leaf[e].tobytes() for leaf in leaves), []).append(e)
@@ -307,7 +317,8 @@ class _Host:
         out = None
         for members in groups.values():
             lim = jax.tree_util.tree_unflatten(self.treedef, [leaf[members[0]] for leaf in leaves])
-            ends = {name: v[members].reshape(-1) for name, v in zip(names, given)}
+            ends = {name: v[members].reshape((-1,) + v.shape[v.ndim - t:])
+                    for name, v, t in zip(names, given, trailing)}
             res, mu = solve_batch(wp[members].reshape((-1,) + wp.shape[-2:]), lim, **self.kwargs, **ends, duals=True)
             parts = [res.duration, res.status.astype(np.int32), res.x, mu]
             if out is None:

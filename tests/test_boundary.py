@@ -328,6 +328,52 @@ def test_ipm_batch_of_paths_at_rest_moving_and_accelerating():
                                    atol=1e-12)
 
 
+def test_motion_time_from_accelerating_ends_matches_central_differences():
+    """motion_time's start_acceleration / end_acceleration: dT/d(accelerations), dT/d(speeds) and dT/d(waypoints)
+    (through the ends' u = (a - q'' x) . q' / |q'|^2 and the ramps from them) against central differences, on a
+    jerk-limited line from and to moving accelerating states and from rest, and on a curved 3-joint path whose
+    accelerations lie along it (perturbed along q', the only direction that stays an acceleration along the
+    path; the waypoints' small steps keep the given ones within retime's check)."""
+    import jax
+    import jax.numpy as jnp
+
+    eps, lim = 1e-6, LIMITS.replace(jerk=J)
+    line = jnp.asarray(LINE)
+    f = lambda w, v0, a0, a1: jtotp.motion_time(w, lim, n_grid=200, start_speed=v0, end_speed=0.3,
+                                                 start_acceleration=a0, end_acceleration=a1, tol=1e-12)
+    x = (line, 0.5, jnp.array([4.0]), jnp.array([-3.0]))
+    g = jax.grad(f, argnums=(0, 1, 2, 3))(*x)
+    fd = lambda k, d: (f(*[a + eps * d if i == k else a for i, a in enumerate(x)])
+                       - f(*[a - eps * d if i == k else a for i, a in enumerate(x)])) / (2 * eps)
+    np.testing.assert_allclose(jnp.sum(g[0] * jnp.array([[0.0], [1.0]])), fd(0, jnp.array([[0.0], [1.0]])), rtol=1e-6)
+    for k in (1, 2, 3):
+        np.testing.assert_allclose(jnp.sum(g[k]), fd(k, 1.0), rtol=1e-6)
+    assert g[2][0] < 0 < g[3][0]  # accelerating out of the start, braking into the end: both save time
+    rest = lambda w, a0: jtotp.motion_time(w, lim, n_grid=200, start_acceleration=a0, tol=1e-12)
+    g_rest = jax.grad(rest, argnums=1)(line, jnp.array([4.0]))
+    np.testing.assert_allclose(g_rest[0], (rest(line, jnp.array([4.0 + eps])) - rest(line, jnp.array([4.0 - eps])))
+                               / (2 * eps), rtol=1e-6)
+    starts = jnp.array([[2.0], [4.0]])  # vmapped (and its gradient traced) as one call each
+    np.testing.assert_allclose(jax.vmap(lambda a: rest(line, a))(starts), [rest(line, a) for a in starts], rtol=1e-12)
+    np.testing.assert_allclose(jax.vmap(jax.grad(rest, argnums=1), in_axes=(None, 0))(line, starts)[1], g_rest,
+                               rtol=1e-9)
+
+    wps = jnp.asarray(np.random.default_rng(5).uniform(-1, 1, (5, 3)))
+    lim3 = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=50.0)
+    _, d1, d2 = spline_derivatives(np.asarray(wps), np.array([0.0, 1.0]))
+    x0 = (0.2 / np.linalg.norm(d1[0])) ** 2
+    a0, a1 = d2[0] * x0 + 0.05 * d1[0], -0.02 * d1[1]  # out of a moving start faster; into the rest end braking
+    T = lambda w, a, b, tol=1e-9: jtotp.motion_time(w, lim3, start_speed=0.2, start_acceleration=a,
+                                                    end_acceleration=b, tol=tol)
+    gw, ga, gb = jax.grad(T, argnums=(0, 1, 2))(wps, jnp.asarray(a0), jnp.asarray(a1))
+    central = lambda shift: (T(*shift(eps), tol=1e-12) - T(*shift(-eps), tol=1e-12)) / (2 * eps)
+    d = jnp.asarray(np.random.default_rng(6).normal(size=wps.shape)) * 0.1
+    np.testing.assert_allclose(jnp.sum(gw * d), central(lambda e: (wps + e * d, a0, a1)), rtol=1e-4)
+    np.testing.assert_allclose(ga @ d1[0], central(lambda e: (wps, a0 + e * d1[0], a1)), rtol=1e-5)
+    np.testing.assert_allclose(gb @ d1[1], central(lambda e: (wps, a0, a1 + e * d1[1])), rtol=1e-5)
+    assert float(ga @ d1[0]) < 0 < float(gb @ d1[1])
+
+
 def test_ipm_without_a_start_next_to_an_accelerating_end_hands_it_to_highs():
     """A short jerk-limited line from a fast accelerating start: the IPM's starts (profiles that leave the end
     with its acceleration, `ipm._turn`) all violate its rows, and nothing proves it infeasible: `retime` solves
