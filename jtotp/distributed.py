@@ -195,7 +195,7 @@ def _check_ends(w: np.ndarray, retime_kwargs: dict) -> ends_mod.Ends:
     shapes and values, and each velocity against its path's tangent at s = 0 and s = 1 (the spline that `retime`
     samples, evaluated at the ends only), and each acceleration against the path there, so that an error names the
     path's index in the batch and comes before anything is sent."""
-    ends = ends_mod.check(w.shape, **{k: retime_kwargs.pop(k, None) for k in ends_mod.NAMES + ends_mod.ACCEL_NAMES})
+    ends = ends_mod.check(w.shape, **ends_mod.pop_given(retime_kwargs))
     if (ends.given or ends.accelerating) and retime_kwargs.get("bc_type", "not-a-knot") in path_mod.BC_TYPES:
         grid = np.array([0.0, 0.5, 1.0])  # the ends' q', q'' do not depend on the grid (else: retime's error)
         with jax.enable_x64(True):
@@ -367,7 +367,7 @@ def retime_dataset(ds, limits: Limits, *, robot=None, rate_hz: float | None = No
         raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
     if not isinstance(limits, Limits):
         raise ValueError(f"limits: expected a jtotp.Limits, got {type(limits).__name__}")
-    ends = {k: retime_kwargs.pop(k) for k in ends_mod.NAMES + ends_mod.ACCEL_NAMES if retime_kwargs.get(k) is not None}
+    ends = ends_mod.pop_given(retime_kwargs)
     for k, v in ends.items():
         one = ("joint speed (a number)" if k.endswith("speed") else
                f"joint {'acceleration' if k.endswith('acceleration') else 'velocity'} (dof,)")

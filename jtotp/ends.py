@@ -24,6 +24,11 @@ ACCEL_NAMES = ("start_acceleration", "end_acceleration")
 GIVEN = ("start_speed", "end_speed") + ACCEL_NAMES  # what `motion_time` takes and differentiates
 
 
+def pop_given(kwargs: dict) -> dict:
+    """The end states given in `retime`'s keyword arguments (`NAMES`, `ACCEL_NAMES`; None: not given), popped."""
+    return {k: v for k in NAMES + ACCEL_NAMES if (v := kwargs.pop(k, None)) is not None}
+
+
 def _traced(value) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
 
