@@ -349,13 +349,13 @@ class Robot:
 
     def pull_back_program(self, name: str = "coefficients"):
         """The compiled pull-back through `_node` ("coefficients") or the tool site's node ("tool"): a
-        `_cache.Program` of (q, q', q'', *cotangents) (n, width) each, shared by the robots of this model."""
-        if name == "coefficients":
-            node, tag = self._node, "coefficients"
-        else:
-            node, tag = self._tool_node, f"tool-{self.tool_site}"
+        `_cache.Program` of (q, q', q'', *cotangents) (n, width) each, shared by the robots of this model. It
+        differentiates the forward program's own function (`coefficients`' or `tool_coefficients`'), the closure
+        that the rows' program traced, whichever robot of the model built it."""
+        forward, tag = ((self._coefficients, "coefficients") if name == "coefficients" else
+                        (self._tool, f"tool-{self.tool_site}"))
         return self._shared(f"{tag}-vjp", lambda: _cache.Program(
-            functools.partial(_pull, node), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT))
+            functools.partial(_pull, forward.fn), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT))
 
     def _chunked(self, program, chunk, q, *rest):
         """program's outputs (..., width) for numpy arrays (..., width) (states first), in chunks of `chunk` rows
@@ -379,9 +379,9 @@ class Robot:
         return 32 if jax.default_backend() == "cpu" else 65536
 
 
-def _pull(node, q, dq, ddq, *cotangent):
-    """Reverse mode through a node function vmapped over states (n, dof): the cotangents of q, q', q''."""
-    return jax.vjp(jax.vmap(node), q, dq, ddq)[1](tuple(cotangent))
+def _pull(terms, q, dq, ddq, *cotangent):
+    """Reverse mode through `terms` (a node function vmapped over states (n, dof)): the cotangents of q, q', q''."""
+    return jax.vjp(terms, q, dq, ddq)[1](tuple(cotangent))
 
 
 def _friction_values(value, dof: int, name: str) -> np.ndarray:
