@@ -247,7 +247,7 @@ def _retime_parquet(args) -> int:
 
 
 def _ends(args) -> dict:
-    """--start-speed / --end-speed as `retime`'s start_speed / end_speed (checked as there: `ends.check_speed`),
+    """--start-speed / --end-speed as `retime`'s start_speed / end_speed (checked as there: `ends.check_state`),
     --start-acceleration / --end-acceleration as its start_acceleration / end_acceleration (dof,) (checked against
     each path by `retime`, before its solve)."""
     from jtotp import ends
@@ -255,7 +255,7 @@ def _ends(args) -> dict:
     for flag in ("start_speed", "end_speed"):
         speed = getattr(args, flag)
         try:
-            ends.check_speed(speed, flag, ())
+            ends.check_state(speed, flag, (), False)
         except ValueError:
             raise InputError(f"--{flag.replace('_', '-')}: expected a speed >= 0 [rad/s], got {speed!r}") from None
     accelerations = {}

@@ -33,47 +33,23 @@ def _traced(value) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
 
 
-def check_velocity(value, name: str, n: int, dof: int):
-    """A start/end velocity (or acceleration) as (n, dof) float64 (None: at rest): (dof,) or one row per path,
-    finite."""
+def check_state(value, name: str, shape: tuple, joints: bool):
+    """A given start/end state broadcast to `shape` (None: not given, at rest): a joint speed |qd| (`joints`
+    False: a number or one per path, `shape` the paths' batch, finite and >= 0) or joint velocities or
+    accelerations (`joints` True: (dof,) or one row per path, `shape` = batch + (dof,), finite). A traced value
+    (`motion_time` differentiates in it) stays a JAX array and only its shape is checked; a concrete one is a
+    numpy array (a Python number never enters a program through a jax operation)."""
     if value is None:
         return None
-    v = np.asarray(value, dtype=np.float64)
-    what = "accelerations" if name.endswith("acceleration") else "velocities"
-    if v.shape not in ((dof,), (n, dof)):
-        raise ValueError(f"{name}: expected joint {what} of shape ({dof},) or ({n}, {dof}), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return np.broadcast_to(v, (n, dof))
-
-
-def check_speed(value, name: str, batch: tuple):
-    """A start/end joint speed broadcast to the paths' shape `batch` (None: at rest): a number or one per path,
-    finite and >= 0. A traced value (`motion_time` differentiates in it) stays a JAX array and only its shape is
-    checked; a concrete one is a numpy array (a Python number never enters a program through a jax operation)."""
-    if value is None:
-        return None
-    batch = tuple(batch)
-    traced = _traced(value)
+    shape, traced = tuple(shape), _traced(value)
     v = jnp.asarray(value, jnp.float64) if traced else np.asarray(value, np.float64)
-    if v.shape not in ((), batch):
-        raise ValueError(f"{name}: expected a joint speed [rad/s] or one per path {batch}, got shape {v.shape}")
-    if not traced and not np.all(np.isfinite(v) & (v >= 0)):
-        raise ValueError(f"{name} must be finite and >= 0 (a joint speed |qd| along the path), got {v.tolist()}")
-    return (jnp if traced else np).broadcast_to(v, batch)
-
-
-def check_acceleration(value, name: str, shape: tuple):
-    """A start/end joint acceleration broadcast to `shape` (batch + (dof,)) (None: not given): (dof,) or one row
-    per path, finite; traced values (differentiated) keep their type and only their shape is checked."""
-    if value is None:
-        return None
-    traced = _traced(value)
-    v = jnp.asarray(value, jnp.float64) if traced else np.asarray(value, np.float64)
-    if v.shape not in (shape[-1:], tuple(shape)):
-        raise ValueError(f"{name}: expected joint accelerations of shape {shape[-1:]} or {tuple(shape)}, got {v.shape}")
-    if not traced and not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} contains NaN or inf")
+    if v.shape not in ((shape[-1:] if joints else ()), shape):
+        what = "accelerations" if name.endswith("acceleration") else "velocities"
+        raise ValueError(f"{name}: expected joint {what} of shape {shape[-1:]} or {shape}, got {v.shape}" if joints
+                         else f"{name}: expected a joint speed [rad/s] or one per path {shape}, got shape {v.shape}")
+    if not traced and not np.all(np.isfinite(v) & (joints | (v >= 0))):
+        raise ValueError(f"{name} contains NaN or inf" if joints else
+                         f"{name} must be finite and >= 0 (a joint speed |qd| along the path), got {v.tolist()}")
     return (jnp if traced else np).broadcast_to(v, shape)
 
 
@@ -227,13 +203,13 @@ def check(shape, start_velocity=None, end_velocity=None, start_speed=None, end_s
     if len(shape) not in (2, 3):
         return Ends()
     n = shape[0] if len(shape) == 3 else 1
-    velocity = tuple(check_velocity(v, name, n, shape[-1])
+    velocity = tuple(check_state(v, name, (n, shape[-1]), True)
                      for v, name in ((start_velocity, "start_velocity"), (end_velocity, "end_velocity")))
-    speed = tuple(check_speed(v, name, (n,)) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed")))
+    speed = tuple(check_state(v, name, (n,), False) for v, name in ((start_speed, "start_speed"), (end_speed, "end_speed")))
     for v, sp, end in zip(velocity, speed, ("start", "end")):
         if v is not None and sp is not None:
             raise ValueError(f"{end}_velocity and {end}_speed: give one of them")
-    acceleration = tuple(check_velocity(v, name, n, shape[-1]) for v, name in
+    acceleration = tuple(check_state(v, name, (n, shape[-1]), True) for v, name in
                          ((start_acceleration, "start_acceleration"), (end_acceleration, "end_acceleration")))
     return Ends(velocity, speed, acceleration)
 

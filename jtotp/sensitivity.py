@@ -238,9 +238,8 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     n1, dof, batch = len(s), wp.shape[-1], wp.shape[:-2]
     values = (start_speed, end_speed, start_acceleration, end_acceleration)
     flags = tuple(v is not None for v in values)
-    check = lambda k, v, name: (ends_mod.check_speed(v, name, batch) if k < 2 else
-                                ends_mod.check_acceleration(v, name, batch + (dof,)))
-    given = tuple(check(k, v, name) for k, (v, name) in enumerate(zip(values, ends_mod.GIVEN)) if v is not None)
+    given = tuple(ends_mod.check_state(v, name, batch + (dof,) * (k >= 2), k >= 2)
+                  for k, (v, name) in enumerate(zip(values, ends_mod.GIVEN)) if v is not None)
     ipm = backend == "ipm" or getattr(backend, "batched", False)
     if ipm and jax.default_backend() == "cpu":
         raise ValueError("motion_time on a CPU solves with HiGHS (backend='highs' or None): it runs the solver "
