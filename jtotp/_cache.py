@@ -110,6 +110,20 @@ class Program:
         leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
             return self.nested(*args, **kwargs, **static)
+        exe, args, kwargs = self._executable(static, tree, leaves)
+        return exe(*args, **kwargs)
+
+    def prepare(self, *args, **kwargs) -> None:
+        """Compiles (or loads) the executable for arguments like these (their shapes, dtypes and static values
+        count) without running it, so that a later call finds it: e.g. on a thread while other work runs (XLA
+        compiles without holding the GIL). A call that needs it meanwhile waits for it rather than compiling it
+        too."""
+        static = {k: kwargs.pop(k) for k in self.static if k in kwargs}
+        leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
+        self._executable(static, tree, leaves)
+
+    def _executable(self, static, tree, leaves):
+        """(executable, args, kwargs as it takes them) for concrete inputs, compiled or loaded on first use."""
         leaves = [_canonical(leaf) for leaf in leaves]
         key = self.key(static, tree, leaves)
         args, kwargs = jax.tree_util.tree_unflatten(tree, _placed(leaves))
@@ -120,7 +134,7 @@ class Program:
                 if exe is None or (not tuned and self._tuned_on_disk(key)):
                     self._executables[key] = self._load_or_compile(key, args, kwargs, static)
                     exe = self._executables[key][0]
-        return exe(*args, **kwargs)
+        return exe, args, kwargs
 
     def _tunable(self) -> bool:
         """Whether the tuned form applies: its flags are the CPU runtime's (and a GPU is not shared with a

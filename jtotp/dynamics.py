@@ -14,6 +14,7 @@ import functools
 import importlib.resources
 import io
 import os
+import threading
 import xml.etree.ElementTree as ET
 
 import jax
@@ -24,11 +25,19 @@ from . import _cache, _xla
 from .limits import Limits
 
 
+_MJX, _MJX_LOCK = [], threading.Lock()
+
+
 def _mjx():
-    # MJX prints "Failed to import warp" on stdout at import time; keep stdout clean for command-line use.
-    with contextlib.redirect_stdout(io.StringIO()):
-        from mujoco import mjx
-    return mjx
+    # MJX prints "Failed to import warp" on stdout at import time; keep stdout clean for command-line use. Once,
+    # under a lock: redirections that overlap on two threads restore each other's stand-ins, and stdout is lost.
+    if not _MJX:
+        with _MJX_LOCK:
+            if not _MJX:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    from mujoco import mjx
+                _MJX.append(mjx)
+    return _MJX[0]
 
 
 class RobotModelError(ValueError):
@@ -345,7 +354,15 @@ class Robot:
         arrays, program = (q, dq, ddq, *cotangent), self.pull_back_program(name)
         if any(isinstance(a, jax.core.Tracer) for a in arrays):  # inside a user's jit or vmap: traced into it
             return tuple(a.reshape(q.shape) for a in program.fn(*(a.reshape(-1, a.shape[-1]) for a in arrays)))
-        return self._chunked(program, self.vjp_chunk, *arrays)
+        # only the states with a cotangent (a gradient's are the nodes of its active torque or tool rows): the
+        # pull-back is linear in it, so the others' is zero, and each state's result is its own (`in_chunks`)
+        rows = [np.asarray(a, np.float64).reshape(-1, a.shape[-1]) for a in arrays]
+        live = np.flatnonzero(np.any(np.concatenate(rows[3:], axis=1) != 0, axis=1))
+        out = [np.zeros_like(a) for a in rows[:3]]
+        if live.size:
+            for o, p in zip(out, self._chunked(program, self.vjp_chunk, *(a[live] for a in rows))):
+                o[live] = p
+        return tuple(o.reshape(np.shape(q)) for o in out)
 
     def pull_back_program(self, name: str = "coefficients"):
         """The compiled pull-back through `_node` ("coefficients") or the tool site's node ("tool"): a
@@ -356,6 +373,13 @@ class Robot:
                         (self._tool, f"tool-{self.tool_site}"))
         return self._shared(f"{tag}-vjp", lambda: _cache.Program(
             functools.partial(_pull, forward.fn), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT))
+
+    def prepare_pull_back(self, name: str = "coefficients") -> None:
+        """Compiles (or loads) `pull_back_program(name)` for the calls that `coefficient_cotangents` /
+        `tool_cotangents` make, without running it (a gradient's first step does this on a thread while its
+        forward solve runs)."""
+        widths = (self.dof,) * (6 if name == "coefficients" else 3) + ((3, 3) if name == "tool" else ())
+        self.pull_back_program(name).prepare(*(np.zeros((self.vjp_chunk, w)) for w in widths))
 
     def _chunked(self, program, chunk, q, *rest):
         """program's outputs (..., width) for numpy arrays (..., width) (states first), in chunks of `chunk` rows

@@ -10,13 +10,15 @@ dtheta, so jvp, grad, jacfwd, jit and vmap all work.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import threading
 
 import numpy as np
 
 import jax
 import jax.numpy as jnp
 
-from . import _cache, constraints, timing
+from . import _cache, constraints, dynamics, timing
 from . import ends as ends_mod
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
@@ -184,6 +186,49 @@ def _batch_lagrangian(terms, path, leaves, given, x, mu, ok, static: _Static):
     return jax.vmap(one)(terms, dq, ddq, leaves, x, mu, ends, accel) * ok
 
 
+def _differentiated_with_values(wp) -> bool:
+    """Whether the waypoints are differentiated (jax.grad, jvp, vjp) with known values, outside a user's jit or
+    vmap: the gradient's stages will then run as jtotp's compiled programs (else they trace into the caller's)."""
+    try:
+        return isinstance(wp, jax.core.Tracer) and wp.to_concrete_value() is not None
+    except Exception:  # a jax without the method (it is JAX's own, on every tracer): nothing is prepared
+        return False
+
+
+_PREPARED = set()  # the gradients whose pull-backs this process has prepared (`_prepare_gradient`)
+
+
+def _prepare_gradient(static: _Static, shape) -> None:
+    """Compiles (or loads) the gradient's pull-backs, through MJX (about 12 s to compile on 2 cores) and through
+    the spline, on a thread while the forward solve runs: they depend on the model and the shapes alone, and XLA
+    compiles without holding the GIL. Once per process for a model and path shape (W, dof)."""
+    robot, (n_waypoints, dof) = static.robot, shape
+    tool = any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names)
+    key = (static.robot_key, tool, n_waypoints, dof, static.s, static.knots, static.bc_type)
+    if key in _PREPARED:
+        return
+    _PREPARED.add(key)
+    chunk, n1 = spline_chunk(), len(static.s)
+    knots = None if static.knots is None else np.asarray(static.knots)
+    # one thread, the short one first: two compiling beside the forward solve on 2 cores were no faster
+    jobs = [lambda: _spline_cotangents.prepare(np.zeros((chunk, n_waypoints, dof)),
+                                               *(np.zeros((chunk, n1, dof)) for _ in range(3)),
+                                               np.asarray(static.s), knots, bc_type=static.bc_type)]
+    if robot is not None:
+        dynamics._mjx()  # imported here: its import silences stdout, which must not overlap this thread's output
+        jobs += [functools.partial(robot.prepare_pull_back, name) for name in ["coefficients"] + ["tool"] * tool]
+
+    def run():
+        for job in jobs:
+            try:
+                with jax.enable_x64(True):
+                    job()
+            except Exception:  # the gradient's own call compiles it again and reports what is wrong
+                pass
+
+    threading.Thread(target=run, daemon=True, name="jtotp-prepare").start()
+
+
 def _samples(waypoints, s, knots, bc_type):
     """q, q', q'' of one path's spline on the grid (`samples.spline_of`, as the solver's rows)."""
     p = spline_of(waypoints, s, knots, bc_type)[2]
@@ -260,6 +305,8 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
                      None if robot is None else robot.key, friction, robot, flags)
+    if _differentiated_with_values(wp):
+        _prepare_gradient(static, wp.shape[-2:])
     T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
                                          *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(given)],
                                          vmap_method="expand_dims")

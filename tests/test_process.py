@@ -73,6 +73,9 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
     assert first["retime_0"] > 0 and first["gradient_0"] > 0
     assert first["retime_1"] == 0 and first["gradient_1"] == 0, first
     assert {"spline", "gradient"} <= set(first["programs"]) and any(p.startswith("mjx") for p in first["programs"])
+    # each once: the pull-backs that the gradient's first step prepares on a thread are not compiled again by it
+    assert len(first["programs"]) == len(set(first["programs"])), first["programs"]
+    assert any(p.endswith("-vjp") or "-vjp-" in p for p in first["programs"]), first["programs"]
     assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == sorted(n.split("-")[0] for n in first["programs"])
     # a second process compiles none of jtotp's programs: it loads them, and computes the same numbers
     second = run(code, tmp_path)
