@@ -393,8 +393,10 @@ class Robot:
 
     @property
     def chunk(self) -> int:
-        """States per compiled MJX call (a larger chunk suits an accelerator)."""
-        return 1024 if jax.default_backend() == "cpu" else 65536
+        """States per compiled MJX call (a larger chunk suits an accelerator). On a CPU (2 cores, one executable
+        for every batch): the 101 states of one path at N = 100 in 2.8 ms against 7.2 with 1024, and 25,856 (256
+        paths) in 121 against 114 ms."""
+        return 256 if jax.default_backend() == "cpu" else 65536
 
     @property
     def vjp_chunk(self) -> int:
