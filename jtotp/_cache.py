@@ -48,6 +48,7 @@ import numpy as np
 
 COMPILED = []  # the names of the programs this process compiled (not loaded), in order: for tests and benchmarks
 _BACKGROUND = []  # the background compilations this process started (subprocess.Popen)
+_THREADS = []  # and those on threads of its own (`in_background`)
 
 
 def directory() -> pathlib.Path | None:
@@ -256,16 +257,38 @@ def compiling() -> bool:
 
 
 def wait_compiled(timeout: float | None = None) -> bool:
-    """Waits until the background compilations that this process started (the IPM's tuned form) have ended, at
-    most `timeout` seconds; the next call then runs what they compiled. For benchmarks, and for deployments that
-    warm a machine once. Returns whether none is still running."""
+    """Waits until the background compilations that this process started (the IPM's tuned form in processes of
+    jtotp's own, a gradient's pull-backs on threads: `in_background`) have ended, at most `timeout` seconds; the
+    next call then runs what they compiled. For benchmarks, and for deployments that warm a machine once.
+    Returns whether none is still running."""
     end = None if timeout is None else time.monotonic() + timeout
+    left = lambda: None if end is None else max(0.0, end - time.monotonic())
     for child in _BACKGROUND:
         try:
-            child.wait(None if end is None else max(0.0, end - time.monotonic()))
+            child.wait(left())
         except subprocess.TimeoutExpired:
             return False
-    return True
+    for thread in _THREADS:
+        thread.join(left())
+    return not any(thread.is_alive() for thread in _THREADS)
+
+
+def in_background(jobs, name: str) -> None:
+    """Runs the calls `jobs` (compilations: `Program.prepare`) one after another on a thread of this process,
+    with float64 on; a job's error is dropped (the call that needs its program compiles it again and reports
+    it). Not a daemon thread: the interpreter's exit waits for it, as one stopped inside XLA's compiler at exit
+    aborts the process."""
+    def run():
+        for job in jobs:
+            try:
+                with jax.enable_x64(True):
+                    job()
+            except Exception:
+                pass
+
+    thread = threading.Thread(target=run, name=name)
+    _THREADS.append(thread)
+    thread.start()
 
 
 def in_chunks(program, size: int, batched, *shared, **static):

@@ -374,13 +374,6 @@ class Robot:
         return self._shared(f"{tag}-vjp", lambda: _cache.Program(
             functools.partial(_pull, forward.fn), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT))
 
-    def prepare_pull_back(self, name: str = "coefficients") -> None:
-        """Compiles (or loads) `pull_back_program(name)` for the calls that `coefficient_cotangents` /
-        `tool_cotangents` make, without running it (a gradient's first step does this on a thread while its
-        forward solve runs)."""
-        widths = (self.dof,) * (6 if name == "coefficients" else 3) + ((3, 3) if name == "tool" else ())
-        self.pull_back_program(name).prepare(*(np.zeros((self.vjp_chunk, w)) for w in widths))
-
     def _chunked(self, program, chunk, q, *rest):
         """program's outputs (..., width) for numpy arrays (..., width) (states first), in chunks of `chunk` rows
         (`_cache.in_chunks`: one compilation for every batch shape, and a state's terms whatever batch it came in)."""

@@ -10,15 +10,13 @@ dtheta, so jvp, grad, jacfwd, jit and vmap all work.
 from __future__ import annotations
 
 import dataclasses
-import functools
-import threading
 
 import numpy as np
 
 import jax
 import jax.numpy as jnp
 
-from . import _cache, constraints, dynamics, timing
+from . import _cache, constraints, timing
 from . import ends as ends_mod
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, width
@@ -195,38 +193,25 @@ def _differentiated_with_values(wp) -> bool:
         return False
 
 
-_PREPARED = set()  # the gradients whose pull-backs this process has prepared (`_prepare_gradient`)
+_PREPARED = set()  # the gradients whose spline pull-back this process has prepared (`_prepare_gradient`)
 
 
 def _prepare_gradient(static: _Static, shape) -> None:
-    """Compiles (or loads) the gradient's pull-backs, through MJX (about 12 s to compile on 2 cores) and through
-    the spline, on a thread while the forward solve runs: they depend on the model and the shapes alone, and XLA
-    compiles without holding the GIL. Once per process for a model and path shape (W, dof)."""
-    robot, (n_waypoints, dof) = static.robot, shape
-    tool = any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names)
-    key = (static.robot_key, tool, n_waypoints, dof, static.s, static.knots, static.bc_type)
+    """Compiles (or loads) the gradient's pull-back through the spline (about 2 s to compile) in the background
+    while the forward solve runs: it depends on the shapes alone, every gradient needs it, and XLA compiles
+    without holding the GIL. Once per process for a grid and path shape (W, dof). Not the pull-back through
+    MJX (12 s to compile): a step needs it only where torque or tool rows are active (`Robot._pull_back`), as
+    none of the 16 bundled paths' are at the data sheet's limits and jerk 1000; compiled beside the forward
+    solve it added 5-8 s to a first step that had no use for it, and took 6-7 s off one that had (2 cores)."""
+    key = (shape, static.s, static.knots, static.bc_type)
     if key in _PREPARED:
         return
     _PREPARED.add(key)
-    chunk, n1 = spline_chunk(), len(static.s)
+    (n_waypoints, dof), chunk, n1 = shape, spline_chunk(), len(static.s)
     knots = None if static.knots is None else np.asarray(static.knots)
-    # one thread, the short one first: two compiling beside the forward solve on 2 cores were no faster
-    jobs = [lambda: _spline_cotangents.prepare(np.zeros((chunk, n_waypoints, dof)),
-                                               *(np.zeros((chunk, n1, dof)) for _ in range(3)),
-                                               np.asarray(static.s), knots, bc_type=static.bc_type)]
-    if robot is not None:
-        dynamics._mjx()  # imported here: its import silences stdout, which must not overlap this thread's output
-        jobs += [functools.partial(robot.prepare_pull_back, name) for name in ["coefficients"] + ["tool"] * tool]
-
-    def run():
-        for job in jobs:
-            try:
-                with jax.enable_x64(True):
-                    job()
-            except Exception:  # the gradient's own call compiles it again and reports what is wrong
-                pass
-
-    threading.Thread(target=run, daemon=True, name="jtotp-prepare").start()
+    _cache.in_background([lambda: _spline_cotangents.prepare(
+        np.zeros((chunk, n_waypoints, dof)), *(np.zeros((chunk, n1, dof)) for _ in range(3)), np.asarray(static.s),
+        knots, bc_type=static.bc_type)], "jtotp-prepare")
 
 
 def _samples(waypoints, s, knots, bc_type):

@@ -36,6 +36,7 @@ for k, w in enumerate((paths, paths[::-1].copy())):  # equal shapes, other value
         jnp.asarray(w))
     out[f"gradient_{k}"] = len(compiles) - before
     out[f"T_{k}"], out[f"g_{k}"] = res.duration.tolist(), np.asarray(g).ravel().tolist()
+jtotp.wait_compiled()  # what the gradient's first step began in the background (its pull-backs) is done
 out["programs"] = _cache.COMPILED
 """
 
