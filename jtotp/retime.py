@@ -419,14 +419,16 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     try:
         def solve_all(items, desc="retime"):
             nonlocal backend, pool
+            built = None  # the first items' problems, built once for the choice and the batched solve
             if isinstance(backend, _WhenCompiled):  # chosen once per call, on the first items (all paths)
                 todo = [item for item in items if screen(item[0]) is None]
-                backend = backend.choose(build(todo), deferred) if todo else HighsBackend()
+                built = build(todo) if todo else None
+                backend = backend.choose(built, deferred) if todo else HighsBackend()
             bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
                 outs = rescued(items, _solve_batched(items, guarded(screen), build, guarded(finish_one), backend,
-                                                     duals, guarded(end_state)))
+                                                     duals, guarded(end_state), built))
                 bar.update(len(items))
                 return outs
             bar.set_description(f"{desc}: HiGHS")
@@ -460,15 +462,16 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity
 
 
-def _solve_batched(items, screen, build, finish_one, backend, duals, end_state=lambda i, p: None):
+def _solve_batched(items, screen, build, finish_one, backend, duals, end_state=lambda i, p: None, problems=None):
     """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`); a path
-    whose end state `end_state` refuses gets that status (the backend's solution of it is not read)."""
+    whose end state `end_state` refuses gets that status (the backend's solution of it is not read). `problems`:
+    those of the items that `screen` passes, where the caller has built them already."""
     outs = [screen(item[0]) for item in items]
     todo = [k for k, out in enumerate(outs) if out is None]
     if not todo:
         return outs
     try:
-        problems = build([items[k] for k in todo])
+        problems = build([items[k] for k in todo]) if problems is None else problems
         sols = backend.solve_batch(problems, duals=duals)
     except Exception as e:  # the batch's failure is each path's status, not an exception out of retime
         for k in todo:
