@@ -7,7 +7,10 @@ process's start (interpreter, imports and compilation included) to the result.
    (its wait is reported), the default backend again in a second process on the same cache.
 2. `jax.value_and_grad(motion_time)` on one bundled path with torque and jerk limits: the first step in a fresh
    process (empty cache), then a 16-step descent on varying waypoints in the same process (each later step's
-   time, median and worst).
+   time, median and worst). Twice: bundled path 0 with the data sheet's torque limits, which no row reaches
+   (none of the 16 bundled paths' torque rows is active at jerk 1000, so the step needs no reverse pass through
+   MJX); and "active torque", path 5 with half of them, where torque rows are active and the step runs (and
+   first compiles) that pass.
 
 Run: python benchmarks/bench_first_call.py [--quick] (quick: B = 64 and 8 descent steps). Writes
 results/first_call.json (or into --out). Timings vary with the machine's load: the cases run one after another, each alone.
@@ -48,8 +51,8 @@ jax.config.update("jax_enable_x64", True)
 import jtotp
 from jtotp.examples import example_paths
 robot = jtotp.Robot.default()
-limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
-w0 = jnp.asarray(example_paths()[0])
+limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None, torque={scale} * robot.limits.torque)
+w0 = jnp.asarray(example_paths()[{path}])
 step = jax.value_and_grad(lambda w: jtotp.motion_time(w, limits, robot=robot))
 rng = np.random.default_rng(0)
 times = []
@@ -92,11 +95,13 @@ def main():
                                                       "programs": sorted(p.name.split("-")[0] for p in cache.glob("*.bin"))}
             rows[name] = child(RETIME.format(here=str(HERE), b=b, backend=backend), cache)
             print(name, rows[name], flush=True)
-        grad = child(GRADIENT.format(steps=steps), tmp / "c")
-    later = sorted(grad["later_s"])
-    grad.update(later_median_s=later[len(later) // 2], later_max_s=later[-1])
-    print("gradient", grad)
-    summary = dict(B=b, steps=steps, retime=rows, gradient=grad,
+        grads = {name: child(GRADIENT.format(steps=steps, path=path, scale=scale), tmp / name)
+                 for name, path, scale in (("gradient", 0, 1.0), ("gradient, active torque", 5, 0.5))}
+    for name, grad in grads.items():
+        later = sorted(grad["later_s"])
+        grad.update(later_median_s=later[len(later) // 2], later_max_s=later[-1])
+        print(name, grad)
+    summary = dict(B=b, steps=steps, retime=rows, **grads,
                    ratio_default_to_highs=rows["default, empty cache"]["wall_s"] / rows["highs, empty cache"]["wall_s"],
                    command="python benchmarks/bench_first_call.py" + (" --quick" if args.quick else ""))
     out = pathlib.Path(args.out) / ("first_call_quick.json" if args.quick else "first_call.json")

@@ -185,9 +185,15 @@ def first_call_rows(result: dict, sha: str, cpu: str) -> list:
                  **base),
             dict(figure="first retime of 256 paths, second process on the filled cache", unit="s",
                  value=round(r["default, second process"]["wall_s"], 2), peer=None, peer_value=None, ratio=None, **base),
-            dict(figure="first value_and_grad step, fresh process, empty cache", unit="s", value=round(g["first_s"], 2),
-                 peer=None, peer_value=None, ratio=None, **base),
-            dict(figure="later value_and_grad steps (16, varying waypoints), median", unit="s",
+            *gradient_rows(g, "", base),
+            *(gradient_rows(result["gradient, active torque"], " (path 5, half the torque limits: active torque rows)",
+                            base) if "gradient, active torque" in result else [])]
+
+
+def gradient_rows(g: dict, case: str, base: dict) -> list:
+    return [dict(figure=f"first value_and_grad step, fresh process, empty cache{case}", unit="s",
+                 value=round(g["first_s"], 2), peer=None, peer_value=None, ratio=None, **base),
+            dict(figure=f"later value_and_grad steps (16, varying waypoints), median{case}", unit="s",
                  value=round(g["later_median_s"], 3), peer=None, peer_value=None, ratio=None, **base)]
 
 
