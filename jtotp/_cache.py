@@ -258,7 +258,7 @@ def compiling() -> bool:
 
 def wait_compiled(timeout: float | None = None) -> bool:
     """Waits until the background compilations that this process started (the IPM's tuned form in processes of
-    jtotp's own, a gradient's pull-backs on threads: `in_background`) have ended, at most `timeout` seconds; the
+    jtotp's own, a gradient's pull-back through the spline on a thread: `in_background`) have ended, at most `timeout` seconds; the
     next call then runs what they compiled. For benchmarks, and for deployments that warm a machine once.
     Returns whether none is still running."""
     end = None if timeout is None else time.monotonic() + timeout

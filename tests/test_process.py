@@ -36,7 +36,7 @@ for k, w in enumerate((paths, paths[::-1].copy())):  # equal shapes, other value
         jnp.asarray(w))
     out[f"gradient_{k}"] = len(compiles) - before
     out[f"T_{k}"], out[f"g_{k}"] = res.duration.tolist(), np.asarray(g).ravel().tolist()
-jtotp.wait_compiled()  # what the gradient's first step began in the background (its pull-backs) is done
+jtotp.wait_compiled()  # what the gradient's first step began in the background (the spline's pull-back) is done
 out["programs"] = _cache.COMPILED
 """
 
@@ -74,7 +74,7 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
     assert first["retime_0"] > 0 and first["gradient_0"] > 0
     assert first["retime_1"] == 0 and first["gradient_1"] == 0, first
     assert {"spline", "gradient"} <= set(first["programs"]) and any(p.startswith("mjx") for p in first["programs"])
-    # each once: the pull-backs that the gradient's first step prepares on a thread are not compiled again by it
+    # each once: the pull-back that the gradient's first step prepares on a thread is not compiled again by it
     assert len(first["programs"]) == len(set(first["programs"])), first["programs"]
     assert any(p.endswith("-vjp") or "-vjp-" in p for p in first["programs"]), first["programs"]
     assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == sorted(n.split("-")[0] for n in first["programs"])

@@ -91,6 +91,8 @@ def test_gradients_of_one_robot_share_its_reverse_pass_through_mjx(panda):
     robot, lim, wps = panda
     grad = lambda lim, n: jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot, n_grid=n).sum())(wps[:2])
     first = grad(lim.replace(torque_rate=None), 30)
+    # its torque rows are active (half the data sheet's torque): the reverse pass ran, so it is compiled
+    assert robot.pull_back_program()._executables
     before = len(_cache.COMPILED)
     second = grad(lim, 40)
     new = _cache.COMPILED[before:]
