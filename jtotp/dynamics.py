@@ -388,7 +388,7 @@ class Robot:
     def chunk(self) -> int:
         """States per compiled MJX call (a larger chunk suits an accelerator). On a CPU (2 cores, one executable
         for every batch): the 101 states of one path at N = 100 in 2.8 ms against 7.2 with 1024, and 25,856 (256
-        paths) in 121 against 114 ms."""
+        paths) in 121 against 114 ms (measured ad hoc in session 19, not by a script in benchmarks/)."""
         return 256 if jax.default_backend() == "cpu" else 65536
 
     @property

@@ -202,7 +202,7 @@ def _prepare_gradient(static: _Static, shape) -> None:
     without holding the GIL. Once per process for a grid and path shape (W, dof). Not the pull-back through
     MJX (12 s to compile): a step needs it only where torque or tool rows are active (`Robot._pull_back`), as
     none of the 16 bundled paths' are at the data sheet's limits and jerk 1000; compiled beside the forward
-    solve it added 5-8 s to a first step that had no use for it, and took 6-7 s off one that had (2 cores)."""
+    solve it added 5-8 s to a first step that had no use for it, and took 6-7 s off one that had (2 cores; measured ad hoc in session 19, not by a script in benchmarks/)."""
     key = (shape, static.s, static.knots, static.bc_type)
     if key in _PREPARED:
         return
