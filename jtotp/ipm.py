@@ -1118,7 +1118,7 @@ def _close(a, st, sub, c, found, plan, stage, outer, tol):
     iterate (the first step from x0 is taken whole), until T stops improving by `tol`. Phase 2: done."""
     delta = a["delta"]
     y, z = c["x"], c["z"]
-    done = _centre_converged(sub, c, delta, tol) & found
+    done = _centre_converged(sub, c, delta, _solve_tol(plan, stage, tol)) & found
     s2, s3, sr = plan.s2, plan.s3, plan.sr
     r0 = s2 + (2 * s3 if stage else 0)  # the sqrt families' sets follow the third-order ones (none in stage 0)
     roots = lambda z: jnp.stack([z[0, r0:r0 + sr], z[1, r0 + sr:r0 + 2 * sr]])
@@ -1180,6 +1180,12 @@ def _over_paths(f, size):
     return lambda *args: lead(f(*jax.tree_util.tree_map(lambda v: v[0], args)))
 
 
+def _solve_tol(plan, stage, tol):
+    """A subproblem's accuracy: the jerk-free one, when the outer loop follows, to slp.JERK_FREE_GAP (its
+    optimum only starts that loop, which converges to `tol`), every other to `tol`."""
+    return jnp.maximum(tol, slp.JERK_FREE_GAP) if stage == 0 and plan.outer else tol
+
+
 def _stage(arrays, st, plan, stage, newton, outer, tol, unroll=1, share=None, solver="scan"):
     """Runs one stage for every path of arrays (B, ...): 0 the jerk-free solve, 1 the first outer iteration of
     the third-order rows, 2 the later ones (their subproblems differ in size: few rows per node later). Within a
@@ -1195,7 +1201,7 @@ def _stage(arrays, st, plan, stage, newton, outer, tol, unroll=1, share=None, so
     vmap = functools.partial(_over_paths, size=arrays["delta"].shape[0])
     open_ = vmap(lambda a, st: _open(a, st, plan, stage, k))
     close = vmap(lambda a, st, sub, c, found: _close(a, st, sub, c, found, plan, stage, outer, tol))
-    step = vmap(lambda sub, c, d: _centre_step(sub, c, d, tol, unroll, solver))
+    step = vmap(lambda sub, c, d: _centre_step(sub, c, d, _solve_tol(plan, stage, tol), unroll, solver))
     # the subproblems' arrays before the first opening, which the loop's body does (one traced opening per stage)
     blank = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(open_, arrays, st))
 

@@ -20,8 +20,10 @@ in turn, down to X_MIN, where they are exact at the slowest profile. Each step d
 the true time from the feasible iterate; the first step from the jerk-free optimum is taken whole when that
 optimum violates the third-order rows. When that LP is empty (third-order rows with offsets, e.g. torque rate
 under gravity), the loop restarts from the jerk-free optimum scaled down until it satisfies the true rows.
-It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol`, or at a deadline (`time.monotonic()`
-seconds), where it keeps its last iterate, feasible like every one of them (`Solution.timed_out`).
+It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol` (the jerk-free phase before third-order
+rows at JERK_FREE_GAP unless duals are asked for: its end is only the start of the next phase), or at a
+deadline (`time.monotonic()` seconds), where it keeps its last iterate, feasible like every one of them
+(`Solution.timed_out`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,12 @@ from .constraints import FAMILIES, ROW_NODE, Problem, Second, Third
 # Interior nodes never rest: x_k >= X_MIN (nondimensional units, where x is of order one). At x_k = 0 the tangents
 # of dt and h are vertical, so an iterate at rest inside the path could not be linearised conservatively.
 X_MIN = 1e-9
+# The jerk-free phase's model gap when third-order rows follow (the IPM's jerk-free subproblem: its accuracy).
+# Its optimum only starts the third-order phase, which converges to `tol` from any feasible start and keeps the
+# cuts collected: at 1e-4 instead of tol, 32 bundled-robot paths (jerk 1000) took 9.1 LPs each instead of 11.6
+# (1e-2: 10.3; the third-order phase then does the work, with more rows), the IPM 43.8 Newton steps instead of
+# 45.4 (256 paths); motion times within 6e-10 of the former.
+JERK_FREE_GAP = 1e-4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -356,7 +364,12 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
     loop = _Loop(p, lp, col, tol, max_iter, x_min, deadline, roots)
     loop.add_cut(xbar)
+    if p.third and n >= 2 and third_order == "slp" and not duals:
+        # only the start of the third-order phase, which converges to tol; with duals (a gradient) the path to
+        # the optimum is kept as it was: the multipliers depend on it where the optimum is degenerate
+        loop.tol = max(tol, JERK_FREE_GAP)
     xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
+    loop.tol = tol
     if not (ok and p.third and n >= 2):
         mult = _duals(lp, p, xbar, second_map, None, None, roots) if (duals and ok) else None
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
