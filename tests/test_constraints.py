@@ -283,7 +283,9 @@ def test_a_failed_multiplier_solve_is_a_status_not_a_zero_gradient(monkeypatch):
     assert np.all(status == jtotp.Status.SOLVER_ERROR)
     res, _ = solve_batch(wps, limits, duals=True)
     assert all("KKT multipliers failed" in m for m in res.message), res.message
-    np.testing.assert_allclose(T, jtotp.retime(wps, limits).duration, rtol=1e-12)  # the time itself is valid
+    np.testing.assert_allclose(T, res.duration, rtol=1e-12)  # the time itself is valid: the forward solve's
+    # retime's jerk-free phase stops at slp.JERK_FREE_GAP (a solve with duals at tol): both converge to tol 1e-9
+    np.testing.assert_allclose(T, jtotp.retime(wps, limits).duration, rtol=1e-9)
 
 
 def test_ramp_interval_with_an_end_acceleration_against_a_dense_scan():
