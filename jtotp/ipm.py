@@ -15,7 +15,8 @@ per-path mask keeps shapes static: nothing recompiles as paths finish.
 Torque rows with sqrt terms (joint damping, a torque-speed slope: `constraints.Second.root`) are linearised by
 `Second.linear`, at xmin in the jerk-free subproblem (exact at the slowest profile) and at xbar in the outer loop,
 which then runs without third-order rows too.
-Third-order rows use the globalised loop of `slp`: the jerk-free optimum x0 first (third-order rows off), then
+Third-order rows use the globalised loop of `slp`: the jerk-free optimum x0 first (third-order rows off; solved
+to slp.JERK_FREE_GAP where the outer loop follows: `_solve_tol`), then
 the rows are linearised at the iterate xbar (the tangent of the convex mean step h: conservative), the
 subproblem is solved from a strictly interior start, and an exact line search on the true time along [xbar, x]
 gives the next feasible iterate (the first step from x0 is taken whole), until T stops improving by `tol`.

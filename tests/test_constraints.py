@@ -230,14 +230,16 @@ def test_gradients_of_each_side_match_central_differences(panda):
     assert np.median(rel) <= 1e-4 and rel.max() <= 1e-2, (np.median(rel), rel.max())
 
 
-def test_motion_time_with_both_sides_matches_finite_differences():
+def test_motion_time_with_both_sides_matches_finite_differences(monkeypatch):
     rng = np.random.default_rng(23)
     wps = jnp.asarray(rng.uniform(-1, 1, (4, 5, 3)))
     limits = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=(-60.0, 100.0))
     f = lambda w, **kw: jtotp.motion_time(w, limits, n_grid=80, jerk_sides="both", **kw)
     T, status = jtotp.motion_time(wps, limits, n_grid=80, jerk_sides="both", has_aux=True)
     assert np.all(status == jtotp.Status.OK)
-    ref = jtotp.retime(np.asarray(wps), limits, n_grid=80, jerk_sides="both")
+    with monkeypatch.context() as m:  # retime's jerk-free phase as motion_time's (which asks for duals): to tol
+        m.setattr(slp, "JERK_FREE_GAP", 0.0)
+        ref = jtotp.retime(np.asarray(wps), limits, n_grid=80, jerk_sides="both")
     np.testing.assert_allclose(T, ref.duration, rtol=1e-12)
     assert np.all(ref.duration > jtotp.retime(np.asarray(wps), limits, n_grid=80).duration)  # other rows
     g = jax.grad(lambda w: f(w).sum())(wps)
@@ -283,9 +285,9 @@ def test_a_failed_multiplier_solve_is_a_status_not_a_zero_gradient(monkeypatch):
     assert np.all(status == jtotp.Status.SOLVER_ERROR)
     res, _ = solve_batch(wps, limits, duals=True)
     assert all("KKT multipliers failed" in m for m in res.message), res.message
-    np.testing.assert_allclose(T, res.duration, rtol=1e-12)  # the time itself is valid: the forward solve's
-    # retime's jerk-free phase stops at slp.JERK_FREE_GAP (a solve with duals at tol): both converge to tol 1e-9
-    np.testing.assert_allclose(T, jtotp.retime(wps, limits).duration, rtol=1e-9)
+    # the time itself is valid: retime's, its jerk-free phase to tol as in a solve with duals (not JERK_FREE_GAP)
+    monkeypatch.setattr(slp, "JERK_FREE_GAP", 0.0)
+    np.testing.assert_allclose(T, jtotp.retime(wps, limits).duration, rtol=1e-12)
 
 
 def test_ramp_interval_with_an_end_acceleration_against_a_dense_scan():
