@@ -364,12 +364,10 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     lp.change_costs(np.arange(ny + n), np.concatenate([np.zeros(ny), np.ones(n)]))
     loop = _Loop(p, lp, col, tol, max_iter, x_min, deadline, roots)
     loop.add_cut(xbar)
-    if p.third and n >= 2 and third_order == "slp" and not duals:
-        # only the start of the third-order phase, which converges to tol; with duals (a gradient) the path to
-        # the optimum is kept as it was: the multipliers depend on it where the optimum is degenerate
-        loop.tol = max(tol, JERK_FREE_GAP)
-    xbar, ok = loop.run(xbar, feasible=True)  # the optimum under the second-order rows
-    loop.tol = tol
+    # the jerk-free optimum only starts the third-order phase, which converges to tol; with duals (a gradient)
+    # the path to the optimum is kept as it was: the multipliers depend on it where the optimum is degenerate
+    early = p.third and n >= 2 and third_order == "slp" and not duals
+    xbar, ok = loop.run(xbar, feasible=True, gap=max(tol, JERK_FREE_GAP) if early else tol)
     if not (ok and p.third and n >= 2):
         mult = _duals(lp, p, xbar, second_map, None, None, roots) if (duals and ok) else None
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
@@ -466,8 +464,10 @@ class _Loop:
         rhs, lead, trail = (np.stack(c) for c in zip(*self.cuts))
         return float(np.sum(np.max(rhs + lead * x[:-1] + trail * x[1:], axis=0)))
 
-    def run(self, xbar, feasible, link=None):
+    def run(self, xbar, feasible, link=None, gap=None):
+        """Steps from xbar until the model gap is below `gap` (default: tol) or the budget is spent."""
         p, lp, ny = self.p, self.lp, self.p.n - 1
+        gap = self.tol if gap is None else gap
         self.feasible = feasible
         while self.iterations < self.max_iter:
             if self.deadline is not None and time.monotonic() >= self.deadline:
@@ -489,7 +489,7 @@ class _Loop:
             self.gap = (t_bar - model) / t_bar
             self.add_cut(xlp)
             self.add_cut(xbar)
-            if self.gap <= self.tol:
+            if self.gap <= gap:
                 return xbar, True
         return xbar, False
 
