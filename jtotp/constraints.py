@@ -67,6 +67,9 @@ FAMILIES = {
 JERK_SIDES = ("forward", "both")
 # the node a form's row k belongs to is k + ROW_NODE[form]: a step row is centred at k + 1, a far-end row is Q_{k+1}^-
 ROW_NODE = {"node": 0, "node_left": 1, "step": 1, "step_left": 1}
+# A moving end's x within this of its velocity cap is taken at the cap: a segment joined at a node where the whole
+# runs at its velocity limit gets the cap itself, rounded (1 ulp above it was INFEASIBLE, "faster than ... allows").
+END_RTOL = 1e-9
 
 
 def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> tuple:
@@ -509,6 +512,9 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
             coef, offset = step_terms(q, delta, form == "step_left")
             third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
     second = [f if f.root is None else dataclasses.replace(f, cap=cap) for f in second]  # the chords' caps
+    if ends is not None:  # an end state at its cap to rounding (a join at a velocity-limited node) is at the cap
+        at = cap[..., np.array([0, -1])]
+        ends = xp.where((ends > at) & (ends <= at * (1 + END_RTOL)), at, ends)
     return Problem(delta=delta, x_cap=cap, second=tuple(second), third=tuple(third), ends=ends, x_floor=floor,
                    accel=accel)
 

@@ -385,9 +385,15 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if loop.status == LPStatus.INFEASIBLE and not start_ok:
         # The LP linearised at the infeasible start is empty: restart from a truly feasible scaled-down profile.
         restart = _scaled_feasible(p, xbar)
+        if restart is None and p.ends is not None:  # no scale of it keeps a moving end's state: an elastic start
+            least, found = _restore(lp, p, xbar, link, loop.x_min, loop)
+            if not found:  # the row that the least excess found still violates
+                return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
+                                culprit=worst_row(p, least))
+            restart = least
         if restart is None:  # even 1e-12 of the jerk-free optimum violates a third-order row: name it
             return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
-                            culprit=worst_row(p, 1e-12 * xbar if p.ends is None else xbar))
+                            culprit=worst_row(p, 1e-12 * xbar))
         loop.status = LPStatus.OPTIMAL
         x_third, ok = loop.run(restart, feasible=True, link=link)
     if not loop.feasible:  # stopped before the first step: fall back to a feasible scaled-down profile
@@ -508,9 +514,9 @@ def _add_third(lp, p: Problem, col: np.ndarray, w0: int):
     return (rows, xcols), third_rows
 
 
-def _relinearise(lp, p: Problem, xbar: np.ndarray, link, fixed: bool = False) -> None:
+def _relinearise(lp, p: Problem, xbar: np.ndarray, link, fixed: bool = False, relaxed: bool = False):
     """w_k - grad h_k(xbar) . x = h_k(xbar) - grad h_k(xbar) . xbar (the tangent plane of h_k at xbar); with
-    `fixed`, w_k = h_k(xbar)."""
+    `fixed`, w_k = h_k(xbar); `relaxed`: w_k at least that (`_restore`). Returns the free nodes' (grad, const)."""
     rows, xcols = link
     dt = timing.segment_times(xbar, p.delta)
     lead, trail = timing.segment_time_partials(xbar, p.delta)
@@ -520,6 +526,45 @@ def _relinearise(lp, p: Problem, xbar: np.ndarray, link, fixed: bool = False) ->
     k = np.arange(p.n - 1)
     xs = np.stack([xbar[k], xbar[k + 1], xbar[k + 2]], axis=1)
     mask = xcols >= 0  # the fixed ends' terms cancel in h(xbar) + grad (x - xbar)
-    const = timing.mean_steps(dt) - np.sum(np.where(mask, grad * xs, 0.0), axis=1)
+    grad = np.where(mask, grad, 0.0)
+    const = timing.mean_steps(dt) - np.sum(grad * xs, axis=1)
     lp.change_coefficients(np.broadcast_to(rows[:, None], xcols.shape)[mask], xcols[mask], -grad[mask])
-    lp.change_row_bounds(rows, const, const)
+    lp.change_row_bounds(rows, const, np.full_like(const, np.inf) if relaxed else const)
+    return grad, const
+
+
+def _restore(lp, p: Problem, xbar: np.ndarray, link, x_min, loop) -> tuple[np.ndarray, bool]:
+    """(x, True): a profile that satisfies the true third-order rows, found by an elastic SLP from xbar; else
+    (the profile of least excess found, False).
+
+    The mean steps w may exceed their tangents by sigma_k = w_k - tangent_k(x) >= 0, which relaxes every
+    third-order row at node k + 1 (a longer mean step: lower w <= value <= upper w), and each LP minimises the
+    sum of the sigma_k. At sigma = 0 the LP point satisfies the true rows (the tangents lie below the convex h).
+    Re-linearised at its solution, the last point is feasible with its own true excess, so the sums never grow;
+    it stops when they stall (a local minimum of the excess: no feasible profile found). For starts that the
+    scaled-down jerk-free optimum cannot give: moving ends whose state lies inside a jerk-limited phase leave a
+    thin set of profiles next to them."""
+    ny, n = p.n - 1, p.n
+    rows, xcols = link
+    w0 = ny + n
+    costs = lambda y, t, w: lp.change_costs(np.arange(ny + 2 * n - 1), np.concatenate([y, t, w]))
+    best, x, least = np.inf, xbar, xbar
+    while loop.iterations < loop.max_iter:
+        grad, const = _relinearise(lp, p, x, link, relaxed=True)
+        y_cost = np.zeros(n + 1)
+        np.add.at(y_cost, np.where(xcols >= 0, xcols, n), -grad)  # the fixed nodes' column is n: dropped
+        costs(y_cost[:ny], np.zeros(n), np.ones(n - 1))
+        loop.iterations += 1
+        status = lp.solve()
+        if status != LPStatus.OPTIMAL:
+            break
+        x = _with_ends(p, np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]))
+        if feasible(p, x):
+            costs(np.zeros(ny), np.ones(n), np.zeros(n - 1))
+            return x, True
+        excess = lp.objective() - float(np.sum(const))
+        if excess >= best * (1 - 1e-6):
+            break
+        best, least = excess, x
+    costs(np.zeros(ny), np.ones(n), np.zeros(n - 1))
+    return least, False

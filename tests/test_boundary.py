@@ -443,6 +443,45 @@ def test_jerk_limited_path_split_where_it_accelerates():
     assert not jtotp.retime(first, lim, end_velocity=qd).ok  # sddot = 0 at the join: no such end
 
 
+@pytest.mark.parametrize("k", [245, 260, 35])
+def test_jerk_limited_path_joined_where_its_jerk_or_velocity_binds(k):
+    """Joins that the SLP reported INFEASIBLE before its elastic start (`slp._restore`) and the end states' snap
+    to their caps: at k = 245 and 260 the whole's jerk is at its limit next to the join (its mean step there at
+    the limit within 1e-6), at k = 35 its speed is at the velocity limit (the end state equal to the cap, to
+    rounding). The first segment ends in the time law's state at node k (the mean of its two sides' sddot), the
+    second starts from the first's end state; each segment's nodes satisfy the limits (from scipy's spline),
+    and together they take the whole's time (no faster, within 1e-9)."""
+    w = np.random.default_rng(3).uniform(-1, 1, (6, 3))
+    s = np.linspace(0.0, 1.0, 401)
+    q, dq, ddq = spline_derivatives(w, s)
+    v, a, j = [1.0, 1.5, 2.0], (-4.0, 6.0), 30.0
+    lim = jtotp.Limits(velocity=v, acceleration=a, jerk=j)
+    whole = jtotp.retime(jtotp.SampledPath(s, q, dq, ddq), lim)
+    assert whole.ok, whole.message
+    ratios, kin = worst_ratios(w, s, whole.x, v=v, a=a, j=j)
+    assert max(ratios.values()) <= 1 + 1e-9
+    near = np.abs(kin["jerk"][k - 3:k + 1]).max() / j if k != 35 else np.max(kin["qd"][k] / np.array(v))
+    assert near >= 1 - 1e-6, near  # the premise: a jerk (velocity) limit binds at the join
+    u = np.diff(whole.x) / (2 * np.diff(s))
+    qd, qdd = dq[k] * np.sqrt(whole.x[k]), ddq[k] * whole.x[k] + dq[k] * 0.5 * (u[k - 1] + u[k])
+
+    def part(sl, lo, hi):
+        return jtotp.SampledPath((s[sl] - lo) / (hi - lo), q[sl], dq[sl] * (hi - lo), ddq[sl] * (hi - lo) ** 2)
+
+    first, second = part(slice(0, k + 1), 0.0, s[k]), part(slice(k, None), s[k], 1.0)
+    one = jtotp.retime(first, lim, end_velocity=qd, end_acceleration=qdd)
+    assert one.ok, one.message
+    a_end = first.ddq[-1] * one.x[-1] + first.dq[-1] * one.end_sddot[1]
+    two = jtotp.retime(second, lim, start_velocity=one.qd[-1], start_acceleration=a_end)
+    assert two.ok, two.message
+    for res, sl, ends in ((one, slice(0, k + 1), dict(a1=qdd)), (two, slice(k, None), dict(a0=a_end))):
+        t_scale = s[sl][-1] - s[sl][0]  # the part's x is sdot^2 of its own [0, 1]: x (hi - lo)^2 on the whole's s
+        ratios, _ = worst_ratios(w, s[sl], res.x * t_scale ** 2, v=v, a=a, j=j, **ends)
+        assert max(ratios.values()) <= 1 + 1e-9, ratios
+    total = float(one.duration) + float(two.duration)
+    assert float(whole.duration) * (1 - 1e-9) <= total <= float(whole.duration) * (1 + 1e-9), (total, whole.duration)
+
+
 def test_bad_end_accelerations_are_errors():
     w = np.array([[0.0, 0.0], [1.0, 1.0]])  # q' = (1, 1), q'' = 0
     jerk = LIMITS.replace(jerk=J)
