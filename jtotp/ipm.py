@@ -47,6 +47,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
+import time
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +70,8 @@ FIT_MIN = 0.3  # see `_interior_start`
 NO_START = ("the interior-point backend found no strictly feasible start for this path's rows next to its moving "
             "or accelerating start or end (the path may still be feasible: backend='highs' needs no start); no "
             "profile kept")
+NOT_STARTED = "the time limit ran out before the interior-point backend reached this path; no profile kept"
+DEADLINE_TASK = 4  # on a CPU, under a deadline: paths per call at most (a call started before it runs to its end)
 REACH_SHARES = (0.5, 0.1)  # moving ends: the shares of `reach.jerk_free_estimate` that also start stage 0
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
 ROOT_FIELDS = ("self", "other", "lower", "upper", "up", "lo")  # a family with sqrt terms: its Second's arrays
@@ -107,22 +110,26 @@ class IpmBackend:
 
     batched = True
 
-    def solve_batch(self, problems: constraints.Problem, duals: bool = False) -> list:
+    def solve_batch(self, problems: constraints.Problem, duals: bool = False, deadline: float | None = None) -> list:
         """One `slp.Solution` per path of a batched problem (`constraints.batch_problems`). On a CPU the paths are spread
         over `workers` threads (XLA releases the GIL). Paths whose reduced (lazy-row) problems did not settle are
-        solved again with every row."""
+        solved again with every row. `deadline` (`time.monotonic()` seconds): no call of the compiled program starts
+        after it (on a CPU the calls then hold DEADLINE_TASK paths at most; on a GPU one call holds them all); the
+        paths of the calls not started get no profile (`NOT_STARTED`, `Solution.timed_out`)."""
         packed = pack(problems)
-        return unpack(packed, self.solve_packed(packed.arrays), problems, duals)
+        return unpack(packed, self.solve_packed(packed.arrays, deadline), problems, duals)
 
-    def solve_packed(self, arrays: dict) -> dict:
+    def solve_packed(self, arrays: dict, deadline: float | None = None) -> dict:
         """The solver's raw outputs (numpy, per path) for packed arrays (`pack(problems).arrays`); chunk_steps and
-        chunk_rounds are the loop trips of each path's chunk (see `_stage`)."""
-        out = self._run(arrays, self.rows_per_node)
+        chunk_rounds are the loop trips of each path's chunk (see `_stage`); not_started (with a `deadline`): the
+        paths whose call did not start before it (their other outputs are zeros)."""
+        out = self._run(arrays, self.rows_per_node, deadline)
         unstarted = out.get("no_start", np.zeros_like(out["ok"]))  # moving ends: every row would not start it either
-        retry = np.flatnonzero(~out["ok"] & ~out["infeasible"] & ~unstarted)
+        late = out.get("not_started", np.zeros_like(out["ok"]))
+        retry = np.flatnonzero(~out["ok"] & ~out["infeasible"] & ~unstarted & ~late)
         if self.rows_per_node and retry.size:
-            again = self._run({k: v[retry] for k, v in arrays.items()}, 0)
-            for k in out:
+            again = self._run({k: v[retry] for k, v in arrays.items()}, 0, deadline)
+            for k in again:
                 out[k][retry] = again[k]
         return out
 
@@ -168,12 +175,16 @@ class IpmBackend:
             args, opts = self._first_call(pack(problems).arrays)
             return _solve.compile_in_background(*args, **opts)
 
-    def _run(self, arrays: dict, rows_per_node: int) -> dict:
+    def _run(self, arrays: dict, rows_per_node: int, deadline: float | None = None) -> dict:
         b = len(arrays["delta"])
         opts, rows, per_task, workers = self._layout(arrays, rows_per_node)
+        if deadline is not None and jax.default_backend() == "cpu":
+            per_task = min(per_task, -(-DEADLINE_TASK // opts["chunk"]) * opts["chunk"])
         tasks = [np.arange(i, min(i + per_task, b)) for i in range(0, b, per_task)]
 
         def run(idx):
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
             with jax.enable_x64(True):  # a thread-local setting
                 # numpy: one transfer per call; a full group is a slice (the tasks are ranges), not a copy
                 take = (slice(idx[0], idx[-1] + 1) if len(idx) == rows else
@@ -186,7 +197,15 @@ class IpmBackend:
         else:
             with concurrent.futures.ThreadPoolExecutor(min(workers, len(tasks))) as pool:
                 outs = list(pool.map(run, tasks))
-        return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+        if deadline is None:
+            return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+        done = next((o for o in outs if o is not None), None)
+        if done is None:  # not one call started
+            return dict(ok=np.zeros(b, bool), infeasible=np.zeros(b, bool), not_started=np.ones(b, bool))
+        fill = lambda o, idx, k: o[k] if o is not None else np.zeros((len(idx),) + done[k].shape[1:], done[k].dtype)
+        out = {k: np.concatenate([fill(o, idx, k) for o, idx in zip(outs, tasks)]) for k in done}
+        out["not_started"] = np.concatenate([np.full(len(idx), o is None) for o, idx in zip(outs, tasks)])
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -331,6 +350,11 @@ def _pack_jit(delta, cap, second, third, b, n1):
 def unpack(packed: Packed, out: dict, problems: constraints.Problem, duals: bool) -> list:
     sols = []
     for i in range(len(problems.x_cap)):
+        if "not_started" in out and out["not_started"][i]:  # past the deadline before its call
+            sols.append(slp.Solution(x=np.zeros(problems.n + 1), lp_status=str(slp.LPStatus.ERROR), converged=False,
+                                     iterations=0, gap=np.inf, feasible=False, counted="Newton steps",
+                                     timed_out=True, message=NOT_STARTED))
+            continue
         if "no_start" in out and out["no_start"][i]:  # moving ends: not known to be infeasible
             sols.append(slp.Solution(x=np.zeros(problems.n + 1), lp_status=str(slp.LPStatus.ERROR), converged=False,
                                      iterations=int(out["newton"][i]), gap=np.inf, feasible=False,

@@ -22,7 +22,7 @@ from . import path as path_mod
 from . import _cache, constraints, dense, result, samples, slp, trajectory
 from . import ends as ends_mod
 from .backend import HighsBackend
-from .ipm import NO_START, IpmBackend
+from .ipm import NO_START, NOT_STARTED, IpmBackend
 from .limits import TOOL_KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
@@ -187,8 +187,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     `time_limit` (seconds of wall time, counted from the call's start: sampling and any compilation included):
     every SLP iterate is feasible, so a path still iterating when it runs out keeps its best feasible profile,
     with `Status.TIME_LIMIT`; a path not started by then gets its first feasible iterate (one LP, and with
-    third-order limits a profile scaled down into them). It needs HiGHS (backend None picks it; the IPM runs a
-    fixed budget in one compiled program), and the dense check then repairs only the paths that converged.
+    third-order limits a profile scaled down into them). backend None picks HiGHS, whose every LP iterate is
+    feasible. With the IPM, whose iterates inside a call are not kept, the deadline is checked between its calls
+    (on a CPU of at most `ipm.DEADLINE_TASK` paths each; a call started before it runs to its end, so the call can
+    end after it by about one call's time, a few milliseconds per path): the paths solved are OK, and those of
+    the calls not started get HiGHS's first feasible iterate, with Status.TIME_LIMIT; where the IPM's program for
+    the batch is not compiled yet (in memory or on disk), HiGHS solves the call instead, since a compilation
+    would run past any budget. The dense check then repairs only the paths that converged.
     `start_velocity`, `end_velocity`: joint velocities (dof,) or (B, dof) at s = 0 and s = 1 (default: rest),
     each parallel to the path's tangent q' there and pointing forward (a ValueError names the angle otherwise);
     a moving end is x_0 (x_N) = |v|^2 / |q'|^2, held fixed. Its acceleration is the path's at that constant speed
@@ -220,9 +225,6 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     if time_limit is not None:
         if isinstance(time_limit, bool) or not (np.isfinite(time_limit) and time_limit >= 0):
             raise ValueError(f"time_limit: expected a finite number of seconds >= 0, got {time_limit!r}")
-        if getattr(backend, "batched", False) or backend == "ipm":
-            raise ValueError("time_limit needs backend='highs' (or None): the IPM solves its batch in one compiled "
-                             "program with a fixed iteration budget")
         deadline = time.monotonic() + float(time_limit)
         backend = HighsBackend() if backend is None else backend
     if third_order not in slp.THIRD_ORDER:
@@ -405,13 +407,17 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     def rescued(items, outs):
         """outs, with the paths that the batched backend could not start (`NO_START`: a moving end that its
         interior starts do not leave within the rows, not known to be infeasible) solved again by HiGHS, which
-        needs no start; their messages say so."""
+        needs no start, and those it did not reach before the deadline (`NOT_STARTED`) given their first feasible
+        iterate by HiGHS (one LP: the deadline has passed); their messages say so."""
         run = guarded(solve_one)
+        why = {NO_START: "solved by HiGHS: the interior-point backend found no strictly feasible start next to its "
+                         "moving or accelerating start or end",
+               NOT_STARTED: "HiGHS's first feasible iterate: the time limit ran out before the interior-point "
+                            "backend reached this path"}
         for k, out in enumerate(outs):
-            if out[1] == Status.SOLVER_ERROR and out[0] is not None and out[0][1].message == NO_START:
+            if out[1] == Status.SOLVER_ERROR and out[0] is not None and out[0][1].message in why:
                 again = run(*items[k], using=HighsBackend())
-                outs[k] = again[:2] + (f"{again[2]} (solved by HiGHS: the interior-point backend found no strictly "
-                                       "feasible start next to its moving or accelerating start or end)",)
+                outs[k] = again[:2] + (f"{again[2]} ({why[out[0][1].message]})",)
         return outs
 
     workers = workers or _cache.cpu_cores()
@@ -424,11 +430,17 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
                 todo = [item for item in items if screen(item[0]) is None]
                 built = build(todo) if todo else None
                 backend = backend.choose(built, deferred) if todo else HighsBackend()
+            if deadline is not None and isinstance(backend, IpmBackend):
+                # under a deadline only a compiled program: its compilation would run past any budget
+                todo = [item for item in items if screen(item[0]) is None]
+                built = build(todo) if (todo and built is None) else built
+                if todo and not backend.ready(built):
+                    backend = HighsBackend()
             bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")
                 outs = rescued(items, _solve_batched(items, guarded(screen), build, guarded(finish_one), backend,
-                                                     duals, guarded(end_state), built))
+                                                     duals, guarded(end_state), built, deadline))
                 bar.update(len(items))
                 return outs
             bar.set_description(f"{desc}: HiGHS")
@@ -462,17 +474,20 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity
 
 
-def _solve_batched(items, screen, build, finish_one, backend, duals, end_state=lambda i, p: None, problems=None):
+def _solve_batched(items, screen, build, finish_one, backend, duals, end_state=lambda i, p: None, problems=None,
+                   deadline=None):
     """Solves the items' problems, built together, in one call of a batched backend (e.g. `IpmBackend`); a path
     whose end state `end_state` refuses gets that status (the backend's solution of it is not read). `problems`:
-    those of the items that `screen` passes, where the caller has built them already."""
+    those of the items that `screen` passes, where the caller has built them already. `deadline` reaches the
+    backend only where one is set (`IpmBackend.solve_batch`)."""
     outs = [screen(item[0]) for item in items]
     todo = [k for k, out in enumerate(outs) if out is None]
     if not todo:
         return outs
     try:
         problems = build([items[k] for k in todo]) if problems is None else problems
-        sols = backend.solve_batch(problems, duals=duals)
+        sols = (backend.solve_batch(problems, duals=duals) if deadline is None else
+                backend.solve_batch(problems, duals=duals, deadline=deadline))
     except Exception as e:  # the batch's failure is each path's status, not an exception out of retime
         for k in todo:
             outs[k] = None, Status.SOLVER_ERROR, f"solver failure: {type(e).__name__}: {e}"

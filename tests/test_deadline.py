@@ -1,5 +1,7 @@
 """retime(..., time_limit=seconds): paths still iterating at the deadline keep their best feasible iterate with
-Status.TIME_LIMIT; checked against limits recomputed from scipy's spline (tests/reference.py)."""
+Status.TIME_LIMIT; checked against limits recomputed from scipy's spline (tests/reference.py). The IPM: the paths
+of the calls not started by the deadline get HiGHS's first feasible iterate; an IPM program not compiled yet is
+not started under a deadline."""
 
 import time
 
@@ -48,5 +50,30 @@ def test_time_limit_is_checked():
     for bad in (-1.0, np.inf, np.nan):
         with pytest.raises(ValueError, match="time_limit"):
             jtotp.retime(w, LIMITS, time_limit=bad)
-    with pytest.raises(ValueError, match="time_limit needs backend='highs'"):
-        jtotp.retime(w, LIMITS, time_limit=1.0, backend="ipm")
+
+
+def test_ipm_under_a_deadline(runs):
+    """With the IPM: at time_limit 0 no call starts and every path gets HiGHS's first feasible iterate (equal to
+    HiGHS's own at time_limit 0), feasible; with a budget it does not reach, the IPM's own solution."""
+    paths, best, first, _ = runs
+    ipm = jtotp.retime(paths, LIMITS, backend="ipm")  # compiled: the deadline below is the solver's
+    assert np.all(ipm.status == jtotp.Status.OK)
+    np.testing.assert_allclose(ipm.duration, best.duration, rtol=1e-8)
+    none = jtotp.retime(paths, LIMITS, backend="ipm", time_limit=0.0)
+    assert np.all(none.status == jtotp.Status.TIME_LIMIT), none.message
+    assert all("the time limit ran out before the interior-point backend reached this path" in m for m in none.message)
+    np.testing.assert_allclose(none.duration, first.duration, rtol=1e-12)
+    for i, w in enumerate(paths):
+        ratios, _ = worst_ratios(w, none.s, none.x[i], V, A, J)
+        assert max(ratios.values()) <= 1 + 1e-6, (i, ratios)
+    ample = jtotp.retime(paths, LIMITS, backend="ipm", time_limit=600.0)
+    assert np.all(ample.status == jtotp.Status.OK)
+    np.testing.assert_array_equal(ample.duration, ipm.duration)
+    assert all("Newton steps" in m for m in ample.message)
+
+
+def test_ipm_not_compiled_is_not_started_under_a_deadline(runs):
+    paths = runs[0][:2]
+    res = jtotp.retime(paths, LIMITS, backend="ipm", n_grid=37, time_limit=600.0)  # a grid no test compiles
+    assert np.all(res.status == jtotp.Status.OK), res.message
+    assert all("LPs" in m for m in res.message), res.message  # solved by HiGHS
