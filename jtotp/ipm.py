@@ -117,18 +117,25 @@ class IpmBackend:
         after it (on a CPU the calls then hold DEADLINE_TASK paths at most; on a GPU one call holds them all); the
         paths of the calls not started get no profile (`NOT_STARTED`, `Solution.timed_out`)."""
         packed = pack(problems)
-        return unpack(packed, self.solve_packed(packed.arrays, deadline), problems, duals)
+        out = self.solve_packed(packed.arrays) if deadline is None else self.solve_packed(packed.arrays, deadline)
+        return unpack(packed, out, problems, duals)
 
     def solve_packed(self, arrays: dict, deadline: float | None = None) -> dict:
         """The solver's raw outputs (numpy, per path) for packed arrays (`pack(problems).arrays`); chunk_steps and
         chunk_rounds are the loop trips of each path's chunk (see `_stage`); not_started (with a `deadline`): the
-        paths whose call did not start before it (their other outputs are zeros)."""
+        paths whose call did not start before it (their other outputs zeros, or absent where no call started). Under
+        a deadline the retry with every row runs only where its program is compiled (else its paths count as not
+        started): its compilation would run past any budget."""
         out = self._run(arrays, self.rows_per_node, deadline)
         unstarted = out.get("no_start", np.zeros_like(out["ok"]))  # moving ends: every row would not start it either
         late = out.get("not_started", np.zeros_like(out["ok"]))
         retry = np.flatnonzero(~out["ok"] & ~out["infeasible"] & ~unstarted & ~late)
         if self.rows_per_node and retry.size:
-            again = self._run({k: v[retry] for k, v in arrays.items()}, 0, deadline)
+            subset = {k: v[retry] for k, v in arrays.items()}
+            if deadline is not None and not self._compiled(subset, 0):
+                out["not_started"][retry] = True
+                return out
+            again = self._run(subset, 0, deadline)
             for k in again:
                 out[k][retry] = again[k]
         return out
@@ -155,10 +162,16 @@ class IpmBackend:
             per_task = min(rows, whole(-(-b // (TASKS_PER_WORKER * workers))))
         return opts, rows, per_task, workers
 
-    def _first_call(self, arrays: dict):
+    def _first_call(self, arrays: dict, rows_per_node: int | None = None):
         """The arguments of the solver's first call on packed arrays (what its compiled program depends on)."""
-        opts, rows, _, _ = self._layout(arrays, self.rows_per_node)
+        opts, rows, _, _ = self._layout(arrays, self.rows_per_node if rows_per_node is None else rows_per_node)
         return ({k: np.zeros((rows,) + v.shape[1:], v.dtype) for k, v in arrays.items()}, 1), opts
+
+    def _compiled(self, arrays: dict, rows_per_node: int) -> bool:
+        """Whether the program of a call on packed arrays with `rows_per_node` is compiled (memory or disk)."""
+        with jax.enable_x64(True):
+            args, opts = self._first_call(arrays, rows_per_node)
+            return _solve.cached(*args, **opts)
 
     def ready(self, problems: constraints.Problem, tuned: bool = False) -> bool:
         """Whether the solver's program for these problems is compiled (in memory or in jtotp's disk cache); with

@@ -155,14 +155,14 @@ def status_of(sol: Solution, note: str) -> tuple[Status, str]:
     if sol.lp_status == LPStatus.INFEASIBLE:
         return Status.INFEASIBLE, "no speed profile satisfies the limits along this path" + note
     if sol.timed_out and sol.lp_status == LPStatus.OPTIMAL:
-        return Status.TIME_LIMIT, (f"time limit reached after {sol.iterations} {sol.counted} (gap {sol.gap:.1e}); "
-                                   "best feasible iterate kept")
+        return Status.TIME_LIMIT, sol.message or (f"time limit reached after {sol.iterations} {sol.counted} (gap "
+                                                  f"{sol.gap:.1e}); best feasible iterate kept")
     if sol.lp_status == LPStatus.ERROR and sol.message:
         return Status.SOLVER_ERROR, sol.message
     if sol.lp_status == LPStatus.ERROR:
         return Status.SOLVER_ERROR, (f"the LP solver failed after {sol.iterations} {sol.counted}; best feasible "
                                      "iterate kept")
-    return Status.MAX_ITER, f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
+    return Status.MAX_ITER, sol.message or f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
 
 
 def assemble(batch: Samples, outs, tau, single, accel=None) -> RetimeResult:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import inspect
 import time
 
 import jax
@@ -225,6 +226,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     if time_limit is not None:
         if isinstance(time_limit, bool) or not (np.isfinite(time_limit) and time_limit >= 0):
             raise ValueError(f"time_limit: expected a finite number of seconds >= 0, got {time_limit!r}")
+        solve = getattr(backend, "solve_batch", None)
+        if solve is not None and "deadline" not in inspect.signature(solve).parameters:
+            raise ValueError(f"time_limit: the batched backend {type(backend).__name__} takes no deadline (its "
+                             "solve_batch has no `deadline` argument); use backend='highs', 'ipm' or None")
         deadline = time.monotonic() + float(time_limit)
         backend = HighsBackend() if backend is None else backend
     if third_order not in slp.THIRD_ORDER:
@@ -344,7 +349,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             side = "" if name == kind else f" ({name.replace('_', ' ')} rows)"
             what = (f"the {kind.replace('_', ' ')} limit of the tool point{side}" if kind in TOOL_KINDS else
                     f"the {kind.replace('_', ' ')} limit of joint {names[j]!r}{side}")
-        return f": {what} at node {k} (s = {batch.s[k]:g}) cannot be met even at the slowest motion"
+        return f": {what} at node {k} (s = {batch.s[k]:g}) cannot be met {sol.culprit_where or 'even at the slowest motion'}"
 
     def finish_one(i, p, sol):
         note = why(i, p, sol) if sol.lp_status == slp.LPStatus.INFEASIBLE else ""
@@ -407,13 +412,14 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     def rescued(items, outs):
         """outs, with the paths that the batched backend could not start (`NO_START`: a moving end that its
         interior starts do not leave within the rows, not known to be infeasible) solved again by HiGHS, which
-        needs no start, and those it did not reach before the deadline (`NOT_STARTED`) given their first feasible
-        iterate by HiGHS (one LP: the deadline has passed); their messages say so."""
+        needs no start, and those it did not start under the deadline (`NOT_STARTED`: past it, or its program for
+        the retry with every row not compiled) solved by HiGHS within what is left of it (past it: one LP, the
+        first feasible iterate); their messages say so."""
         run = guarded(solve_one)
         why = {NO_START: "solved by HiGHS: the interior-point backend found no strictly feasible start next to its "
                          "moving or accelerating start or end",
-               NOT_STARTED: "HiGHS's first feasible iterate: the time limit ran out before the interior-point "
-                            "backend reached this path"}
+               NOT_STARTED: "solved by HiGHS within what was left of the time limit (its first feasible iterate "
+                            "once it has run out): the interior-point backend did not start this path"}
         for k, out in enumerate(outs):
             if out[1] == Status.SOLVER_ERROR and out[0] is not None and out[0][1].message in why:
                 again = run(*items[k], using=HighsBackend())

@@ -23,7 +23,8 @@ under gravity), the loop restarts from the jerk-free optimum scaled down until i
 It stops when the model gap (T(xbar) - model) / T(xbar) is below `tol` (the jerk-free phase before third-order
 rows at JERK_FREE_GAP unless duals are asked for: its end is only the start of the next phase), or at a
 deadline (`time.monotonic()` seconds), where it keeps its last iterate, feasible like every one of them
-(`Solution.timed_out`).
+(`Solution.timed_out`). Where no scale of the jerk-free optimum keeps a moving end's state, the third-order
+phase starts from an elastic search instead (`_restore`).
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ class Solution:
     counted: str = "LPs"  # what `iterations` counts ("Newton steps" for the interior-point backend)
     timed_out: bool = False  # stopped at the deadline before converging (x is its best feasible iterate)
     culprit: tuple | None = None  # infeasible: `worst_row` at the slowest profile tried
+    culprit_where: str | None = None  # where the culprit was found, if not at the slowest motion
     message: str | None = None  # a solver failure's own words (`result.status_of`)
 
 
@@ -372,7 +374,14 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         mult = _duals(lp, p, xbar, second_map, None, None, roots) if (duals and ok) else None
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
             scaled = _scaled_feasible(p, xbar)
-            xbar = scaled if scaled is not None else np.zeros(n + 1)
+            if scaled is None:  # no scale of it keeps a moving end's state
+                words = "time limit reached" if loop.timed_out else "iteration cap reached"
+                return Solution(np.zeros(n + 1), loop.status, False, loop.iterations, np.inf, False,
+                                timed_out=loop.timed_out, message=(
+                                    f"{words} after {loop.iterations} LPs, before the third-order phase; no scale "
+                                    "of the jerk-free iterate keeps the moving end's state within its rows; no "
+                                    "profile kept"))
+            xbar = scaled
         return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult, timed_out=loop.timed_out)
     link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
@@ -385,11 +394,11 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if loop.status == LPStatus.INFEASIBLE and not start_ok:
         # The LP linearised at the infeasible start is empty: restart from a truly feasible scaled-down profile.
         restart = _scaled_feasible(p, xbar)
-        if restart is None and p.ends is not None:  # no scale of it keeps a moving end's state: an elastic start
-            least, found = _restore(lp, p, xbar, link, loop.x_min, loop)
-            if not found:  # the row that the least excess found still violates
-                return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
-                                culprit=worst_row(p, least))
+        if restart is None and p.ends is not None and link is not None:
+            # no scale of it keeps a moving end's state: an elastic start
+            least, outcome = _restore(lp, p, xbar, link, loop.x_min, loop)
+            if outcome != "found":
+                return _unstarted(p, loop, least, outcome)
             restart = least
         if restart is None:  # even 1e-12 of the jerk-free optimum violates a third-order row: name it
             return Solution(np.zeros(n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
@@ -404,6 +413,20 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     culprit = worst_row(p, x_third) if loop.status == LPStatus.INFEASIBLE else None
     return Solution(x_third, loop.status, ok, loop.iterations, loop.gap, loop.feasible, mult,
                     timed_out=loop.timed_out, culprit=culprit)
+
+
+def _unstarted(p: Problem, loop, least: np.ndarray, outcome: str) -> Solution:
+    """No profile: the elastic start (`_restore`) ended without a feasible one, as `outcome` says."""
+    near = "the moving end's state, where an elastic search for a feasible start"
+    if outcome == "stalled":  # the row that the least excess found still violates
+        return Solution(np.zeros(p.n + 1), LPStatus.INFEASIBLE, False, loop.iterations, np.inf, False,
+                        culprit=worst_row(p, least),
+                        culprit_where=f"next to {near} stalled at this row (a local minimum of the excess)")
+    words, timed = {"budget": ("iteration cap reached", False), "deadline": ("time limit reached", True),
+                    "error": ("the LP solver failed", False)}[outcome]
+    return Solution(np.zeros(p.n + 1), LPStatus.ERROR if outcome == "error" else LPStatus.OPTIMAL, False,
+                    loop.iterations, np.inf, False, timed_out=timed,
+                    message=f"{words} after {loop.iterations} LPs, next to {near} ran; no profile kept")
 
 
 def _second_map(parts):
@@ -533,38 +556,44 @@ def _relinearise(lp, p: Problem, xbar: np.ndarray, link, fixed: bool = False, re
     return grad, const
 
 
-def _restore(lp, p: Problem, xbar: np.ndarray, link, x_min, loop) -> tuple[np.ndarray, bool]:
-    """(x, True): a profile that satisfies the true third-order rows, found by an elastic SLP from xbar; else
-    (the profile of least excess found, False).
+def _restore(lp, p: Problem, xbar: np.ndarray, link, x_min, loop) -> tuple[np.ndarray, str]:
+    """(x, outcome): "found", x a profile that satisfies the true rows, found by an elastic SLP from xbar; else
+    x the profile of least excess found and why the search ended: "stalled" (a local minimum of the excess: no
+    feasible profile found, infeasibility not proven), "budget" (max_iter), "deadline" or "error" (an LP).
 
     The mean steps w may exceed their tangents by sigma_k = w_k - tangent_k(x) >= 0, which relaxes every
-    third-order row at node k + 1 (a longer mean step: lower w <= value <= upper w), and each LP minimises the
-    sum of the sigma_k. At sigma = 0 the LP point satisfies the true rows (the tangents lie below the convex h).
-    Re-linearised at its solution, the last point is feasible with its own true excess, so the sums never grow;
-    it stops when they stall (a local minimum of the excess: no feasible profile found). For starts that the
-    scaled-down jerk-free optimum cannot give: moving ends whose state lies inside a jerk-limited phase leave a
-    thin set of profiles next to them."""
+    third-order row at node k + 1 (a longer mean step: lower w <= value <= upper w, lower < 0 < upper), and each
+    LP minimises the sum of the sigma_k. At sigma = 0 the LP point satisfies the true rows (the tangents lie below
+    the convex h; the sqrt terms' tangents, re-linearised at each point, above their concave terms). Re-linearised
+    at its solution, the last point is feasible with its own true excess, so the sums never grow. For starts that
+    the scaled-down jerk-free optimum cannot give: moving ends whose state lies inside a jerk-limited phase leave
+    a thin set of profiles next to them."""
     ny, n = p.n - 1, p.n
-    rows, xcols = link
-    w0 = ny + n
+    xcols = link[1]
     costs = lambda y, t, w: lp.change_costs(np.arange(ny + 2 * n - 1), np.concatenate([y, t, w]))
-    best, x, least = np.inf, xbar, xbar
+    best, x, least, outcome = np.inf, xbar, xbar, "budget"
     while loop.iterations < loop.max_iter:
+        if loop.deadline is not None and time.monotonic() >= loop.deadline:
+            outcome = "deadline"
+            break
         grad, const = _relinearise(lp, p, x, link, relaxed=True)
+        if loop.roots:
+            loop.roots.update(lp, x)
         y_cost = np.zeros(n + 1)
         np.add.at(y_cost, np.where(xcols >= 0, xcols, n), -grad)  # the fixed nodes' column is n: dropped
         costs(y_cost[:ny], np.zeros(n), np.ones(n - 1))
         loop.iterations += 1
-        status = lp.solve()
-        if status != LPStatus.OPTIMAL:
+        if lp.solve() != LPStatus.OPTIMAL:
+            outcome = "error"
             break
         x = _with_ends(p, np.clip(lp.primal()[:ny], x_min, p.x_cap[1:-1]))
         if feasible(p, x):
-            costs(np.zeros(ny), np.ones(n), np.zeros(n - 1))
-            return x, True
+            least, outcome = x, "found"
+            break
         excess = lp.objective() - float(np.sum(const))
         if excess >= best * (1 - 1e-6):
+            outcome = "stalled"
             break
         best, least = excess, x
     costs(np.zeros(ny), np.ones(n), np.zeros(n - 1))
-    return least, False
+    return least, outcome

@@ -482,6 +482,31 @@ def test_jerk_limited_path_joined_where_its_jerk_or_velocity_binds(k):
     assert float(whole.duration) * (1 - 1e-9) <= total <= float(whole.duration) * (1 + 1e-9), (total, whole.duration)
 
 
+def test_join_without_a_feasible_start_says_so():
+    """A join whose end state the elastic start cannot reach (k = 265 of the path above: its acceleration, the
+    mean of the node's two sides, against the jerk rows next to the end) is INFEASIBLE naming the row next to
+    the end and how it was found; with too few LPs for the search, MAX_ITER with no profile; the one-shot
+    baselines (no re-linearisation, so no elastic start) report INFEASIBLE as before."""
+    w = np.random.default_rng(3).uniform(-1, 1, (6, 3))
+    s = np.linspace(0.0, 1.0, 401)
+    q, dq, ddq = spline_derivatives(w, s)
+    lim = jtotp.Limits(velocity=[1.0, 1.5, 2.0], acceleration=(-4.0, 6.0), jerk=30.0)
+    whole = jtotp.retime(jtotp.SampledPath(s, q, dq, ddq), lim)
+    u, k = np.diff(whole.x) / (2 * np.diff(s)), 265
+    qd, qdd = dq[k] * np.sqrt(whole.x[k]), ddq[k] * whole.x[k] + dq[k] * 0.5 * (u[k - 1] + u[k])
+    first = jtotp.SampledPath(s[:k + 1] / s[k], q[:k + 1], dq[:k + 1] * s[k], ddq[:k + 1] * s[k] ** 2)
+    ends = dict(end_velocity=qd, end_acceleration=qdd)
+    res = jtotp.retime(first, lim, **ends)
+    assert res.status == jtotp.Status.INFEASIBLE, res.message
+    assert "at node 264 (s = 0.996226) cannot be met next to the moving end's state, where an elastic search" in res.message
+    short = jtotp.retime(first, lim, max_iter=4, **ends)
+    assert short.status == jtotp.Status.MAX_ITER and short.message.endswith("no profile kept"), short.message
+    assert np.all(short.x == 0)
+    for baseline in ("tangent", "pseudo"):
+        res = jtotp.retime(first, lim, third_order=baseline, **ends)
+        assert res.status == jtotp.Status.INFEASIBLE, res.message
+
+
 def test_bad_end_accelerations_are_errors():
     w = np.array([[0.0, 0.0], [1.0, 1.0]])  # q' = (1, 1), q'' = 0
     jerk = LIMITS.replace(jerk=J)

@@ -61,7 +61,7 @@ def test_ipm_under_a_deadline(runs):
     np.testing.assert_allclose(ipm.duration, best.duration, rtol=1e-8)
     none = jtotp.retime(paths, LIMITS, backend="ipm", time_limit=0.0)
     assert np.all(none.status == jtotp.Status.TIME_LIMIT), none.message
-    assert all("the time limit ran out before the interior-point backend reached this path" in m for m in none.message)
+    assert all("the interior-point backend did not start this path" in m for m in none.message), none.message
     np.testing.assert_allclose(none.duration, first.duration, rtol=1e-12)
     for i, w in enumerate(paths):
         ratios, _ = worst_ratios(w, none.s, none.x[i], V, A, J)
@@ -77,3 +77,33 @@ def test_ipm_not_compiled_is_not_started_under_a_deadline(runs):
     res = jtotp.retime(paths, LIMITS, backend="ipm", n_grid=37, time_limit=600.0)  # a grid no test compiles
     assert np.all(res.status == jtotp.Status.OK), res.message
     assert all("LPs" in m for m in res.message), res.message  # solved by HiGHS
+
+
+def test_ipm_calls_after_the_deadline_do_not_start(runs, monkeypatch):
+    """The IPM's clock past the deadline after its first check (one thread): the first call's paths are the IPM's
+    own solution, the paths of the later calls HiGHS's (which, its clock not being past the deadline, converges
+    here), each in its input slot."""
+    from jtotp import ipm
+
+    paths, best, _, _ = runs
+    jtotp.retime(paths, LIMITS, backend="ipm")  # compiled: a deadline starts only a compiled program
+    clock = iter([-np.inf])
+    monkeypatch.setattr(ipm, "time", type("Clock", (), {"monotonic": staticmethod(lambda: next(clock, np.inf))}))
+    res = jtotp.retime(paths, LIMITS, backend=jtotp.IpmBackend(workers=1), time_limit=600.0)
+    assert np.all(res.status == jtotp.Status.OK), res.message
+    by_ipm = np.array(["Newton steps" in m for m in res.message])
+    k = int(by_ipm.sum())
+    assert 0 < k < len(paths) and np.all(by_ipm[:k]), res.message  # the first call only
+    assert all("the interior-point backend did not start this path" in m for m in res.message[k:]), res.message
+    np.testing.assert_allclose(res.duration, best.duration, rtol=1e-8)
+
+
+def test_a_batched_backend_without_a_deadline_is_refused():
+    class Plain:
+        batched = True
+
+        def solve_batch(self, problems, duals=False):
+            raise AssertionError("not called")
+
+    with pytest.raises(ValueError, match="time_limit: the batched backend Plain takes no deadline"):
+        jtotp.retime(np.array([[0.0, 0.0], [1.0, 1.0]]), LIMITS, backend=Plain(), time_limit=1.0)
