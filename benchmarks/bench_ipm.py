@@ -18,7 +18,6 @@ import pathlib
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jtotp
@@ -101,13 +100,13 @@ def versus_highs(robot, jerk, b):
 
 
 def jax_stage_times(robot, paths):
-    """(first, second) wall times of the JAX stage (spline samples, N = 100, and MJX coefficients) on paths."""
+    """(first, second) wall times of the sampling stage (the spline's samples, numpy, N = 100, and MJX's
+    coefficients, JAX) on paths."""
     s = np.linspace(0.0, 1.0, 101)
     with jax.enable_x64(True):
         def run():
-            kn, co, p = samples._sample_batch(jnp.asarray(paths), jnp.asarray(s), None, bc_type="not-a-knot")
-            q, dq, ddq = (np.asarray(a) for a in (p.q, p.dq, p.ddq))
-            return robot.coefficients(q, dq, ddq)
+            p = samples.spline_of(np.asarray(paths, np.float64), s, None, "not-a-knot")[2]
+            return robot.coefficients(p.q, p.dq, p.ddq)
         _, first = timed(run)
         _, second = timed(run)
     return first, second

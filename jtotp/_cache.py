@@ -14,10 +14,11 @@ flags, and switches to it once it is there; later processes load it.
 
 With several local devices (GPUs; on a CPU, devices made with `--xla_force_host_platform_device_count`), a
 program's inputs are laid out over all of them along the batch axis (`batch_layout`): XLA then partitions the
-vmapped stages (spline, MJX) by paths, each device computing its own. The layout is part of the key.
+vmapped stages (MJX) by paths, each device computing its own. The layout is part of the key.
 
 `in_chunks` runs a vmapped program in calls of one fixed batch size: XLA rounds some programs differently for
-different batch sizes (the spline's chord lengths: by 1e-16, which the SLP amplified to 5e-11 s in a motion time),
+different batch sizes (a JAX spline's chord lengths, when the solver's spline was one: by 1e-16, which the SLP
+amplified to 5e-11 s in a motion time),
 so a path's numbers must come from one executable whatever batch it came in (`jtotp.distributed`'s shards equal a
 local call); it also compiles one shape instead of one per batch size.
 
@@ -294,7 +295,7 @@ def in_background(jobs, name: str) -> None:
 def in_chunks(program, size: int, batched, *shared, **static):
     """program(*chunk, *shared, **static) for the arrays `batched` (n, ...) in calls of exactly `size` rows, the
     last chunk padded with copies of the input's first row: a row's outputs then depend on neither n nor (measured for the
-    spline and MJX, tests/test_shards.py) its place in a chunk or the other rows. The chunks run on threads on a
+    MJX, tests/test_shards.py) its place in a chunk or the other rows. The chunks run on threads on a
     CPU (XLA releases the GIL; one call keeps one core busy), else are all dispatched before the first is fetched.
     Returns the outputs' pytree as numpy arrays of n rows."""
     n = len(batched[0])
@@ -353,7 +354,8 @@ def _canonical(leaf):
 
 @functools.lru_cache(maxsize=1)
 def _prepare_custom_calls() -> None:
-    """jaxlib initialises its LAPACK kernels (the spline's linear solve) when it first lowers a linear-algebra op;
+    """jaxlib initialises its LAPACK kernels (the linear solve of the gradient's spline pull-back) when it first
+    lowers a linear-algebra op;
     a loaded executable calls them without lowering anything, which crashed a fresh process. Lowering one small
     solve (no compilation) initialises them."""
     jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))

@@ -126,7 +126,9 @@ class IpmBackend:
         paths whose call did not start before it (their other outputs zeros, or absent where no call started). Under
         a deadline the retry with every row runs only where its program is compiled (else its paths count as not
         started): its compilation would run past any budget."""
-        out = self._run(arrays, self.rows_per_node, deadline)
+        # the deadline only where one is set: `_run`'s signature without it is what spies and stubs replace
+        run = self._run if deadline is None else functools.partial(self._run, deadline=deadline)
+        out = run(arrays, self.rows_per_node)
         unstarted = out.get("no_start", np.zeros_like(out["ok"]))  # moving ends: every row would not start it either
         late = out.get("not_started", np.zeros_like(out["ok"]))
         retry = np.flatnonzero(~out["ok"] & ~out["infeasible"] & ~unstarted & ~late)
@@ -135,7 +137,7 @@ class IpmBackend:
             if deadline is not None and not self._compiled(subset, 0):
                 out["not_started"][retry] = True
                 return out
-            again = self._run(subset, 0, deadline)
+            again = run(subset, 0)
             for k in again:
                 out[k][retry] = again[k]
         return out

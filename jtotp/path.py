@@ -1,7 +1,9 @@
 """Geometric paths q(s), s in [0, 1]: the C2 cubic spline through waypoints, or samples on a grid.
 
-The spline equals `scipy.interpolate.CubicSpline(knots, waypoints, bc_type=bc_type, axis=0)`; it is written in
-JAX so that q, q', q'' on the grid are differentiable in the waypoints (and the knots) and vmap over paths.
+The spline equals `scipy.interpolate.CubicSpline(knots, waypoints, bc_type=bc_type, axis=0)`. One definition
+for numpy and JAX, with leading batch axes: numpy on the host (the solver's rows: no compiled program, and each
+path's numbers whatever batch it came in), JAX where the gradient traces it (differentiable in the waypoints and
+the knots).
 """
 
 from __future__ import annotations
@@ -9,10 +11,9 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ._array import xp_of
+from ._array import put, xp_of
 
 BC_TYPES = ("not-a-knot", "natural", "clamped")
 
@@ -33,82 +34,96 @@ class SampledPath:
     dddq: jax.Array | None = None
 
 
-def chord_knots(waypoints: jax.Array) -> jax.Array:
-    """Normalised cumulative chord length (Euclidean, joint space) of `waypoints` (W, dof) -> (W,).
+def chord_knots(waypoints):
+    """Normalised cumulative chord length (Euclidean, joint space) of `waypoints` (..., W, dof) -> (..., W).
 
-    A zero-length path (all waypoints equal) gets uniform knots.
+    A zero-length path (all waypoints equal) gets uniform knots. numpy in, numpy out; jax in, jax out.
     """
-    sq = jnp.sum(jnp.diff(waypoints, axis=0) ** 2, axis=-1)
-    seg = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)  # finite derivative at repeated waypoints
-    cum = jnp.concatenate([jnp.zeros(1, seg.dtype), jnp.cumsum(seg)])
-    total = cum[-1]
-    uniform = jnp.linspace(0.0, 1.0, waypoints.shape[0], dtype=seg.dtype)
-    knots = jnp.where(total > 0, cum / jnp.where(total > 0, total, 1.0), uniform)
-    return knots.at[-1].set(1.0)  # exactly, whatever the rounding of the sum
+    xp = xp_of(waypoints)
+    sq = xp.sum(xp.diff(waypoints, axis=-2) ** 2, axis=-1)
+    seg = xp.where(sq > 0, xp.sqrt(xp.where(sq > 0, sq, 1.0)), 0.0)  # finite derivative at repeated waypoints
+    cum = xp.concatenate([xp.zeros(seg.shape[:-1] + (1,), seg.dtype), xp.cumsum(seg, axis=-1)], axis=-1)
+    total = cum[..., -1:]
+    uniform = xp.linspace(0.0, 1.0, waypoints.shape[-2], dtype=seg.dtype)
+    knots = xp.where(total > 0, cum / xp.where(total > 0, total, 1.0), uniform)
+    return put(knots, (..., -1), 1.0)  # exactly, whatever the rounding of the sum
 
 
-def _slope_system(knots: jax.Array, y: jax.Array, bc_type: str) -> tuple[jax.Array, jax.Array]:
-    """The linear system A m = r for the spline's slopes m (W, dof) at the knots (C2 continuity + ends)."""
-    w = knots.shape[0]
-    h = jnp.diff(knots)
-    secant = jnp.diff(y, axis=0) / h[:, None]
-    a = jnp.zeros((w, w), y.dtype)
-    r = jnp.zeros_like(y)
+def _slope_system(knots, y, bc_type: str):
+    """The linear system A m = r for the spline's slopes m (..., W, dof) at the knots (C2 continuity + ends)."""
+    xp = xp_of(knots, y)
+    w = knots.shape[-1]
+    h = xp.diff(knots, axis=-1)  # (..., W-1)
+    secant = xp.diff(y, axis=-2) / h[..., None]
+    a = xp.zeros(knots.shape + (w,), y.dtype)
+    r = xp.zeros_like(y)
+    row = lambda k: (..., k, slice(None))  # row k of r (..., W, dof)
+    col = lambda v: v[..., None]  # a per-path scalar (...,) against the dof columns
     if w > 2:
         i = np.arange(1, w - 1)
         # C2 at interior knot i: h_i m_{i-1} + 2 (h_{i-1} + h_i) m_i + h_{i-1} m_{i+1} = 3 (h_i s_{i-1} + h_{i-1} s_i)
-        a = a.at[i, i - 1].set(h[i]).at[i, i].set(2 * (h[i - 1] + h[i])).at[i, i + 1].set(h[i - 1])
-        r = r.at[i].set(3 * (h[i][:, None] * secant[i - 1] + h[i - 1][:, None] * secant[i]))
+        a = put(a, (..., i, i - 1), h[..., i])
+        a = put(a, (..., i, i), 2 * (h[..., i - 1] + h[..., i]))
+        a = put(a, (..., i, i + 1), h[..., i - 1])
+        r = put(r, row(i), 3 * (h[..., i, None] * secant[..., i - 1, :] + h[..., i - 1, None] * secant[..., i, :]))
     if bc_type == "clamped":
-        a = a.at[0, 0].set(1.0).at[w - 1, w - 1].set(1.0)
+        a = put(put(a, (..., 0, 0), 1.0), (..., w - 1, w - 1), 1.0)
     elif bc_type == "natural" or (bc_type == "not-a-knot" and w == 2):
         # q''(end) = 0; for two waypoints not-a-knot is the straight line, which this also gives
-        a = a.at[0, 0].set(2.0).at[0, 1].set(1.0).at[w - 1, w - 2].set(1.0).at[w - 1, w - 1].set(2.0)
-        r = r.at[0].set(3 * secant[0]).at[w - 1].set(3 * secant[-1])
+        for k, v in (((0, 0), 2.0), ((0, 1), 1.0), ((w - 1, w - 2), 1.0), ((w - 1, w - 1), 2.0)):
+            a = put(a, (...,) + k, v)
+        r = put(put(r, row(0), 3 * secant[..., 0, :]), row(w - 1), 3 * secant[..., -1, :])
     elif w == 3:
         # not-a-knot with three waypoints: the single parabola through them (q'' equal at both ends)
-        a = a.at[0, 0].set(1.0).at[0, 1].set(1.0).at[2, 1].set(1.0).at[2, 2].set(1.0)
-        r = r.at[0].set(2 * secant[0]).at[2].set(2 * secant[1])
+        for k in ((0, 0), (0, 1), (2, 1), (2, 2)):
+            a = put(a, (...,) + k, 1.0)
+        r = put(put(r, row(0), 2 * secant[..., 0, :]), row(2), 2 * secant[..., 1, :])
     else:
-        # not-a-knot: q''' continuous across the second and the second-to-last knots
-        h0, h1, hm, hp = h[0], h[1], h[-1], h[-2]
-        a = a.at[0, 0].set(h1).at[0, 1].set(h0 + h1)
-        r = r.at[0].set(((h0 + 2 * (h0 + h1)) * h1 * secant[0] + h0**2 * secant[1]) / (h0 + h1))
-        a = a.at[w - 1, w - 2].set(hm + hp).at[w - 1, w - 1].set(hp)
-        r = r.at[w - 1].set((hm**2 * secant[-2] + (2 * (hp + hm) + hm) * hp * secant[-1]) / (hp + hm))
+        # not-a-knot: the third derivative continuous across the second and the second-to-last knots
+        h0, h1, hm, hp = h[..., 0], h[..., 1], h[..., -1], h[..., -2]
+        a = put(put(a, (..., 0, 0), h1), (..., 0, 1), h0 + h1)
+        r = put(r, row(0), (col(h0 + 2 * (h0 + h1)) * col(h1) * secant[..., 0, :] + col(h0**2) * secant[..., 1, :])
+                / col(h0 + h1))
+        a = put(put(a, (..., w - 1, w - 2), hm + hp), (..., w - 1, w - 1), hp)
+        r = put(r, row(w - 1), (col(hm**2) * secant[..., -2, :] + col(2 * (hp + hm) + hm) * col(hp) * secant[..., -1, :])
+                / col(hp + hm))
     return a, r
 
 
-def spline_coefficients(knots: jax.Array, waypoints: jax.Array, bc_type: str = "not-a-knot") -> jax.Array:
-    """Polynomial coefficients (W-1, 4, dof) of the cubic spline; segment i is sum_p c[i, p] (s - knots[i])**p."""
+def spline_coefficients(knots, waypoints, bc_type: str = "not-a-knot"):
+    """Polynomial coefficients (..., W-1, 4, dof) of the cubic spline through waypoints (..., W, dof) at knots
+    (..., W); segment i is sum_p c[..., i, p, :] (s - knots[..., i])**p. numpy in, numpy out; jax in, jax out."""
     if bc_type not in BC_TYPES:
         raise ValueError(f"bc_type: expected one of {BC_TYPES}, got {bc_type!r}")
+    xp = xp_of(knots, waypoints)
     a, r = _slope_system(knots, waypoints, bc_type)
-    m = jnp.linalg.solve(a, r)
-    h = jnp.diff(knots)[:, None]
-    secant = jnp.diff(waypoints, axis=0) / h
-    c2 = (3 * secant - 2 * m[:-1] - m[1:]) / h
-    c3 = (m[:-1] + m[1:] - 2 * secant) / h**2
-    return jnp.stack([waypoints[:-1], m[:-1], c2, c3], axis=1)
+    m = xp.linalg.solve(a, r)
+    h = xp.diff(knots, axis=-1)[..., None]
+    secant = xp.diff(waypoints, axis=-2) / h
+    c2 = (3 * secant - 2 * m[..., :-1, :] - m[..., 1:, :]) / h
+    c3 = (m[..., :-1, :] + m[..., 1:, :] - 2 * secant) / h**2
+    return xp.stack([waypoints[..., :-1, :], m[..., :-1, :], c2, c3], axis=-2)
 
 
 def evaluate_spline(knots, coeffs, s) -> SampledPath:
-    """q, q', q'', q''' of the spline at the points `s` (N+1,): numpy in, numpy out (the dense samples on the
-    host, no dispatch per operation); jax arrays in, jax out (traced in the batched stages)."""
+    """q, q', q'', q''' (..., N+1, dof) of the spline (knots (..., W), coefficients (..., W-1, 4, dof)) at the
+    points `s` (N+1,) in [0, 1]: numpy in, numpy out (the host's samples: no dispatch per operation); jax arrays
+    in, jax out (traced in the gradient)."""
     xp = xp_of(knots, coeffs, s)
-    seg = xp.clip(xp.searchsorted(knots, s, side="right") - 1, 0, knots.shape[0] - 2)
-    c = coeffs[seg]  # (N+1, 4, dof)
-    d = (s - knots[seg])[:, None]
-    q = c[:, 0] + d * (c[:, 1] + d * (c[:, 2] + d * c[:, 3]))
-    dq = c[:, 1] + d * (2 * c[:, 2] + 3 * d * c[:, 3])
-    ddq = 2 * c[:, 2] + 6 * d * c[:, 3]
-    dddq = 6 * c[:, 3]
+    # each point's segment: the number of interior knots at or below it (searchsorted's, per path of a batch)
+    seg = xp.sum(knots[..., None, 1:-1] <= s[:, None], axis=-1)  # (..., N+1)
+    # each coefficient gathered on its own: contiguous (..., N+1, dof) arrays (twice as fast as one 4-D gather)
+    c0, c1, c2, c3 = (xp.take_along_axis(coeffs[..., p, :], seg[..., None], axis=-2) for p in range(4))
+    d = (s - xp.take_along_axis(knots, seg, axis=-1))[..., None]
+    q = c0 + d * (c1 + d * (c2 + d * c3))
+    dq = c1 + d * (2 * c2 + 3 * d * c3)
+    ddq = 2 * c2 + 6 * d * c3
+    dddq = 6 * c3
     return SampledPath(s=s, q=q, dq=dq, ddq=ddq, dddq=dddq)
 
 
-def sample_spline(waypoints: jax.Array, s: jax.Array, knots: jax.Array | None = None,
-                  bc_type: str = "not-a-knot") -> SampledPath:
-    """The spline through `waypoints` (W, dof), knots default to chord length, sampled at `s` (N+1,)."""
+def sample_spline(waypoints, s, knots=None, bc_type: str = "not-a-knot") -> SampledPath:
+    """The spline through `waypoints` (..., W, dof), knots default to chord length, sampled at `s` (N+1,)."""
     if knots is None:
         knots = chord_knots(waypoints)
     return evaluate_spline(knots, spline_coefficients(knots, waypoints, bc_type), s)

@@ -1,6 +1,6 @@
-"""Stage 1, the paths on the grid: the spline's q, q', q'' for a batch (one JAX program, vmapped) and, with a
-robot, MJX's dynamics coefficients m, c, g at every node (and its tool site's v, a where a tool limit is given);
-with the checks of the inputs they come from."""
+"""Stage 1, the paths on the grid: the spline's q, q', q'' for a batch (numpy on a CPU, a compiled program on an
+accelerator) and, with a robot, MJX's dynamics coefficients m, c, g at every node (and its tool site's v, a where
+a tool limit is given; one JAX program each, vmapped); with the checks of the inputs they come from."""
 
 from __future__ import annotations
 
@@ -38,26 +38,28 @@ def check_knots(knots, w: int):
 
 
 def spline_of(waypoints, s, knots, bc_type):
-    """One path's spline: knots (W,) (default: chord-length, following the waypoints (W, dof)), coefficients
-    (W-1, 4, dof) and its samples on s; the one definition that the solver's rows and the gradient sample."""
+    """The splines of paths (..., W, dof): knots (..., W) (default: chord-length, following the waypoints),
+    coefficients (..., W-1, 4, dof) and their samples on s; the one definition that the solver's rows (numpy, on
+    the host) and the gradient (traced) sample."""
     k = path_mod.chord_knots(waypoints) if knots is None else knots
+    if k.ndim < waypoints.ndim - 1:  # given knots, shared by a batch
+        k = (np if isinstance(k, np.ndarray) else jax.numpy).broadcast_to(k, waypoints.shape[:-1])
     c = path_mod.spline_coefficients(k, waypoints, bc_type)
     return k, c, path_mod.evaluate_spline(k, c, s)
 
 
-def _spline_samples(waypoints, s, knots, bc_type):
-    """Knots (B, W), coefficients (B, W-1, 4, dof) and samples on s of each path's spline."""
-    return jax.vmap(lambda w: spline_of(w, s, knots, bc_type))(waypoints)
+_spline_program = _cache.Program(spline_of, "spline", static_argnames=("bc_type",))
+ACCELERATOR_CHUNK = 1024  # paths per compiled spline call on an accelerator (a guess, not measured)
 
 
-_sample_batch = _cache.Program(_spline_samples, "spline", static_argnames=("bc_type",))
-
-
-def spline_chunk() -> int:
-    """Paths per compiled spline call, one size for every batch, a single path's too (`_cache.in_chunks`): XLA
-    rounds the chord lengths of 1-4, 8-16, 32-64 and 128 or more paths differently. On a CPU a call of 32 paths
-    (N = 100) takes 0.6 ms against 0.3 for one path (64: 1.3 ms); an accelerator's size is a guess, not measured."""
-    return 32 if jax.default_backend() == "cpu" else 1024
+def spline_batch(waypoints, s, knots, bc_type):
+    """`spline_of` for a batch (B, W, dof) of numpy waypoints, numpy out: numpy itself on a CPU (no compilation,
+    each path's numbers whatever its batch); on an accelerator its compiled program, in calls of
+    ACCELERATOR_CHUNK paths (`_cache.in_chunks`), where numpy's time on the host would grow with B."""
+    if jax.default_backend() == "cpu":
+        return spline_of(waypoints, s, knots, bc_type)
+    k, c, p = _cache.in_chunks(_spline_program, ACCELERATOR_CHUNK, [waypoints], s, knots, bc_type=bc_type)
+    return k, c, dataclasses.replace(p, s=s)  # the grid is no batched output
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,8 +139,7 @@ def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = F
         q, dq, ddq = (np.zeros((len(w), len(s), w.shape[2])) for _ in range(3))
         splines = [None] * len(w)
         for idx, group in groups.values():
-            # numpy in: no conversion to compile; numpy out: one transfer, not one per path
-            kn, co, p = _cache.in_chunks(_sample_batch, spline_chunk(), [group], s, k, bc_type=bc_type)
+            kn, co, p = spline_batch(group, s, k, bc_type)
             q[idx], dq[idx], ddq[idx] = p.q, p.dq, p.ddq
             for j, i in enumerate(idx):
                 splines[i] = (kn[j], co[j])

@@ -23,7 +23,7 @@ from .limits import KINDS, TOOL_KINDS, Limits, width
 from .result import Status
 from .retime import solve_batch
 from . import samples as samples_mod
-from .samples import check_knots, grid_points, spline_chunk, spline_of
+from .samples import check_knots, grid_points, spline_batch, spline_of
 
 
 def _bounds(limits: Limits, dof: int):
@@ -98,8 +98,7 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static):
     if traced:
         q, dq, ddq = _states_of(safe, s, knots, static.bc_type)
     else:
-        p = _cache.in_chunks(samples_mod._sample_batch, spline_chunk(), [safe], s, knots,
-                             bc_type=static.bc_type)[2]  # the forward solve's own program
+        p = spline_batch(safe, s, knots, static.bc_type)[2]  # as the forward solve's samples
         q, dq, ddq = p.q, p.dq, p.ddq
     terms, robot = {}, static.robot
     if robot is not None:
@@ -116,7 +115,7 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static):
     if traced:
         g_w = _spline_pull_back(safe, *cot, s, knots, static.bc_type)
     else:
-        g_w = _cache.in_chunks(_spline_cotangents, spline_chunk(), [safe, *cot], s, knots, bc_type=static.bc_type)
+        g_w = _cache.in_chunks(_spline_cotangents, _spline_chunk(), [safe, *cot], s, knots, bc_type=static.bc_type)
     return xp.where(ok[..., None, None], g_w, 0.0), list(g_leaves), list(g_given)
 
 
@@ -142,6 +141,12 @@ def _spline_pull_back(waypoints, cq, cdq, cddq, s, knots, bc_type):
 
 
 _spline_cotangents = _cache.Program(_spline_pull_back, "spline-vjp", static_argnames=("bc_type",))
+
+
+def _spline_chunk() -> int:
+    """Paths per compiled spline pull-back call, one size for every batch (`_cache.in_chunks`: one compilation,
+    and a path's numbers whatever batch it came in)."""
+    return 32 if jax.default_backend() == "cpu" else 1024
 
 
 def _batch_lagrangian(terms, path, leaves, given, x, mu, ok, static: _Static):
@@ -207,7 +212,7 @@ def _prepare_gradient(static: _Static, shape) -> None:
     if key in _PREPARED:
         return
     _PREPARED.add(key)
-    (n_waypoints, dof), chunk, n1 = shape, spline_chunk(), len(static.s)
+    (n_waypoints, dof), chunk, n1 = shape, _spline_chunk(), len(static.s)
     knots = None if static.knots is None else np.asarray(static.knots)
     _cache.in_background([lambda: _spline_cotangents.prepare(
         np.zeros((chunk, n_waypoints, dof)), *(np.zeros((chunk, n1, dof)) for _ in range(3)), np.asarray(static.s),

@@ -1,4 +1,4 @@
-"""The JAX stages (spline, MJX, the IPM) with the batch axis laid out over two devices equal one device's: each in a
+"""The JAX stages (MJX, the IPM) with the batch axis laid out over two devices equal one device's: each in a
 fresh process whose host platform has 1 or 2 devices (`--xla_force_host_platform_device_count`, set in that
 process's environment only)."""
 
@@ -11,17 +11,15 @@ import numpy as np
 
 CODE = """
 import json, numpy as np, jax, jtotp
-from jtotp import samples
 from jtotp.examples import example_paths
 robot = jtotp.Robot.default()
 w = example_paths()[:8].copy()
 w[3, 2, 0] = np.nan
 with jax.enable_x64(True):
-    _, _, p = samples._sample_batch(w[:4].copy(), np.linspace(0, 1, 31), None, bc_type="not-a-knot")
     mcg = robot._coefficients(*np.random.default_rng(0).normal(size=(3, 1024, 7)))
 res = jtotp.retime(w, robot.limits, robot=robot, n_grid=30, backend="ipm")
-print(json.dumps(dict(devices=jax.local_device_count(), spread=[len(p.q.sharding.device_set),
-                      len(mcg[0].sharding.device_set)], q=np.asarray(p.ddq).tolist(), m=np.asarray(mcg[0]).tolist(),
+print(json.dumps(dict(devices=jax.local_device_count(), spread=[len(mcg[0].sharding.device_set)],
+                      m=np.asarray(mcg[0]).tolist(),
                       c=np.asarray(mcg[1]).tolist(), T=res.duration.tolist(), status=res.status.tolist(),
                       x=res.x.tolist())))
 """
@@ -42,9 +40,9 @@ def result(child: subprocess.Popen) -> dict:
 def test_two_devices_equal_one():
     children = [start(1), start(2)]  # at once: each compiles mostly on one core
     one, two = (result(c) for c in children)
-    assert one["devices"] == 1 and one["spread"] == [1, 1]
-    assert two["devices"] == 2 and two["spread"] == [2, 2]  # the spline's and MJX's outputs lie on both devices
-    for k in ("q", "m", "c"):
+    assert one["devices"] == 1 and one["spread"] == [1]
+    assert two["devices"] == 2 and two["spread"] == [2]  # MJX's outputs lie on both devices
+    for k in ("m", "c"):
         np.testing.assert_allclose(two[k], one[k], rtol=1e-12, atol=1e-12)
     assert two["status"] == one["status"] and one["status"][3] == 3  # the NaN path: INVALID_INPUT on both
     np.testing.assert_allclose(two["T"], one["T"], rtol=0, atol=1e-12)

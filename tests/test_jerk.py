@@ -63,7 +63,8 @@ def test_matches_slsqp_from_two_starts(scale, jerk):
     res = jtotp.retime(wps, lim, n_grid=50)
     free = jtotp.retime(wps, lim.replace(jerk=None), n_grid=50)
     for b in range(len(wps)):
-        for z0 in (0.5 * free.sdot[b, 1:-1], np.full(49, 0.05)):
+        # SLSQP's starts rounded: the reference must not depend on the last bits of jtotp's profile
+        for z0 in (np.round(0.5 * free.sdot[b, 1:-1], 6), np.full(49, 0.05)):
             t_ref, _, worst = slsqp_time(wps[b], res.s, V, A, jerk, z0=z0)
             assert worst >= -1e-9
             assert abs(res.duration[b] - t_ref) <= 1e-6 * t_ref

@@ -49,3 +49,16 @@ def test_spline_is_differentiable_in_waypoints():
     eps = 1e-6
     fd = (f(wp + eps * d) - f(wp - eps * d)) / (2 * eps)
     np.testing.assert_allclose(jnp.sum(g * d), fd, rtol=1e-7)
+
+
+def test_accelerator_spline_program_equals_numpy():
+    """The spline's compiled program (an accelerator's route, `samples.spline_batch`) against numpy's (a CPU's), both
+    one definition (`samples.spline_of`), on a batch with given knots and on one with chord-length knots."""
+    from jtotp import _cache, samples
+
+    w, s = np.random.default_rng(4).uniform(-1, 1, (5, 6, 3)), np.linspace(0.0, 1.0, 41)
+    for knots, bc_type in ((None, "not-a-knot"), (np.array([0.0, 0.1, 0.3, 0.6, 0.8, 1.0]), "natural")):
+        (k, c, p), (k2, c2, p2) = (samples.spline_of(w, s, knots, bc_type),
+                                   _cache.in_chunks(samples._spline_program, 4, [w], s, knots, bc_type=bc_type))
+        for a, b in ((k, k2), (c, c2), (p.q, p2.q), (p.dq, p2.dq), (p.ddq, p2.ddq), (p.dddq, p2.dddq)):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)

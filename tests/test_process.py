@@ -73,7 +73,8 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
     # in one process: the second call of equal shapes (other path values) compiles nothing, retime or gradient
     assert first["retime_0"] > 0 and first["gradient_0"] > 0
     assert first["retime_1"] == 0 and first["gradient_1"] == 0, first
-    assert {"spline", "gradient"} <= set(first["programs"]) and any(p.startswith("mjx") for p in first["programs"])
+    assert "gradient" in first["programs"] and any(p.startswith("mjx") for p in first["programs"])
+    assert "spline" not in first["programs"]  # the solver's spline is numpy's on a CPU: nothing to compile
     # each once: the pull-back that the gradient's first step prepares on a thread is not compiled again by it
     assert len(first["programs"]) == len(set(first["programs"])), first["programs"]
     assert any(p.endswith("-vjp") or "-vjp-" in p for p in first["programs"]), first["programs"]
