@@ -245,12 +245,15 @@ def state_excess(batch, i: int, x, u, bounds, names, given=(True, True)):
             # (sdddot > 0 at both: the acceleration rises out of u_e < 0 at the start and into u_e > 0 at the end)
             side = np.where(batch.dq[i, k] > 0, pick(bounds.upper["jerk"]), pick(-bounds.lower["jerk"]))
             with np.errstate(divide="ignore"):
-                sdddot = np.min(np.where(batch.dq[i, k] != 0, side / np.abs(batch.dq[i, k]), np.inf))
+                bounds_j = np.where(batch.dq[i, k] != 0, side / np.abs(batch.dq[i, k]), np.inf)
+            jj = int(np.argmin(bounds_j))
+            sdddot = bounds_j[jj]
             need = u[e] ** 2 / (2 * sdddot)
             if np.sqrt(x[e]) < need * (1 - 1e-9):
                 end = ("start", "end")[e]
                 return (f"the given {end}_acceleration (sddot {u[e]:.6g}) {'decelerates' if e == 0 else 'accelerates'} "
-                        f"too hard for the {end}'s speed under the jerk limit: turning it within the jerk limit "
+                        f"too hard for the {end}'s speed under the jerk limit of joint {names[jj]!r} at node "
+                        f"{e * (len(batch.s) - 1)} (s = {e}): turning it within the jerk limit "
                         f"(sdddot <= {sdddot:.6g} along the path) takes sdot >= sddot^2 / (2 sdddot) = {need:.6g}, "
                         f"the {end} has sdot {np.sqrt(x[e]):.6g}; the path would be run backwards")
         for kind, (value, spread) in state.items():
@@ -265,6 +268,7 @@ def state_excess(batch, i: int, x, u, bounds, names, given=(True, True)):
                 what = "joint acceleration" if kind == "acceleration" else "torque"
                 lim = hi[j] if above[j] >= below[j] else lo[j]
                 return (f"the given {('start', 'end')[e]}_acceleration's {what} {value[j]:.6g} at joint "
-                        f"{names[j]!r} is beyond its {kind} limit {lim:.6g} at s = {e}: the "
+                        f"{names[j]!r} is beyond its {kind} limit {lim:.6g} at node {e * (len(batch.s) - 1)} "
+                        f"(s = {e}): the "
                         f"{('start', 'end')[e]} state itself must lie within the {kind} limits")
     return None

@@ -406,7 +406,8 @@ def test_second_order_line_from_an_accelerating_state():
     assert traj.qdd[1, 0] > 9.0  # then at once the first segment's (full) acceleration
     over = jtotp.retime(LINE, LIMITS, n_grid=400, start_velocity=[0.5], start_acceleration=[-12.0])
     assert over.status == jtotp.Status.INFEASIBLE
-    assert "start_acceleration's joint acceleration -12 at joint 'q0' is beyond its acceleration limit -10" in over.message
+    assert ("start_acceleration's joint acceleration -12 at joint 'q0' is beyond its acceleration limit -10 at node 0 "
+            "(s = 0)") in over.message, over.message
 
 
 def test_jerk_limited_path_split_where_it_accelerates():
@@ -536,4 +537,5 @@ def test_bad_end_accelerations_are_errors():
     # braking at the limit from 0.01 rad/s: the jerk cannot turn it before it would reverse
     res = jtotp.retime(LINE, jerk, start_velocity=[0.01], start_acceleration=[-10.0])
     assert res.status == jtotp.Status.INFEASIBLE
-    assert "decelerates too hard for the start's speed under the jerk limit" in res.message, res.message
+    assert ("decelerates too hard for the start's speed under the jerk limit of joint 'q0' at node 0 (s = 0)"
+            in res.message), res.message
