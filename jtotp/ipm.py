@@ -70,7 +70,8 @@ FIT_MIN = 0.3  # see `_interior_start`
 NO_START = ("the interior-point backend found no strictly feasible start for this path's rows next to its moving "
             "or accelerating start or end (the path may still be feasible: backend='highs' needs no start); no "
             "profile kept")
-NOT_STARTED = "the time limit ran out before the interior-point backend reached this path; no profile kept"
+NOT_STARTED = ("the interior-point backend did not start this path under the deadline (past it, or the program of "
+               "its retry with every row not compiled); no profile kept")
 DEADLINE_TASK = 4  # on a CPU, under a deadline: paths per call at most (a call started before it runs to its end)
 REACH_SHARES = (0.5, 0.1)  # moving ends: the shares of `reach.jerk_free_estimate` that also start stage 0
 STEPS = 30  # backtracking halvings from the largest step that keeps the slacks and duals positive
@@ -169,18 +170,17 @@ class IpmBackend:
         opts, rows, _, _ = self._layout(arrays, self.rows_per_node if rows_per_node is None else rows_per_node)
         return ({k: np.zeros((rows,) + v.shape[1:], v.dtype) for k, v in arrays.items()}, 1), opts
 
-    def _compiled(self, arrays: dict, rows_per_node: int) -> bool:
-        """Whether the program of a call on packed arrays with `rows_per_node` is compiled (memory or disk)."""
-        with jax.enable_x64(True):
+    def _compiled(self, arrays: dict, rows_per_node: int | None = None, tuned: bool = False) -> bool:
+        """Whether the program of a call on packed arrays (with `rows_per_node`, default the first call's) is
+        compiled, in memory or in jtotp's disk cache; with `tuned`, whether its tuned form is on disk."""
+        with jax.enable_x64(True):  # as the solver runs: the program's inputs are float64
             args, opts = self._first_call(arrays, rows_per_node)
-            return _solve.cached(*args, **opts)
+            return _solve.cached(*args, tuned=tuned, **opts)
 
     def ready(self, problems: constraints.Problem, tuned: bool = False) -> bool:
         """Whether the solver's program for these problems is compiled (in memory or in jtotp's disk cache); with
         `tuned`, whether its tuned form is in the disk cache."""
-        with jax.enable_x64(True):  # as the solver runs: the program's inputs are float64
-            args, opts = self._first_call(pack(problems).arrays)
-            return _solve.cached(*args, tuned=tuned, **opts)
+        return self._compiled(pack(problems).arrays, tuned=tuned)
 
     def compile_in_background(self, problems: constraints.Problem) -> bool:
         """Compiles the solver's tuned program for these problems into the disk cache in a detached low-priority

@@ -432,16 +432,13 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         def solve_all(items, desc="retime"):
             nonlocal backend, pool
             built = None  # the first items' problems, built once for the choice and the batched solve
-            if isinstance(backend, _WhenCompiled):  # chosen once per call, on the first items (all paths)
+            if isinstance(backend, _WhenCompiled) or (deadline is not None and isinstance(backend, IpmBackend)):
                 todo = [item for item in items if screen(item[0]) is None]
                 built = build(todo) if todo else None
-                backend = backend.choose(built, deferred) if todo else HighsBackend()
-            if deadline is not None and isinstance(backend, IpmBackend):
-                # under a deadline only a compiled program: its compilation would run past any budget
-                todo = [item for item in items if screen(item[0]) is None]
-                built = build(todo) if (todo and built is None) else built
-                if todo and not backend.ready(built):
-                    backend = HighsBackend()
+                if isinstance(backend, _WhenCompiled):  # chosen once per call, on the first items (all paths)
+                    backend = backend.choose(built, deferred) if todo else HighsBackend()
+                if deadline is not None and isinstance(backend, IpmBackend) and todo and not backend.ready(built):
+                    backend = HighsBackend()  # under a deadline only a compiled program: compiling runs past it
             bar.reset(len(items))
             if getattr(backend, "batched", False):  # every path's problem in one call of the backend
                 bar.set_description(f"{desc}: the batched interior-point solver (compiled once per machine)")

@@ -11,6 +11,7 @@ import numpy as np
 
 from . import _cache
 from . import path as path_mod
+from ._array import xp_of
 
 
 def grid_points(n_grid, grid) -> np.ndarray:
@@ -43,7 +44,7 @@ def spline_of(waypoints, s, knots, bc_type):
     the host) and the gradient (traced) sample."""
     k = path_mod.chord_knots(waypoints) if knots is None else knots
     if k.ndim < waypoints.ndim - 1:  # given knots, shared by a batch
-        k = (np if isinstance(k, np.ndarray) else jax.numpy).broadcast_to(k, waypoints.shape[:-1])
+        k = xp_of(k).broadcast_to(k, waypoints.shape[:-1])
     c = path_mod.spline_coefficients(k, waypoints, bc_type)
     return k, c, path_mod.evaluate_spline(k, c, s)
 

@@ -374,13 +374,13 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
         mult = _duals(lp, p, xbar, second_map, None, None, roots) if (duals and ok) else None
         if p.third and not ok:  # stopped before the third-order phase: return a profile that satisfies them
             scaled = _scaled_feasible(p, xbar)
-            if scaled is None:  # no scale of it keeps a moving end's state
+            if scaled is None:  # a moving end's state, or rows with offsets that no scale meets
                 words = "time limit reached" if loop.timed_out else "iteration cap reached"
                 return Solution(np.zeros(n + 1), loop.status, False, loop.iterations, np.inf, False,
                                 timed_out=loop.timed_out, message=(
                                     f"{words} after {loop.iterations} LPs, before the third-order phase; no scale "
-                                    "of the jerk-free iterate keeps the moving end's state within its rows; no "
-                                    "profile kept"))
+                                    "of the jerk-free iterate satisfies the third-order rows (with the end states "
+                                    "kept); no profile kept"))
             xbar = scaled
         return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult, timed_out=loop.timed_out)
     link, third_rows = _add_third(lp, p, col, ny + n)
