@@ -100,12 +100,12 @@ def versus_highs(robot, jerk, b):
 
 
 def jax_stage_times(robot, paths):
-    """(first, second) wall times of the sampling stage (the spline's samples, numpy, N = 100, and MJX's
-    coefficients, JAX) on paths."""
+    """(first, second) wall times of the sampling stage (the spline's samples, N = 100, as `retime` takes them:
+    numpy on a CPU, the compiled program on an accelerator; and MJX's coefficients, JAX) on paths."""
     s = np.linspace(0.0, 1.0, 101)
     with jax.enable_x64(True):
         def run():
-            p = samples.spline_of(np.asarray(paths, np.float64), s, None, "not-a-knot")[2]
+            p = samples.spline_batch(np.asarray(paths, np.float64), s, None, "not-a-knot")[2]
             return robot.coefficients(p.q, p.dq, p.ddq)
         _, first = timed(run)
         _, second = timed(run)

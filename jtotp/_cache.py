@@ -105,6 +105,7 @@ class Program:
         self.jitted = jax.jit(fn, static_argnames=self.static, compiler_options=compiler_options)
         self.nested = jax.jit(fn, static_argnames=self.static)  # inside a user's trace: options are the caller's
         self._executables = {}
+        self._keys = {}  # input signature -> key (`key`)
         self._lock = threading.Lock()
 
     def __call__(self, *args, **kwargs):
@@ -153,12 +154,23 @@ class Program:
         return folder / f"{self.name}-{key}{'.tuned' if tuned else ''}.bin"
 
     def key(self, static, tree, leaves) -> str:
-        """The executable's key: the process's fingerprint, the program, its static arguments and input types."""
-        avals = [(tuple(leaf.shape), str(leaf.dtype), bool(getattr(leaf, "weak_type", False))) for leaf in leaves]
+        """The executable's key: the process's fingerprint, the program, its static arguments and input types
+        (remembered per input signature: the text and its hash took 0.1 ms a call)."""
+        avals = tuple((tuple(leaf.shape), leaf.dtype, bool(getattr(leaf, "weak_type", False))) for leaf in leaves)
         layout = batch_layout(leaves)
-        text = repr((_fingerprint(), self.name, sorted(static.items()), str(tree), avals,
-                     str(jnp.result_type(float))) + (() if layout is None else (layout,)))
-        return hashlib.sha256(text.encode()).hexdigest()[:40]
+        signature = (tuple(sorted(static.items())), tree, avals, jnp.result_type(float), layout)
+        try:
+            key = self._keys.get(signature)
+        except TypeError:  # an unhashable static argument: no memo
+            signature, key = None, None
+        if key is None:
+            text = repr((_fingerprint(), self.name, sorted(static.items()), str(tree),
+                         [(shape, str(dtype), weak) for shape, dtype, weak in avals],
+                         str(jnp.result_type(float))) + (() if layout is None else (layout,)))
+            key = hashlib.sha256(text.encode()).hexdigest()[:40]
+            if signature is not None:
+                self._keys[signature] = key
+        return key
 
     def _split(self, args, kwargs):
         kwargs = dict(kwargs)

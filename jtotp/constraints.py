@@ -459,8 +459,13 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         kind, which, form = FAMILIES[name]
         q = quantities[which]
         shape = q.first.shape
+        # which joints are limited, from the bounds as given: a family without limits costs no broadcasts
+        full = np.shape(lower[kind])[-1:] == shape[-1:] == np.shape(upper[kind])[-1:]
+        jj = (_limited(lower[kind], upper[kind]) if full else None) if select else np.arange(shape[-1])
+        if jj is not None and not len(jj):
+            continue
         lo, hi = (xp.broadcast_to(b[kind], shape) for b in (lower, upper))
-        jj = _limited(lo, hi) if select else np.arange(shape[-1])
+        jj = _limited(lo, hi) if jj is None else jj
         if not len(jj):
             continue
         pick = (lambda v: v) if len(jj) == shape[-1] else (lambda v: v[..., jj])

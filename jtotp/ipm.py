@@ -204,8 +204,9 @@ class IpmBackend:
                 # numpy: one transfer per call; a full group is a slice (the tasks are ranges), not a copy
                 take = (slice(idx[0], idx[-1] + 1) if len(idx) == rows else
                         np.concatenate([idx, np.full(rows - len(idx), idx[-1])]))
-                out = jax.device_get(_solve({k: v[take] for k, v in arrays.items()}, len(idx), **opts))
-                return {k: v[:len(idx)] for k, v in out.items()}
+                out = _solve({k: v[take] for k, v in arrays.items()}, len(idx), **opts)
+                # np.asarray waits for each output: device_get's copies to the host first cost 0.1 ms per call
+                return {k: np.asarray(v)[:len(idx)] for k, v in out.items()}
 
         if len(tasks) == 1:  # one path or a small batch: no threads to start (a millisecond)
             outs = [run(tasks[0])]
@@ -244,7 +245,9 @@ def pack(problems: constraints.Problem, device: bool | None = None) -> Packed:
         return _with_ends(_pack_on_device(problems), problems)
     b, n1 = problems.x_cap.shape
     nodes_last = lambda v: np.moveaxis(v, 1, -1)  # (B, N+1, ...) -> (B, ..., N+1)
-    pad = lambda v, fill: np.pad(v, [(0, 0), (1, 1)] + [(0, 0)] * (v.ndim - 2), constant_values=fill)
+    def pad(v, fill):  # one node of `fill` on each side of axis 1 (np.pad took 0.1 ms a call)
+        edge = np.full(v.shape[:1] + (1,) + v.shape[2:], fill)
+        return np.concatenate([edge, v, edge], axis=1)
     layout, sets = [], 0
     a2, lo2, hi2, c3, o3, lo3, hi3 = ([] for _ in range(7))
     root = {at: {k: [] for k in ROOT_FIELDS} for at in (0, 1)}

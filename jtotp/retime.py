@@ -94,11 +94,22 @@ def _backend(backend, n_paths: int, third_order: str = "slp"):
     return backend
 
 
+class _Quiet:
+    """The progress bar that shows nothing: tqdm's disabled one took 0.15 ms of a one-path call to make."""
+
+    def set_description(self, *args, **kwargs):
+        pass
+
+    reset = update = close = set_description
+
+
 def _progress(show: bool, total: int):
     """A progress bar (tqdm, on stderr when it is a terminal) from the call's start, or one that shows nothing."""
+    if not show:
+        return _Quiet()
     import tqdm
 
-    return tqdm.tqdm(total=total, unit="path", leave=False, disable=None if show else True)
+    return tqdm.tqdm(total=total, unit="path", leave=False, disable=None)
 
 
 def _held_torque(b: samples.Samples) -> np.ndarray:
