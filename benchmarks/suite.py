@@ -196,6 +196,9 @@ def throughput(args):
 
 
 def latency(args):
+    """One path per call, warm: jtotp's default backend, jtotp with HiGHS and toppra, each timed over the 20 paths
+    in a block of its own, the three blocks alternated `args.repeats` times (calls interleaved one by one would
+    time each solver with the caches and threads that the other left behind)."""
     import jtotp
 
     limits, sheet = _limits(jtotp.Robot.default(), "kinematic")
@@ -211,21 +214,32 @@ def latency(args):
         jtotp.retime(warm, limits, robot=robot, n_grid=n)
         jtotp.retime(warm, limits, robot=robot, n_grid=n, backend="highs")
         ours, highs, theirs, T = [], [], [], []
-        for wp, kn in zip(paths, knots):
+
+        def clock(call):
             t0 = time.perf_counter()
-            res = jtotp.retime(wp, limits, robot=robot, n_grid=n)
-            ours.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            jtotp.retime(wp, limits, robot=robot, n_grid=n, backend="highs")
-            highs.append(time.perf_counter() - t0)
-            seconds, d = peer(wp[None], kn[None])
-            theirs.append(seconds)
-            T.append(float(res.duration / d[0]))
+            out = call()
+            return time.perf_counter() - t0, out
+
+        for rep in range(args.repeats):
+            for wp in paths:
+                seconds, res = clock(lambda: jtotp.retime(wp, limits, robot=robot, n_grid=n))
+                ours.append(seconds)
+                if rep == 0:
+                    T.append(float(res.duration))
+            for wp in paths:
+                highs.append(clock(lambda: jtotp.retime(wp, limits, robot=robot, n_grid=n, backend="highs"))[0])
+            for k, (wp, kn) in enumerate(zip(paths, knots)):
+                seconds, d = peer(wp[None], kn[None])
+                theirs.append(seconds)
+                if rep == 0:
+                    T[k] /= d[0]
         ms = lambda t: {k: 1e3 * v for k, v in spread(t).items() if k != "n"}
         rows.append(dict(N=n, jtotp_ms=ms(ours), highs_ms=ms(highs), toppra_ms=ms(theirs), T_over_toppra=spread(T),
-                         paths=len(paths), solver="ipm" if "Newton" in res.message else "highs"))
+                         paths=len(paths), repeats=args.repeats,
+                         solver="ipm" if "Newton" in res.message else "highs"))
         print(json.dumps(rows[-1]), flush=True)
-    return dict(case="latency", limits="bundled Panda v/a, jerk 1000 (kinematic)", rows=rows)
+    return dict(case="latency", limits="bundled Panda v/a, jerk 1000 (kinematic)", rows=rows,
+                protocol="blocks of 20 paths per solver, alternated; median over every call")
 
 
 def scaling(args):
