@@ -43,7 +43,7 @@ import itertools
 import numpy as np
 
 from . import timing
-from ._array import safe, xp_of
+from ._array import put, safe, xp_of
 from .limits import KINDS, TOOL_KINDS, Limits, width
 from .samples import Samples
 
@@ -70,6 +70,37 @@ ROW_NODE = {"node": 0, "node_left": 1, "step": 1, "step_left": 1}
 # A moving end's x within this of its velocity cap is taken at the cap: a segment joined at a node where the whole
 # runs at its velocity limit gets the cap itself, rounded (1 ulp above it was INFEASIBLE, "faster than ... allows").
 END_RTOL = 1e-9
+# Under third-order limits the time law (`trajectory.py`) ramps the acceleration from and to the ends' over dt/2
+# and holds the level (4 u - u_e) / 3 for the other half, which gains the segment's speed u dt. The rows with
+# jerk_sides="both" (the trajectory's) bound that level in the end segments; the paper's ("forward") bound u, and
+# their samples there exceed the acceleration limit by up to a third.
+END_LEVEL = 4.0 / 3.0
+
+
+def level_steps(delta, levelled: bool):
+    """The steps (N,) that turn (x_{k+1} - x_k) / (2 step_k) into the sddot that the time law holds on segment k:
+    delta itself, or with `levelled` (`levelled`: the ends' ramps) the end segments' divided by END_LEVEL,
+    whose level is then END_LEVEL u (less the ends' given accelerations' share, `level_rests`)."""
+    if not levelled:
+        return delta
+    xp = xp_of(delta)
+    scale = put(put(xp.ones(delta.shape), 0, 1 / END_LEVEL), -1, 1 / END_LEVEL)
+    return delta * scale
+
+
+def level_rests(q: "Affine", accel, levelled: bool):
+    """The rests (..., N+1, dof) of the forward side Q_k^+ and of the backward side Q_k^- of q: q.rest, except
+    that with `levelled` and the ends' given path accelerations u_e (accel (..., 2)) the sides that hold an end
+    segment's level (4 u - u_e) / 3 (forward: nodes 0, N-1, N; backward: nodes 1, N) carry its term -first u_e / 3."""
+    if not levelled or accel is None:
+        return q.rest, q.rest
+    xp = xp_of(q.first, accel)
+    n1 = q.first.shape[-2]
+    node = np.arange(n1)[:, None]
+    share = lambda start, end: (xp.where(start, accel[..., 0, None, None], 0.0) +
+                                xp.where(end, accel[..., 1, None, None], 0.0))
+    c = (END_LEVEL - 1) * q.first
+    return (q.rest - c * share(node == 0, node >= n1 - 2), q.rest - c * share(node == 1, node == n1 - 1))
 
 
 def families(kinds, jerk_sides: str = "forward", boundary_jerk: bool = True) -> tuple:
@@ -322,11 +353,12 @@ def power_cap(coef, lower, upper, power):
     return xp.min(xp.where(finite, xp.where(finite, bound, 1.0) ** (1.0 / power), xp.inf), axis=-1)
 
 
-def ramp_terms(q: Affine, delta):
+def ramp_terms(q: Affine, delta, steps=None):
     """The ramps as c x^(3/2) (x_0 = x_N = 0, so dt_0 / 2 = Delta_0 / sqrt x_1 and dt_{N-1} / 2 = Delta_{N-1} /
-    sqrt x_{N-1}): c (..., dof) at the start on x_1, (..., 2, dof) at the end on x_{N-1} (nodes N-1 and N)."""
+    sqrt x_{N-1}): c (..., dof) at the start on x_1, (..., 2, dof) at the end on x_{N-1} (nodes N-1 and N).
+    `steps`: the end segments' levels (`level_steps`; default delta: u itself)."""
     xp = xp_of(q.first, q.second)
-    own, nxt = q.forward(delta)
+    own, nxt = q.forward(delta if steps is None else steps)
     start = nxt[..., 0, :] / delta[0]  # Q_0^+ - rest_0 = next_0 x_1
     end = -xp.stack([own[..., -2, :], nxt[..., -1, :]], axis=-2) / delta[-1]  # rest - Q^+ at nodes N-1, N
     return start, end
@@ -411,26 +443,29 @@ def ramp_interval(coef, lower, upper, fixed, offset=None):
     return xp.max(lo, axis=-1), xp.min(hi, axis=-1)
 
 
-def ramp_offsets(q: Affine, delta, accel):
+def ramp_offsets(q: Affine, delta, accel, level: float = 1.0):
     """The ends' path accelerations' terms in the ramps (`ramp_interval`'s offset): -first_0 u_0 / Delta_0 at the
-    start (..., dof), first_k u_N / Delta_{N-1} at nodes N-1, N (..., 2, dof), from accel (..., 2) = (u_0, u_N)."""
+    start (..., dof), first_k u_N / Delta_{N-1} at nodes N-1, N (..., 2, dof), from accel (..., 2) = (u_0, u_N);
+    times `level` (END_LEVEL where the end segments hold (4 u - u_e) / 3: the ramp climbs 4/3 of u - u_e)."""
     xp = xp_of(q.first, accel)
-    start = -q.first[..., 0, :] * accel[..., 0, None] / delta[0]
-    end = q.first[..., -2:, :] * accel[..., 1, None, None] / delta[-1]
+    start = -level * q.first[..., 0, :] * accel[..., 0, None] / delta[0]
+    end = level * q.first[..., -2:, :] * accel[..., 1, None, None] / delta[-1]
     return start, end
 
 
-def step_terms(q: Affine, delta, left: bool):
+def step_terms(q: Affine, delta, left: bool, rest=None):
     """A step family's rows Q_b - Q_a on (x_k, x_{k+1}, x_{k+2}), k = 0..N-2: coefficients (..., N-1, 3, dof) and
-    offsets (..., N-1, dof). Forward: Q_{k+1}^+ - Q_k^+; left: Q_{k+2}^- - Q_{k+1}^-."""
+    offsets (..., N-1, dof). Forward: Q_{k+1}^+ - Q_k^+; left: Q_{k+2}^- - Q_{k+1}^-. `delta`: the steps of u
+    (`level_steps`); `rest`: that side's rests (`level_rests`; default q.rest)."""
     xp = xp_of(q.first, q.second)
+    rest = q.rest if rest is None else rest
     if left:  # Q_c^- - rest_c = own x_c + prev x_{c-1}, c = 1..N
         own, prev = q.backward(delta)
         coef = xp.stack([-prev[..., :-1, :], prev[..., 1:, :] - own[..., :-1, :], own[..., 1:, :]], axis=-2)
-        return coef, q.rest[..., 2:, :] - q.rest[..., 1:-1, :]
+        return coef, rest[..., 2:, :] - rest[..., 1:-1, :]
     own, nxt = q.forward(delta)  # Q_c^+ - rest_c = own x_c + next x_{c+1}
     coef = xp.stack([-own[..., :-2, :], own[..., 1:-1, :] - nxt[..., :-2, :], nxt[..., 1:-1, :]], axis=-2)
-    return coef, q.rest[..., 1:-1, :] - q.rest[..., :-2, :]
+    return coef, rest[..., 1:-1, :] - rest[..., :-2, :]
 
 
 def _limited(lo, hi):
@@ -439,7 +474,7 @@ def _limited(lo, hi):
 
 
 def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bool = True, slope=None,
-            ends=None, accel=None) -> Problem:
+            ends=None, accel=None, levelled: bool = False) -> Problem:
     """The rows of the families `names` (see `families`) for quantities {"path": Affine, "torque": Affine, ...}
     and bounds {kind: (..., N+1, dof)} (per node, broadcastable), in one unit of time throughout. `slope`
     (optional, (..., 1 or N+1, dof)): the torque limit's speed slope k, which adds +-k |q'| sqrt(x) to the upper
@@ -449,8 +484,11 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
     bounds); select=False keeps every joint (for traced bounds, whose finiteness is not known). `ends` (..., 2),
     optional: the fixed x_0, x_N of moving ends (`Problem.ends`), from which the ramps run (see `ramp_interval`);
     `accel` (..., 2), optional (with `ends`): the ends' path accelerations u_0, u_N (`Problem.accel`), the ramps'
-    E (default 0: the path's acceleration at constant speed)."""
+    E (default 0: the path's acceleration at constant speed). `levelled` (third-order limits with
+    jerk_sides="both"): the rows of the end segments bound the level (4 u - u_e) / 3 that the time law holds
+    there (END_LEVEL), not u."""
     path = quantities["path"]
+    steps = level_steps(delta, levelled)
     xp = xp_of(path.first, path.second)
     cap = xp.full(path.first.shape[:-1], xp.inf)
     floor = None
@@ -458,6 +496,7 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
     for name in names:
         kind, which, form = FAMILIES[name]
         q = quantities[which]
+        plus, minus = level_rests(q, accel, levelled)
         shape = q.first.shape
         # which joints are limited, from the bounds as given: a family without limits costs no broadcasts
         full = np.shape(lower[kind])[-1:] == shape[-1:] == np.shape(upper[kind])[-1:]
@@ -474,7 +513,7 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         elif form == "square":  # first x within the squared bounds
             cap = xp.minimum(cap, power_cap(pick(q.first), pick(lo) * xp.abs(pick(lo)), pick(hi) ** 2, 1.0))
         elif form == "ramps":
-            start, end = (pick(v) for v in ramp_terms(q, delta))
+            start, end = (pick(v) for v in ramp_terms(q, delta, steps))
             lo, hi = pick(lo), pick(hi)
             node = np.arange(shape[-2])  # x_1 and x_{N-1} (one node when N = 2)
             if ends is None:
@@ -483,7 +522,8 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
                                   power_cap(end[..., 1, :], lo[..., -1, :], hi[..., -1, :], 1.5))
             else:
                 offs = ((None,) * 3 if accel is None else
-                        (lambda o: (o[0], o[1][..., 0, :], o[1][..., 1, :]))([pick(v) for v in ramp_offsets(q, delta, accel)]))
+                        (lambda o: (o[0], o[1][..., 0, :], o[1][..., 1, :]))(
+                            [pick(v) for v in ramp_offsets(q, delta, accel, END_LEVEL if levelled else 1.0)]))
                 (f_lo, first), *tail = (ramp_interval(c, lo[..., k, :], hi[..., k, :], ends[..., e], o)
                                         for (c, k, e), o in zip(((start, 0, 0), (end[..., 0, :], -2, 1),
                                                                  (end[..., 1, :], -1, 1)), offs))
@@ -501,20 +541,21 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
                 spread = 0.0 if k is None else k * xp.abs(path.first)  # k |q'| sqrt(x) = k |qd|
                 root = (r + spread, r - spread)
             if form == "node":
-                own, nxt = q.forward(delta)
-                second.append(Second(pick(own), pick(nxt), pick(lo - q.rest), pick(hi - q.rest), jj, name,
+                own, nxt = q.forward(steps)
+                second.append(Second(pick(own), pick(nxt), pick(lo - plus), pick(hi - plus), jj, name,
                                      None if root is None else tuple(pick(v) for v in root)))
                 continue
             # Q_k^- - rest_k = own_k x_k + prev_k x_{k-1} as segment k-1's row, k < N (its root term on x_k: at=1)
-            own, prev = q.backward(delta)  # (Q_N^- is the node row N's Q_N^+: its row N-1 has no bounds; row N empty)
+            own, prev = q.backward(steps)  # (Q_N^- is the node row N's Q_N^+: its row N-1 has no bounds; row N empty)
             none = xp.zeros_like(own[..., :1, :])
             pad = lambda v, fill: xp.concatenate([v[..., 1:-1, :], none + fill, none + fill], axis=-2)
             later = lambda v: pick(xp.concatenate([xp.broadcast_to(v, shape)[..., 1:, :], none], axis=-2))
             second.append(Second(pick(xp.concatenate([prev, none], axis=-2)), pick(xp.concatenate([own, none], axis=-2)),
-                                 pick(pad(lo - q.rest, -xp.inf)), pick(pad(hi - q.rest, xp.inf)), jj, name,
+                                 pick(pad(lo - minus, -xp.inf)), pick(pad(hi - minus, xp.inf)), jj, name,
                                  None if root is None else tuple(later(v) for v in root), at=1))
         else:  # bounds of the node where the step is centred (k + 1)
-            coef, offset = step_terms(q, delta, form == "step_left")
+            left = form == "step_left"
+            coef, offset = step_terms(q, steps, left, minus if left else plus)
             third.append(Third(pick(coef), pick(offset), pick(lo[..., 1:-1, :]), pick(hi[..., 1:-1, :]), jj, name))
     second = [f if f.root is None else dataclasses.replace(f, cap=cap) for f in second]  # the chords' caps
     if ends is not None:  # an end state at its cap to rounding (a join at a velocity-limited node) is at the cap
@@ -524,14 +565,15 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
                    accel=accel)
 
 
-def values(quantities: dict, delta, x, names, accel=None) -> dict:
+def values(quantities: dict, delta, x, names, accel=None, levelled: bool = False) -> dict:
     """The families' values at profiles x (..., N+1) as the physical quantities they bound (not the rows' forms):
     {"velocity": q' sdot (..., N+1, dof), "tool_speed": |v| sdot (..., N+1, 1), "acceleration"/"torque"/
     "tool_acceleration": Q^+ (..., N+1, dof or 13), "jerk"/"torque_rate" and
     "_left" step families: the step divided by h (..., N-1, dof), "_ramps": (start (..., dof), end (..., 2,
     dof))}; not the "_left" node families (no result reports them). Where dt is
-    undefined (a path at rest) the steps and ramps are 0."""
+    undefined (a path at rest) the steps and ramps are 0. `levelled`: as `problem`'s (the end segments' level)."""
     xp = xp_of(x)
+    steps = level_steps(delta, levelled)
     dt = timing.segment_times(x, delta)
     dt = xp.where(xp.isfinite(dt), dt, 0.0)
     h = timing.mean_steps(dt)[..., None]
@@ -539,12 +581,13 @@ def values(quantities: dict, delta, x, names, accel=None) -> dict:
     for name in names:
         _, which, form = FAMILIES[name]
         q = quantities[which]
+        plus, minus = level_rests(q, accel, levelled)
         if form == "speed":
             out[name] = q.first * xp.sqrt(x)[..., None]
         elif form == "square":
             out[name] = xp.sqrt(q.first * x[..., None])
         elif form == "ramps":  # from and to the ends' states (x_e, u_e) (default u_e = 0; at rest: the rest values)
-            plus = forward_values(q, x, delta)
+            plus = forward_values(q, x, steps, plus)
             u_end = lambda e: xp.zeros_like(x[..., e]) if accel is None else accel[..., e]
             held = lambda k, e: Affine(*(None if v is None else v[..., k, :] for v in
                                          (q.first, q.second, q.rest, q.root))).at(x[..., e], u_end(e))
@@ -554,18 +597,20 @@ def values(quantities: dict, delta, x, names, accel=None) -> dict:
                          xp.stack([over(held(-2, -1) - plus[..., -2, :], last),
                                    over(held(-1, -1) - plus[..., -1, :], last)], axis=-2))
         elif form == "node":
-            out[name] = forward_values(q, x, delta)
+            out[name] = forward_values(q, x, steps, plus)
         else:
-            coef, offset = step_terms(q, delta, form == "step_left")
+            left = form == "step_left"
+            coef, offset = step_terms(q, steps, left, minus if left else plus)
             step = Third(coef, offset, None, None).values(x)
             out[name] = xp.where(h > 0, step / safe(xp, h), 0.0)
     return out
 
 
-def forward_values(q: Affine, x, delta):
-    """Q^+ at profiles x (..., N+1): (..., N+1, dof)."""
+def forward_values(q: Affine, x, delta, rest=None):
+    """Q^+ at profiles x (..., N+1): (..., N+1, dof); `delta` the steps of u and `rest` the forward side's rests
+    (`level_steps`, `level_rests`; default delta and q.rest)."""
     own, nxt = q.forward(delta)
-    value = Second(own, nxt, None, None).values(x) + q.rest
+    value = Second(own, nxt, None, None).values(x) + (q.rest if rest is None else rest)
     return value if q.root is None else value + q.root * xp_of(x).sqrt(x)[..., None]
 
 
@@ -628,13 +673,14 @@ def time_unit(b: Samples, bounds) -> np.ndarray:
 
 
 def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=None,
-              jerk_sides: str = "forward", ends=None, accel=None) -> Problem:
+              jerk_sides: str = "forward", ends=None, accel=None, levelled: bool = False) -> Problem:
     """The rows of paths idx (n,), each in its own time unit tau[idx], built for all of them at once: one
     Problem whose arrays lead with the path axis (delta, the grid's, is shared); `.take(k)` is path idx[k]'s.
     A joint limited in some of the paths only has infinite bounds in the others. `derate` (optional, one per
     path) maps a limit kind to per-node factors (N+1, dof) in (0, 1] on its bounds (the dense-check repair).
     `ends` (B, 2), optional: every path's fixed x_0, x_N in seconds (sdot^2 of its start and end states);
-    `accel` (B, 2), optional (with `ends`): their path accelerations u_0, u_N (sddot) in 1/s^2."""
+    `accel` (B, 2), optional (with `ends`): their path accelerations u_0, u_N (sddot) in 1/s^2. `levelled`: the
+    end segments' level (`problem`; `levelled`)."""
     idx = np.asarray(idx)
     sb = bounds.take(idx).scaled(tau[idx][:, None])  # (n, dof) bounds
     n1, dof = len(b.s), b.dq.shape[-1]
@@ -659,7 +705,26 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
     slope = None if sb.slope is None else sb.slope[:, None]
     return problem(quantities, np.diff(b.s), lower, upper, names, slope=slope,
                    ends=None if ends is None else np.asarray(ends)[idx] * (tau[idx] ** 2)[:, None],
-                   accel=None if accel is None else np.asarray(accel)[idx] * (tau[idx] ** 2)[:, None])
+                   accel=None if accel is None else np.asarray(accel)[idx] * (tau[idx] ** 2)[:, None],
+                   levelled=levelled)
+
+
+def third_order(limits) -> bool:
+    """Whether `limits` bound a third-order quantity (jerk or torque rate): then the time law ramps the
+    acceleration from and to the ends' (`trajectory.py`)."""
+    return limits is not None and (limits.jerk is not None or limits.torque_rate is not None)
+
+
+def levelled(limits, jerk_sides: str) -> bool:
+    """Whether the rows of the end segments bound the time law's level there (`problem`'s `levelled`): under
+    third-order limits with jerk_sides="both", the rows that describe the sampled trajectory."""
+    return jerk_sides == "both" and third_order(limits)
+
+
+def levelled_names(names) -> bool:
+    """`levelled` from the family names of the given limits (`family_names`: "_left" families with "both")."""
+    return (any(FAMILIES[name][0] in ("jerk", "torque_rate") for name in names) and
+            any(name.endswith("_left") for name in names))
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:

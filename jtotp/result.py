@@ -165,9 +165,10 @@ def status_of(sol: Solution, note: str) -> tuple[Status, str]:
     return Status.MAX_ITER, sol.message or f"iteration cap reached (gap {sol.gap:.1e}); best feasible iterate kept"
 
 
-def assemble(batch: Samples, outs, tau, single, accel=None) -> RetimeResult:
+def assemble(batch: Samples, outs, tau, single, accel=None, levelled: bool = False) -> RetimeResult:
     """The result of every path, computed for all of them at once from their profiles x (in seconds); `accel`
-    (B, 2), optional: the ends' given path accelerations u_0, u_N in 1/s^2 (the ramps run from them)."""
+    (B, 2), optional: the ends' given path accelerations u_0, u_N in 1/s^2 (the ramps run from them); `levelled`:
+    the end segments hold their level (`constraints.problem`), as the values at their nodes say."""
     b, n1 = len(outs), len(batch.s)
     delta = np.diff(batch.s)
     x, iterations = np.zeros((b, n1)), np.zeros(b, dtype=np.int64)
@@ -184,7 +185,7 @@ def assemble(batch: Samples, outs, tau, single, accel=None) -> RetimeResult:
     if batch.dyn is not None:
         quantities["torque"] = constraints.torque_quantity(*batch.dyn, batch.dq, batch.friction)
         names = names + ("torque",)
-    vals = constraints.values(quantities, delta, x, names, accel=accel)
+    vals = constraints.values(quantities, delta, x, names, accel=accel, levelled=levelled)
     qdd, jerk, torque = vals["acceleration"], vals["jerk"], vals.get("torque")
     jerk_start, jerk_end = vals["jerk_ramps"]
     t = np.concatenate([np.zeros((b, 1)), np.cumsum(dt, axis=1)], axis=1)

@@ -325,7 +325,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         """The problems of items (i,) or (i, derate), as one batched Problem."""
         derate = [item[1] if len(item) > 1 else {} for item in items]
         return constraints.batch_problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate,
-                                          jerk_sides, ends, accel)
+                                          jerk_sides, ends, accel, constraints.levelled(limits, jerk_sides))
 
     def _cap_name(i, k):
         """Which limit caps path i's speed at node k: the joint velocity limit of the joint that binds, or the
@@ -468,7 +468,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             return outs
 
         outs = solve_all([(i,) for i in range(len(batch.valid))])
-        finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single, accel), limits=limits,
+        finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single, accel,
+                                                                  constraints.levelled(limits, jerk_sides)),
+                                                  limits=limits,
                                                   robot=robot, **result.spline_fields(batch, single))
         res = finish(outs)
         if dense_check is not None:

@@ -182,7 +182,8 @@ def _batch_lagrangian(terms, path, leaves, given, x, mu, ok, static: _Static):
             quantities.update(constraints.tool_quantities(*terms["tool"]))
         delta = jnp.asarray(np.diff(s))
         p = constraints.problem(quantities, delta, lower, upper, static.names, select=False, slope=slope,
-                                ends=eb if moving else None, accel=ub if accelerating else None)
+                                ends=eb if moving else None, accel=ub if accelerating else None,
+                                levelled=constraints.levelled_names(static.names))
         value = constraints.lagrangian(p, xb, mb)
         return value + timing.total_time(xb, delta) if speeds else value
 

@@ -5,17 +5,18 @@ node times and makes sddot(t) piecewise linear: each jump from u_{k-1} to u_k be
 centred on node k (half-width min(dt_{k-1}, dt_k) / 2), which keeps the speed gained across the node. Its jerk
 after node k mixes the node's jump with segment k's own change of acceleration: the paper's discrete jerk (of the
 accelerations with u_k) bounds the jump with segment k-1's change, and `jerk_sides="both"` (rows of the
-accelerations with u_{k-1}) bounds this mix too. The motion starts and stops with ramps over dt/2
-from and to the ends' path acceleration (sddot = 0, or the one `retime`'s start_acceleration / end_acceleration
-give, `RetimeResult.end_sddot`, as the boundary rows assume), at levels (4 u - sddot_e) / 3 of the end segments'
-u so that they gain and lose the same speed. The ramps cover less distance than the discrete first and last segments (the windows
-shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths; s is
-rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees the
-result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) starts at its sdot_0 (within
-the rescaling's O(1/N)); under jerk or torque-rate limits its ramps are as at rest, else it has none at that
-end and holds the segment's u up to it (a given end acceleration is then the sample at t = 0 or T: a step, as
-at every node, which the limits allow without a jerk limit). s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on
-the spline.
+accelerations with u_{k-1}) bounds this mix too. Under jerk or torque-rate limits the motion starts and stops
+with ramps over dt/2 from and to the ends' path acceleration (sddot = 0, or the one `retime`'s start_acceleration /
+end_acceleration give, `RetimeResult.end_sddot`), as the boundary rows assume, at levels (4 u - sddot_e) / 3 of
+the end segments' u so that they gain and lose the same speed; the end segments' rows bound that level
+(`constraints.END_LEVEL`). Without such limits no end has a ramp: the end segments hold their u from t = 0 and
+up to t = T (a given end acceleration is then the sample at t = 0 or T: a step, as at every node, which the
+limits allow without a jerk limit). The ramps cover less distance than the discrete first and last segments (the
+windows shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths;
+s is rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees
+the result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) starts at its sdot_0
+(within the rescaling's O(1/N)). s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on the
+spline.
 """
 
 from __future__ import annotations
@@ -63,8 +64,8 @@ class Trajectory:
 
 def _breakpoints(res):
     """The time law's sddot as a piecewise-linear function of t: breakpoint times and values (see module doc).
-    An end that moves (x_0 or x_N > 0) or has a given acceleration has no ramp without third-order limits: sddot
-    is its segment's u up to it (from or to its own sddot in a step at t = 0 or T, where one is given)."""
+    Without third-order limits no end has a ramp: sddot is its segment's u up to it (from or to its own sddot in
+    a step at t = 0 or T, where one is given)."""
     t, dt = res.t, np.diff(res.t)
     u = np.diff(res.x) / (2 * np.diff(res.s))
     given = getattr(res, "end_sddot", None)
@@ -72,10 +73,9 @@ def _breakpoints(res):
     if len(u) == 1:  # one segment: ramp up and down at once
         return np.array([0.0, 0.5 * dt[0], t[-1]]), np.array([0.0, 2 * u[0], 0.0])
     # the ramps from and to the ends take dt/2 (as the boundary rows assume), from and to the ends' sddot; the
-    # level keeps the segment's speed gain. A moving end ramps only under third-order limits (its ramp rows);
-    # else its u starts at once (exact).
-    third = res.limits is not None and (res.limits.jerk is not None or res.limits.torque_rate is not None)
-    held = (res.x[0] > 0 or ue[0] != 0) and not third, (res.x[-1] > 0 or ue[1] != 0) and not third
+    # level keeps the segment's speed gain, and the end segments' rows bound it (`constraints.END_LEVEL`). Only
+    # under third-order limits: else the end segments' u starts at once (exact).
+    held = (not constraints.third_order(res.limits),) * 2
     # ramped over dt/2 from u_e to the level L, then L for dt/2: the segment's speed gain u dt if L = (4u - u_e)/3
     ramp = lambda v, e, ramped: (v * 4 - e) / 3 if ramped else v  # rounded as (v * 4) / 3 at e = 0
     level = np.concatenate([[ramp(u[0], ue[0], not held[0])], u[1:-1], [ramp(u[-1], ue[1], not held[1])]])

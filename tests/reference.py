@@ -40,15 +40,30 @@ def steps(x, s):
     return dt, (0.5 * (dt[:-1] + dt[1:]))[:, None]
 
 
-def kinematics(dq, ddq, s, x, a0=None, a1=None):
+LEVEL = 4.0 / 3.0  # the end segments' sddot under third-order limits, relative to their u: the time law's ramp
+# from the end's sddot u_e over dt/2 and the level (4 u - u_e) / 3 for the other half gain the segment's speed u dt
+
+
+def node_u(x, s, levelled=False, ue0=0.0, ue1=0.0):
+    """Each segment's sddot as the time law holds it (N,): u_k = (x_{k+1} - x_k) / (2 Delta_k), the end segments'
+    at the level (4 u - u_e) / 3 where `levelled` (third-order limits); u_e the ends' path accelerations."""
+    u = np.diff(x) / (2 * np.diff(s))
+    if levelled:
+        u = u.copy()
+        u[0], u[-1] = LEVEL * u[0] - (LEVEL - 1) * ue0, LEVEL * u[-1] - (LEVEL - 1) * ue1
+    return u
+
+
+def kinematics(dq, ddq, s, x, a0=None, a1=None, levelled=False):
     """qd, qdd (and qdd_left at nodes 1..N, with the previous segment's u), jerk rows, boundary ramps (the issue's
     definitions), from x = sdot^2 on the grid s. The ramps are
     signed, (value after - value before) / duration: qdd_0 / (dt_0 / 2) from rest, -qdd_{N-1} / (dt_{N-1} / 2) and
     -qdd_N / (dt_{N-1} / 2) to rest; from and to a moving end (x_0 or x_N > 0) the end's acceleration at constant
     speed, q'' x_0 (q'' x_N at nodes N-1 and N), takes the place of zero; a given joint acceleration a0 (a1) at
-    s = 0 (s = 1) replaces it (at node N-1: q''_{N-1} x_N + q'_{N-1} sddot_N, sddot_N = a1's along q'_N)."""
-    delta = np.diff(s)
-    u = np.diff(x) / (2 * delta)
+    s = 0 (s = 1) replaces it (at node N-1: q''_{N-1} x_N + q'_{N-1} sddot_N, sddot_N = a1's along q'_N).
+    `levelled` (third-order limits): the end segments' accelerations are at their level (`node_u`)."""
+    along = lambda a, k: (np.asarray(a, float) - ddq[k] * x[k]) @ dq[k] / (dq[k] @ dq[k])
+    u = node_u(x, s, levelled, 0.0 if a0 is None else along(a0, 0), 0.0 if a1 is None else along(a1, -1))
     u_node = np.concatenate([u, u[-1:]])
     qd = dq * np.sqrt(x)[:, None]
     qdd = ddq * x[:, None] + dq * u_node[:, None]
@@ -58,18 +73,20 @@ def kinematics(dq, ddq, s, x, a0=None, a1=None):
     qdd_left = ddq[1:] * x[1:, None] + dq[1:] * u[:, None]
     jerk_left = np.diff(qdd_left, axis=0) / h
     e0 = ddq[0] * x[0] if a0 is None else np.asarray(a0, float)
-    u1 = 0.0 if a1 is None else (np.asarray(a1, float) - ddq[-1] * x[-1]) @ dq[-1] / (dq[-1] @ dq[-1])
+    u1 = 0.0 if a1 is None else along(a1, -1)
     e1 = ddq[-1] * x[-1] if a1 is None else np.asarray(a1, float)
     ramps = np.stack([(qdd[0] - e0) / (dt[0] / 2), (ddq[-2] * x[-1] + dq[-2] * u1 - qdd[-2]) / (dt[-1] / 2),
                       (e1 - qdd[-1]) / (dt[-1] / 2)])
     return dict(qd=qd, qdd=qdd, qdd_left=qdd_left, jerk=jerk, jerk_left=jerk_left, ramps=ramps, duration=dt.sum())
 
 
-def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None, a0=None, a1=None):
+def worst_ratios(waypoints, s, x, v=None, a=None, j=None, boundary_jerk=True, knots=None, a0=None, a1=None,
+                 levelled=False):
     """max value / limit, signed (see `signed_ratio`), for each kind (scalar, per-joint or (lower, upper)); a0, a1:
-    the given joint accelerations at s = 0 and s = 1 (`kinematics`)."""
+    the given joint accelerations at s = 0 and s = 1 (`kinematics`); `levelled`: the end segments at their level
+    (the rows of jerk_sides="both" under third-order limits)."""
     _, dq, ddq = spline_derivatives(waypoints, s, knots)
-    k = kinematics(dq, ddq, s, x, a0, a1)
+    k = kinematics(dq, ddq, s, x, a0, a1, levelled)
     out = {}
     if v is not None:
         out["velocity"] = np.max(signed_ratio(k["qd"], v))
@@ -176,12 +193,13 @@ def mujoco_coefficients(model, qpos, dq, ddq, dof_index):
     return m[dof_index], c[dof_index], g[dof_index]
 
 
-def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, knots=None, left=False):
+def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, knots=None, left=False,
+                  levelled=False):
     """Joint torques (N+1, dof) along a retimed path from MuJoCo C, with the issue's u_k at the nodes (u_{N-1} at
-    node N); with `left`, u_{k-1} at node k (u_0 at node 0)."""
+    node N); with `left`, u_{k-1} at node k (u_0 at node 0); `levelled`: the end segments' at their level
+    (`node_u`, from and to rest)."""
     q, dq, ddq = spline_derivatives(waypoints, s, knots)
-    delta = np.diff(s)
-    u = np.diff(x) / (2 * delta)
+    u = node_u(x, s, levelled)
     u_node = np.concatenate([u[:1], u]) if left else np.concatenate([u, u[-1:]])
     out = []
     for k in range(len(s)):
@@ -194,15 +212,16 @@ def joint_torques(model, waypoints, s, x, qpos_index, dof_index, qpos0=None, kno
     return np.array(out)
 
 
-def torque_rows(model, waypoints, s, x, qpos_index, dof_index):
+def torque_rows(model, waypoints, s, x, qpos_index, dof_index, levelled=False):
     """Torques (N+1, dof) (and tau_left at nodes 1..N, with the previous segment's u) and the torque-rate rows from
     MuJoCo C, signed: steps (tau_{k+1} - tau_k) / h_k and from
     the left, and the ramps (tau_0 - g_0) / (dt_0 / 2) from rest, (g_k - tau_k) / (dt_{N-1} / 2), k = N-1, N, to
-    rest, where g is the holding (gravity) torque."""
-    kw = dict(qpos_index=qpos_index, dof_index=dof_index)
+    rest, where g is the holding (gravity) torque; `levelled`: the end segments' at their level (`node_u`: the
+    rows of jerk_sides="both" under third-order limits)."""
+    kw = dict(qpos_index=qpos_index, dof_index=dof_index, levelled=levelled)
     tau = joint_torques(model, waypoints, s, x, **kw)
     left = joint_torques(model, waypoints, s, x, left=True, **kw)
-    g = joint_torques(model, waypoints, s, np.zeros_like(x), **kw)
+    g = joint_torques(model, waypoints, s, np.zeros_like(x), **kw)  # (u = 0 at x = 0)
     dt, h = steps(x, s)
     ramps = np.stack([(tau[0] - g[0]) / (dt[0] / 2), (g[-2] - tau[-2]) / (dt[-1] / 2), (g[-1] - tau[-1]) / (dt[-1] / 2)])
     return dict(tau=tau, tau_left=left[1:], rate=np.diff(tau[:-1], axis=0) / h, rate_left=np.diff(left[1:], axis=0) / h,

@@ -29,9 +29,10 @@ def assert_within(value, limit, what):
 def node_checks(wps, res, limits, jerk_sides="forward"):
     """Every kinematic node row and ramp of every path within its signed limit; the worst ratios."""
     worst = {}
+    levelled = jerk_sides == "both" and limits.jerk is not None  # the end segments at their level
     for b in range(len(wps)):
         _, dq, ddq = spline_derivatives(wps[b], res.s)
-        k = kinematics(dq, ddq, res.s, res.x[b])
+        k = kinematics(dq, ddq, res.s, res.x[b], levelled=levelled)
         checks = [("velocity", k["qd"]), ("acceleration", k["qdd"]), ("jerk", k["jerk"]), ("ramps", k["ramps"])]
         if jerk_sides == "both":  # and each segment's acceleration at its far end
             checks += [("jerk_left", k["jerk_left"]), ("acceleration_left", k["qdd_left"])]
@@ -97,7 +98,8 @@ def torque_checks(panda, wps, res, limits, jerk_sides):
     robot, model = panda
     worst = {}
     for b in range(len(wps)):
-        r = torque_rows(model, wps[b], res.s, res.x[b], robot.qpos_index, robot.dof_index)
+        r = torque_rows(model, wps[b], res.s, res.x[b], robot.qpos_index, robot.dof_index,
+                        levelled=jerk_sides == "both")
         np.testing.assert_allclose(res.tau[b], r["tau"], atol=1e-9 * np.abs(r["tau"]).max())
         checks = [("torque", r["tau"], limits.torque), ("torque_rate", r["rate"], limits.torque_rate),
                   ("ramps", r["ramps"], limits.torque_rate)]
@@ -263,9 +265,10 @@ def test_every_consumer_reads_the_same_definitions(monkeypatch):
     g_half = grad(half)
     build = constraints.problem
 
-    def halved(quantities, delta, lower, upper, names, select=True, slope=None, ends=None, accel=None):
+    def halved(quantities, delta, lower, upper, names, select=True, slope=None, ends=None, accel=None,
+               levelled=False):
         scale = lambda d: {k: (0.5 * v if k == "jerk" else v) for k, v in d.items()}
-        return build(quantities, delta, scale(lower), scale(upper), names, select, slope, ends, accel)
+        return build(quantities, delta, scale(lower), scale(upper), names, select, slope, ends, accel, levelled)
 
     monkeypatch.setattr(constraints, "problem", halved)
     jtotp.sensitivity._term_gradients.clear_cache()  # its compilation traced the unpatched definitions

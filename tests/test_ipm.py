@@ -50,7 +50,8 @@ def test_same_times_with_the_bundled_robot():
         assert np.all(h.ok) and np.all(p.ok), p.message
         np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
         for b in range(len(paths)):  # torques recomputed with MuJoCo C hold at every node
-            tau = joint_torques(model, paths[b], p.s, p.x[b], robot.qpos_index, robot.dof_index)
+            tau = joint_torques(model, paths[b], p.s, p.x[b], robot.qpos_index, robot.dof_index,
+                                levelled=sides == "both")  # the end segments at their level
             assert np.max(np.abs(tau) / torque) <= 1 + 1e-6
 
 

@@ -83,7 +83,7 @@ def test_both_sides_limit_the_jerk_of_the_accelerations_from_the_left():
     worst_fwd = 0.0
     for b in range(len(wps)):
         _, dq, ddq = spline_derivatives(wps[b], both.s)
-        k = kinematics(dq, ddq, both.s, both.x[b])
+        k = kinematics(dq, ddq, both.s, both.x[b], levelled=True)  # the end segments at their level
         assert np.max(np.abs(k["jerk"])) / 50.0 <= 1 + 1e-6 and np.max(np.abs(k["jerk_left"])) / 50.0 <= 1 + 1e-6
         assert np.max(np.abs(k["qdd"])) / 5.0 <= 1 + 1e-6 and np.max(np.abs(k["qd"])) <= 1 + 1e-6
         assert np.max(np.abs(k["qdd_left"])) / 5.0 <= 1 + 1e-6  # each segment's far end too

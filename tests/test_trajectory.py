@@ -103,3 +103,36 @@ def test_dense_check_with_torque_and_torque_rate_against_mujoco():
 def test_dense_check_arguments_are_checked(paths):
     with pytest.raises(ValueError, match="dense_check"):
         jtotp.retime(paths, LIMITS, dense_check=-1.0)
+
+
+def test_both_rows_bound_the_end_segments_level(paths):
+    """Under a jerk limit the time law holds (4 u - u_e) / 3 in the end segments: the "both" rows bound that level,
+    so the samples of the first and last segments hold the acceleration limit (finite differences of the
+    positions at s(t) on scipy's spline); the paper's rows bound u, and those samples reach 4/3 of it."""
+    lo, hi = (np.asarray(v) for v in LIMITS.acceleration)
+    worst = {}
+    for sides in ("both", "forward"):
+        res = jtotp.retime(paths, LIMITS, n_grid=60, jerk_sides=sides)
+        assert np.all(res.ok), res.message
+        worst[sides] = 0.0
+        for b in range(len(paths)):
+            tr = res[b].sample(RATE)
+            q = si.CubicSpline(chord(paths[b]), paths[b], axis=0)(tr.s)
+            qdd = np.diff(q[:-1], 2, axis=0) * RATE**2  # uniform steps (the last sample is at t = T)
+            t = tr.t[1:-2]
+            ends = (t <= res.t[b][1]) | (t >= res.t[b][-2])  # the first and last segments
+            ratio = np.where(qdd >= 0, qdd / hi, qdd / lo)[ends]
+            worst[sides] = max(worst[sides], float(ratio.max()))
+    assert worst["both"] <= 1 + 1e-3, worst
+    assert worst["forward"] > 1.2, worst  # the test can fail: the paper's rows leave the level free
+
+
+def test_no_end_ramp_without_a_jerk_limit(paths):
+    """Without third-order limits no ramp is needed: the samples' sddot is the end segments' u from t = 0 and up
+    to t = T (a ramp to 4/3 u put the samples over the acceleration limit)."""
+    res = jtotp.retime(paths[0], LIMITS.replace(jerk=None), n_grid=60)
+    tr = res.sample(RATE)
+    u = np.diff(res.x) / (2 * np.diff(res.s))
+    # (within the time law's rescaling of s, about 0.45 / N: trajectory.py)
+    np.testing.assert_allclose([tr.sddot[0], tr.sddot[-1]], [u[0], u[-1]], rtol=1e-2)
+    assert abs(u[0]) > 0 and abs(u[-1]) > 0
