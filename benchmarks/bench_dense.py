@@ -51,9 +51,10 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
         t0 = time.perf_counter()
         checked = jtotp.retime(paths, limits, dense_check=1000.0, **kw)
         dense_s.append(time.perf_counter() - t0)
-    ok = np.asarray(checked.ok) & np.asarray(paper.ok)
+    ok = np.asarray(checked.ok) & np.asarray(paper.ok) & np.asarray(both.ok)
     extra = 100 * (checked.duration[ok] / paper.duration[ok] - 1)
-    pct = lambda q: float(np.percentile(extra, q))
+    pct = lambda q, v=extra: float(np.percentile(v, q))
+    extra_both = 100 * (both.duration[ok] / paper.duration[ok] - 1)
     return {"backend": backend, "paths": len(paths), "ok": int(ok.sum()),
             "paper_ms_per_path": 1e3 * float(np.median(paper_s)) / len(paths),
             "both_ms_per_path": 1e3 * float(np.median(both_s)) / len(paths),
@@ -63,6 +64,7 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
             "spread_s": {"paper": [min(paper_s), max(paper_s)], "both": [min(both_s), max(both_s)],
                          "dense": [min(dense_s), max(dense_s)]},
             "T_over_paper_forward_pct": {"median": pct(50), "min": pct(0), "p90": pct(90), "max": pct(100)},
+            "T_both_over_paper_forward_pct": {"median": pct(50, extra_both), "max": pct(100, extra_both)},
             "worst_dense_ratio_before": worst_dense(both), "worst_dense_ratio_after": float(np.nanmax(checked.dense_ratio)),
             "rounds": np.asarray(checked.dense_rounds).tolist()}
 
@@ -83,7 +85,8 @@ def main() -> None:
     rows = [measure(paths, robot, b, args.repeats) for b in args.backend]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
     doc = {"commit": commit, "command": "python benchmarks/bench_dense.py " + " ".join(
-        f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items() if k != "out"),
+        f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items()
+        if k != "out" or v != ap.get_default("out")),
         "rows": rows}
     pathlib.Path(args.out).write_text(json.dumps(doc, indent=1))
     for r in rows:

@@ -122,7 +122,8 @@ def rows_from(name: str, r: dict, sha: str, cpu: str) -> list:
             extra = "; the paper's C++ solver: 7.5 ms at 20-30 grid points" if x["N"] == 30 else ""
             for label, key in ((f"default backend ({x['solver']})", "jtotp_ms"), ("HiGHS", "highs_ms")):
                 rows.append(dict(figure=f"one-path latency, {label}, N = {x['N']}, v/a, jerk 1000 "
-                                        f"(median of {x['paths']} paths{extra})",
+                                        f"(median of {x['paths']} paths"
+                                        f"{' x ' + str(x['repeats']) + ' blocks' if 'repeats' in x else ''}{extra})",
                                  value=ms(x[key]), unit="ms", peer="toppra (second order)",
                                  peer_value=ms(x["toppra_ms"]), ratio=round(x["toppra_ms"]["median"] / x[key]["median"], 3),
                                  T_over_peer=round(x["T_over_toppra"]["median"], 4), **base))

@@ -158,18 +158,15 @@ class Program:
         (remembered per input signature: the text and its hash took 0.1 ms a call)."""
         avals = tuple((tuple(leaf.shape), leaf.dtype, bool(getattr(leaf, "weak_type", False))) for leaf in leaves)
         layout = batch_layout(leaves)
-        signature = (tuple(sorted(static.items())), tree, avals, jnp.result_type(float), layout)
-        try:
-            key = self._keys.get(signature)
-        except TypeError:  # an unhashable static argument: no memo
-            signature, key = None, None
+        # the static values by their repr, as the key's text has them (1, 1.0 and True hash alike)
+        static_text = repr(sorted(static.items()))
+        signature = (static_text, tree, avals, jnp.result_type(float), layout)
+        key = self._keys.get(signature)
         if key is None:
-            text = repr((_fingerprint(), self.name, sorted(static.items()), str(tree),
+            text = repr((_fingerprint(), self.name, static_text, str(tree),
                          [(shape, str(dtype), weak) for shape, dtype, weak in avals],
                          str(jnp.result_type(float))) + (() if layout is None else (layout,)))
-            key = hashlib.sha256(text.encode()).hexdigest()[:40]
-            if signature is not None:
-                self._keys[signature] = key
+            key = self._keys[signature] = hashlib.sha256(text.encode()).hexdigest()[:40]
         return key
 
     def _split(self, args, kwargs):

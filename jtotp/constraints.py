@@ -496,7 +496,6 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
     for name in names:
         kind, which, form = FAMILIES[name]
         q = quantities[which]
-        plus, minus = level_rests(q, accel, levelled)
         shape = q.first.shape
         # which joints are limited, from the bounds as given: a family without limits costs no broadcasts
         full = np.shape(lower[kind])[-1:] == shape[-1:] == np.shape(upper[kind])[-1:]
@@ -507,6 +506,7 @@ def problem(quantities: dict, delta, lower: dict, upper: dict, names, select: bo
         jj = _limited(lo, hi) if jj is None else jj
         if not len(jj):
             continue
+        plus, minus = level_rests(q, accel, levelled)
         pick = (lambda v: v) if len(jj) == shape[-1] else (lambda v: v[..., jj])
         if form == "speed":
             cap = xp.minimum(cap, power_cap(pick(q.first), pick(lo), pick(hi), 0.5))
@@ -709,22 +709,23 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
                    levelled=levelled)
 
 
-def third_order(limits) -> bool:
-    """Whether `limits` bound a third-order quantity (jerk or torque rate): then the time law ramps the
-    acceleration from and to the ends' (`trajectory.py`)."""
-    return limits is not None and (limits.jerk is not None or limits.torque_rate is not None)
+def third_order(limits, robot: bool) -> bool:
+    """Whether `limits` give a third-order family (`family_names`: jerk, or with a robot torque rate): then the
+    time law ramps the acceleration from and to the ends' (`trajectory.py`)."""
+    return limits is not None and levelled_names(family_names(limits, robot, "forward", True), sides=False)
 
 
-def levelled(limits, jerk_sides: str) -> bool:
+def levelled(limits, jerk_sides: str, robot: bool) -> bool:
     """Whether the rows of the end segments bound the time law's level there (`problem`'s `levelled`): under
     third-order limits with jerk_sides="both", the rows that describe the sampled trajectory."""
-    return jerk_sides == "both" and third_order(limits)
+    return jerk_sides == "both" and third_order(limits, robot)
 
 
-def levelled_names(names) -> bool:
-    """`levelled` from the family names of the given limits (`family_names`: "_left" families with "both")."""
+def levelled_names(names, sides: bool = True) -> bool:
+    """`levelled` from the family names of the given limits (`family_names`: "_left" families with "both");
+    sides=False: `third_order`'s (a third-order family whatever the sides)."""
     return (any(FAMILIES[name][0] in ("jerk", "torque_rate") for name in names) and
-            any(name.endswith("_left") for name in names))
+            (not sides or any(name.endswith("_left") for name in names)))
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:

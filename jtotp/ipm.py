@@ -205,7 +205,9 @@ class IpmBackend:
                 take = (slice(idx[0], idx[-1] + 1) if len(idx) == rows else
                         np.concatenate([idx, np.full(rows - len(idx), idx[-1])]))
                 out = _solve({k: v[take] for k, v in arrays.items()}, len(idx), **opts)
-                # np.asarray waits for each output: device_get's copies to the host first cost 0.1 ms per call
+                # on a CPU np.asarray reads each output in place (device_get's copies cost 0.1 ms per call); on
+                # an accelerator device_get starts every copy before it waits for the first
+                out = out if jax.default_backend() == "cpu" else jax.device_get(out)
                 return {k: np.asarray(v)[:len(idx)] for k, v in out.items()}
 
         if len(tasks) == 1:  # one path or a small batch: no threads to start (a millisecond)

@@ -30,7 +30,9 @@ class RetimeResult:
 
     duration: motion time T; status: `Status` codes; message: one string per path; iterations: LPs solved
     (Newton steps with the IPM backend); gap: final relative model gap (with the IPM: the tolerance it reached). On the grid s (N+1,): x = sdot^2, sdot, t (time at each node), q, qd, qdd
-    (N+1, dof), where qdd_k uses the forward sddot u_k = (x_{k+1} - x_k) / (2 Delta_k) and the end node u_{N-1}.
+    (N+1, dof), where qdd_k uses the forward sddot u_k = (x_{k+1} - x_k) / (2 Delta_k) and the end node u_{N-1}
+    (with jerk_sides="both" under jerk or torque-rate limits the end segments' at the time law's level
+    (4 u - u_e) / 3 instead, nodes 0, N-1 and N: `constraints.END_LEVEL`).
     jerk (N-1, dof): row k is the paper's jerk at node k, (qdd_{k+1} - qdd_k) / ((dt_k + dt_{k+1}) / 2).
     jerk_start (dof,): qdd_0 / (dt_0 / 2), the ramp from rest; jerk_end (2, dof): qdd_{N-1} / (dt_{N-1} / 2) and
     qdd_N / (dt_{N-1} / 2), the ramp to rest (bounded by the jerk limit when `boundary_jerk=True`); from and to a

@@ -181,8 +181,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     u_{k-1}. `jerk_sides="forward"` limits the paper's discrete jerk, the change of qdd^+ over the mean step;
     "both" limits that of qdd^- too. The sampled trajectory's jerk mixes a node's jump with the next segment's
     change of acceleration, which "forward" leaves free: on COPP's protocol paths at 1000 intervals the samples'
-    jerk reaches 2.95x the limit ("both": 1.55x, at +0.06% motion time; see the README). Default (None): "both"
-    with `dense_check`, else "forward". `tol` is the relative model gap at which the SLP stops;
+    jerk reaches 2.95x the limit ("both": 1.55x, at +0.06% motion time; see the README). Under jerk or
+    torque-rate limits "both" also bounds the end segments' accelerations (and torques) at the level
+    (4 u - u_e) / 3 that the sampled trajectory holds there (`constraints.END_LEVEL`; "forward" bounds u, which
+    leaves those samples up to 4/3 over). Default (None): "both" with `dense_check`, else "forward". `tol` is the relative model gap at which the SLP stops;
     `max_iter` caps the LPs per path; `workers` threads solve the paths' LPs in parallel (default: all cores).
     `backend`: "highs", "ipm", a backend object, or None: the IPM on an accelerator; on a CPU the IPM where its
     program is ready (compiled, for `IPM_MIN_BATCH` paths or more; its tuned form in the disk cache, for fewer),
@@ -301,6 +303,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     accel = given.u(batch.dq[:, [0, -1]], batch.ddq[:, [0, -1]], ends, batch.valid) if (
         moving_ends and given.accelerating) else None
     tau = constraints.time_unit(batch, bounds)
+    levelled = constraints.levelled(limits, jerk_sides, robot is not None)  # as the gradient's rows (`problem`)
     names = robot.joint_names if robot is not None else tuple(f"q{j}" for j in range(dof))
     moving = batch.valid & (np.max(np.abs(batch.dq), axis=(1, 2)) > 0)
 
@@ -325,7 +328,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         """The problems of items (i,) or (i, derate), as one batched Problem."""
         derate = [item[1] if len(item) > 1 else {} for item in items]
         return constraints.batch_problems(batch, [item[0] for item in items], bounds, tau, boundary_jerk, derate,
-                                          jerk_sides, ends, accel, constraints.levelled(limits, jerk_sides))
+                                          jerk_sides, ends, accel, levelled)
 
     def _cap_name(i, k):
         """Which limit caps path i's speed at node k: the joint velocity limit of the joint that binds, or the
@@ -468,8 +471,7 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
             return outs
 
         outs = solve_all([(i,) for i in range(len(batch.valid))])
-        finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single, accel,
-                                                                  constraints.levelled(limits, jerk_sides)),
+        finish = lambda outs: dataclasses.replace(result.assemble(batch, outs, tau, single, accel, levelled),
                                                   limits=limits,
                                                   robot=robot, **result.spline_fields(batch, single))
         res = finish(outs)

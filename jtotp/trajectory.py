@@ -75,7 +75,7 @@ def _breakpoints(res):
     # the ramps from and to the ends take dt/2 (as the boundary rows assume), from and to the ends' sddot; the
     # level keeps the segment's speed gain, and the end segments' rows bound it (`constraints.END_LEVEL`). Only
     # under third-order limits: else the end segments' u starts at once (exact).
-    held = (not constraints.third_order(res.limits),) * 2
+    held = (not constraints.third_order(res.limits, res.robot is not None),) * 2
     # ramped over dt/2 from u_e to the level L, then L for dt/2: the segment's speed gain u dt if L = (4u - u_e)/3
     ramp = lambda v, e, ramped: (v * 4 - e) / 3 if ramped else v  # rounded as (v * 4) / 3 at e = 0
     level = np.concatenate([[ramp(u[0], ue[0], not held[0])], u[1:-1], [ramp(u[-1], ue[1], not held[1])]])
