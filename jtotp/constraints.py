@@ -79,8 +79,8 @@ END_LEVEL = 4.0 / 3.0
 
 def level_steps(delta, levelled: bool):
     """The steps (N,) that turn (x_{k+1} - x_k) / (2 step_k) into the sddot that the time law holds on segment k:
-    delta itself, or with `levelled` (`levelled`: the ends' ramps) the end segments' divided by END_LEVEL,
-    whose level is then END_LEVEL u (less the ends' given accelerations' share, `level_rests`)."""
+    delta itself, or with `levelled` (third-order limits with jerk_sides="both") the end segments' divided by
+    END_LEVEL, whose level is then END_LEVEL u (less the ends' given accelerations' share, `level_rests`)."""
     if not levelled:
         return delta
     xp = xp_of(delta)
@@ -587,15 +587,15 @@ def values(quantities: dict, delta, x, names, accel=None, levelled: bool = False
         elif form == "square":
             out[name] = xp.sqrt(q.first * x[..., None])
         elif form == "ramps":  # from and to the ends' states (x_e, u_e) (default u_e = 0; at rest: the rest values)
-            plus = forward_values(q, x, steps, plus)
+            level = forward_values(q, x, steps, plus)  # Q^+ (with `levelled`, the end segments' at their level)
             u_end = lambda e: xp.zeros_like(x[..., e]) if accel is None else accel[..., e]
             held = lambda k, e: Affine(*(None if v is None else v[..., k, :] for v in
                                          (q.first, q.second, q.rest, q.root))).at(x[..., e], u_end(e))
             over = lambda v, d: xp.where(d > 0, v / safe(xp, d / 2), 0.0)
             first, last = dt[..., :1], dt[..., -1:]
-            out[name] = (over(plus[..., 0, :] - held(0, 0), first),
-                         xp.stack([over(held(-2, -1) - plus[..., -2, :], last),
-                                   over(held(-1, -1) - plus[..., -1, :], last)], axis=-2))
+            out[name] = (over(level[..., 0, :] - held(0, 0), first),
+                         xp.stack([over(held(-2, -1) - level[..., -2, :], last),
+                                   over(held(-1, -1) - level[..., -1, :], last)], axis=-2))
         elif form == "node":
             out[name] = forward_values(q, x, steps, plus)
         else:
