@@ -104,7 +104,7 @@ class Bounds:
 
     def take(self, idx) -> "Bounds":
         """Paths idx's bounds, (len(idx), dof) each."""
-        # (n, dof or 1); np.repeat, not np.broadcast_to: a tenth of its 10 us per array
+        # (n, dof or 1); np.repeat, not np.broadcast_to (about 10 us per array under cProfile)
         pick = lambda v: v[idx] if v.ndim == 2 else np.repeat(v[None], len(idx), axis=0)
         return Bounds({k: pick(v) for k, v in self.lower.items()}, {k: pick(v) for k, v in self.upper.items()},
                       None if self.slope is None else pick(self.slope))

@@ -8,15 +8,15 @@ accelerations with u_k) bounds the jump with segment k-1's change, and `jerk_sid
 accelerations with u_{k-1}) bounds this mix too. Under jerk or torque-rate limits the motion starts and stops
 with ramps over dt/2 from and to the ends' path acceleration (sddot = 0, or the one `retime`'s start_acceleration /
 end_acceleration give, `RetimeResult.end_sddot`), as the boundary rows assume, at levels (4 u - sddot_e) / 3 of
-the end segments' u so that they gain and lose the same speed; the end segments' rows bound that level
-(`constraints.END_LEVEL`). Without such limits no end has a ramp: the end segments hold their u from t = 0 and
+the end segments' u so that they gain and lose the same speed; with jerk_sides="both" the end segments' rows
+bound that level (`constraints.END_LEVEL`), the paper's rows bound u. Without such limits no end has a ramp: the end segments hold their u from t = 0 and
 up to t = T (a given end acceleration is then the sample at t = 0 or T: a step, as at every node, which the
 limits allow without a jerk limit). The ramps cover less distance than the discrete first and last segments (the
 windows shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths;
 s is rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees
 the result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) starts at its sdot_0
-(within the rescaling's O(1/N)). s(t) is C2 with a piecewise-constant sdddot, and q = path(s(t)) stays on the
-spline.
+(within the rescaling's O(1/N)). Under third-order limits s(t) is C2 with a piecewise-constant sdddot (without
+them sddot steps at t = 0 and T), and q = path(s(t)) stays on the spline.
 """
 
 from __future__ import annotations
