@@ -129,5 +129,28 @@ def sample_spline(waypoints, s, knots=None, bc_type: str = "not-a-knot") -> Samp
     return evaluate_spline(knots, spline_coefficients(knots, waypoints, bc_type), s)
 
 
+END_GRADING = 3  # graded segments at each end of a dense-checked grid (`graded_grid`)
+
+
 def uniform_grid(n_grid: int) -> np.ndarray:
     return np.linspace(0.0, 1.0, n_grid + 1)
+
+
+def graded_grid(n_grid: int) -> np.ndarray:
+    """n_grid segments whose first and last m = min(END_GRADING, n_grid // 4) follow s ~ k^3 (the nodes of
+    equal time steps in a jerk ramp from rest), joined C1 to equal steps d in the middle:
+    s_k = d k^3 / (3 m^2) for k <= m, d (k - 2m/3) beyond, d = 1 / (n_grid - 4m/3), mirrored about s = 1/2
+    (the first steps are d / 27, 7 d / 27 and 19 d / 27 at m = 3). On equal steps the first segment takes
+    several times its neighbour's time under a jerk limit, and the sampled trajectory's blend at node 1, as wide
+    as the shorter of the two (`trajectory.py`), leaves the rows: its samples' jerk reached 1.39x on a straight
+    line (1.04x on this grid), and the end ramps' shortfall in s, rescaled over the whole motion, shrinks with
+    the first step."""
+    m = min(END_GRADING, n_grid // 4)
+    if m == 0:
+        return uniform_grid(n_grid)
+    d = 1.0 / (n_grid - 4 * m / 3)
+    k = np.arange(n_grid + 1, dtype=np.float64)
+    half = lambda k: np.where(k <= m, d * k**3 / (3 * m * m), d * (k - 2 * m / 3))
+    s = np.where(2 * k <= n_grid, half(k), 1.0 - half(n_grid - k))
+    s[0], s[-1] = 0.0, 1.0
+    return s

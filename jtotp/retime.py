@@ -175,7 +175,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     Limits: see `Limits`; with a `robot` (`jtotp.Robot`), torque and torque-rate limits apply too, and
     `limits.torque=None` takes the model's own torque limits (`robot.torque_source` says from where).
     The path is `scipy.interpolate.CubicSpline(knots, waypoints, bc_type, axis=0)` with chord-length knots by
-    default (consecutive repeated waypoints are merged first); the grid is `n_grid` equal steps in s, or `grid`.
+    default (consecutive repeated waypoints are merged first); the grid is `n_grid` equal steps in s, or `grid`;
+    with `dense_check` under jerk or torque-rate limits and both ends at rest, `n_grid` steps graded at the ends
+    (`path.graded_grid`: the first and last three grow as k^3, from 1/27 of the middle's).
     With `boundary_jerk` the acceleration ramps from and to zero at the ends within the jerk limit.
     A node's acceleration (and torque) is two-valued: qdd_k^+ with the next segment's sddot u_k, qdd_k^- with
     u_{k-1}. `jerk_sides="forward"` limits the paper's discrete jerk, the change of qdd^+ over the mean step;
@@ -283,12 +285,15 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         if tool and (robot is None or robot.tool_site is None):
             raise ValueError("limits: tool_speed and tool_acceleration need a robot with a tool site "
                              "(Robot.default(), or Robot.from_file(..., tool_site=name))")
+    # the dense check's grid is graded at ends that ramp from and to rest (`path.graded_grid`)
+    graded = dense_check is not None and not moving_ends and constraints.third_order(limits, robot is not None)
     bar = _progress(progress, shape[0] if len(shape) == 3 else 1)
     bar.set_description("sampling the paths" + (" and the robot's dynamics" if robot is not None else "") +
                         " (compiled once per machine)")
     try:
         with jax.enable_x64(True):
-            batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated, tool)
+            batch, single = samples.sample(waypoints, knots, n_grid, grid, bc_type, robot, merge_repeated, tool,
+                                           graded)
     except BaseException:
         bar.close()
         raise
@@ -428,16 +433,23 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
         interior starts do not leave within the rows, not known to be infeasible) solved again by HiGHS, which
         needs no start, and those it did not start under the deadline (`NOT_STARTED`: past it, or its program for
         the retry with every row not compiled) solved by HiGHS within what is left of it (past it: one LP, the
-        first feasible iterate); their messages say so."""
+        first feasible iterate), and without a deadline those it did not converge on within its step budget
+        (MAX_ITER); their messages say so."""
         run = guarded(solve_one)
         why = {NO_START: "solved by HiGHS: the interior-point backend found no strictly feasible start next to its "
                          "moving or accelerating start or end",
                NOT_STARTED: "solved by HiGHS within what was left of the time limit (its first feasible iterate "
                             "once it has run out): the interior-point backend did not start this path"}
+        capped = "solved by HiGHS: the interior-point backend did not converge within its step budget"
         for k, out in enumerate(outs):
-            if out[1] == Status.SOLVER_ERROR and out[0] is not None and out[0][1].message in why:
+            if out[0] is None:
+                continue
+            if out[1] == Status.SOLVER_ERROR and out[0][1].message in why:
                 again = run(*items[k], using=HighsBackend())
                 outs[k] = again[:2] + (f"{again[2]} ({why[out[0][1].message]})",)
+            elif out[1] == Status.MAX_ITER and deadline is None:
+                again = run(*items[k], using=HighsBackend())
+                outs[k] = again[:2] + (f"{again[2]} ({capped}: {out[2]})",)
         return outs
 
     workers = workers or _cache.cpu_cores()

@@ -14,11 +14,13 @@ from . import path as path_mod
 from ._array import xp_of
 
 
-def grid_points(n_grid, grid) -> np.ndarray:
+def grid_points(n_grid, grid, graded: bool) -> np.ndarray:
+    """`grid` checked, or `n_grid` segments: graded at the ends (`path.graded_grid`) where `graded` (`retime`'s
+    dense check under third-order limits from and to rest), else equal."""
     if grid is None:
         if isinstance(n_grid, bool) or int(n_grid) != n_grid or n_grid < 2:
             raise ValueError(f"n_grid: expected an integer >= 2 (number of grid segments), got {n_grid!r}")
-        return path_mod.uniform_grid(int(n_grid))
+        return (path_mod.graded_grid if graded else path_mod.uniform_grid)(int(n_grid))
     g = np.asarray(grid, dtype=np.float64)
     if g.ndim != 1 or len(g) < 3:
         raise ValueError(f"grid: expected a 1-D array of at least 3 points in [0, 1], got shape {g.shape}")
@@ -109,7 +111,8 @@ def _check_sampled(p: path_mod.SampledPath):
     return s, arrays["q"], arrays["dq"], arrays["ddq"], single
 
 
-def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = False) -> tuple[Samples, bool]:
+def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = False,
+           graded: bool = False) -> tuple[Samples, bool]:
     splines = None
     if isinstance(waypoints, path_mod.SampledPath):
         s, q, dq, ddq, single = _check_sampled(waypoints)
@@ -128,7 +131,7 @@ def sample(waypoints, knots, n_grid, grid, bc_type, robot, merge, tool: bool = F
         if robot is not None and w.shape[2] != robot.dof:
             raise ValueError(f"waypoints have {w.shape[2]} columns but the robot retimes {robot.dof} joints "
                              f"{list(robot.joint_names)}; pass one column per retimed joint")
-        s = grid_points(n_grid, grid)
+        s = grid_points(n_grid, grid, graded)
         k = check_knots(knots, w.shape[1])
         w = np.where(valid[:, None, None], w, 0.0)
         if k is None and not merge:

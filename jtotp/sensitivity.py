@@ -258,7 +258,7 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     if limits.per_path:
         raise ValueError("motion_time: limits are one set for every path ((dof,) arrays); for limits per path, "
                          "jax.vmap motion_time over the paths and their limits")
-    s = grid_points(n_grid, grid)
+    s = grid_points(n_grid, grid, False)
     wp = jnp.asarray(waypoints, jnp.float64)
     if wp.ndim not in (2, 3):
         raise ValueError(f"waypoints: expected shape (W, dof) or (B, W, dof), got {wp.shape}")

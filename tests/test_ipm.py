@@ -92,6 +92,18 @@ def test_paths_whose_reduced_problems_do_not_settle_are_solved_with_every_row(mo
     np.testing.assert_allclose(p.duration, h.duration, rtol=1e-7)
 
 
+def test_paths_the_ipm_does_not_converge_on_are_solved_by_highs():
+    """A step budget too small for the barrier method: each path ends at its cap (MAX_ITER), and retime solves it
+    again with HiGHS, so the batch ends as HiGHS's, each message saying why."""
+    limits = KIN[2].replace(jerk=100.0)
+    wps = np.random.default_rng(7).uniform(-2, 2, (3, 5, 7))
+    p = jtotp.retime(wps, limits, n_grid=60, backend=jtotp.IpmBackend(newton=2, outer=1))
+    h = jtotp.retime(wps, limits, n_grid=60, backend="highs")
+    assert np.all(p.ok), p.message
+    np.testing.assert_allclose(p.duration, h.duration, rtol=1e-9)
+    assert all("the interior-point backend did not converge within its step budget" in m for m in p.message)
+
+
 def test_statuses_agree_on_bad_and_infeasible_inputs():
     robot = jtotp.Robot.default()
     paths = example_paths()[:3].copy()

@@ -64,3 +64,17 @@ def test_very_short_and_very_long_lines(length):
     t_ref = ruckig_duration(length, V, A, J)
     # at 1e3 rad a grid step is 5 rad, coarse next to the ramps, so the discrete optimum may also be slower
     assert abs(res.duration / t_ref - 1) <= 0.02
+
+
+def test_dense_checked_line_near_ruckig():
+    """The dense-checked straight line against Ruckig's optimum: its 1 kHz samples hold the limits, so it cannot
+    beat Ruckig by more than the check's tolerance allows, and its graded grid keeps it close (on equal steps
+    the first segment's blend put the samples' jerk 1.39x over, and the repair cost +13.8%)."""
+    t_ref = ruckig_duration(L, V, A, J)
+    wp = np.array([[0.0], [L]])
+    res = jtotp.retime(wp, jtotp.Limits(velocity=V, acceleration=A, jerk=J), dense_check=1000.0)
+    assert res.ok, res.message
+    assert res.dense_ratio <= 1 + 1e-3
+    steps = np.diff(res.s)
+    np.testing.assert_allclose(steps[:4] / steps[50], [1 / 27, 7 / 27, 19 / 27, 1], rtol=1e-12)  # graded ends
+    assert t_ref * (1 - 1e-3) <= float(res.duration) <= t_ref * 1.01  # measured +0.47%

@@ -10,6 +10,7 @@ import scipy.interpolate as si
 
 import jtotp
 from jtotp.examples import example_paths
+from jtotp.path import graded_grid
 from reference import chord, mujoco_inverse
 
 RATE = 1000.0
@@ -78,8 +79,12 @@ def test_dense_check_makes_every_sampled_limit_hold(paths):
                 worst_plain = max(worst_plain, ratio)
     assert worst_plain > 1.01  # without the option the samples exceed the limits: the test can fail
     # the check solves with jerk_sides="both" first; grid_duration is that solve's motion time
-    np.testing.assert_array_equal(res.grid_duration, jtotp.retime(paths, LIMITS, n_grid=60, jerk_sides="both").duration)
-    assert np.all(res.grid_duration >= plain.duration) and np.all(res.duration >= res.grid_duration)
+    # (on the grid graded at the ends: `path.graded_grid`)
+    both = jtotp.retime(paths, LIMITS, grid=graded_grid(60), jerk_sides="both")
+    np.testing.assert_array_equal(res.s, both.s)
+    np.testing.assert_array_equal(res.grid_duration, both.duration)
+    forward = jtotp.retime(paths, LIMITS, grid=graded_grid(60))  # the paper's rows on that grid: fewer rows
+    assert np.all(res.grid_duration >= forward.duration) and np.all(res.duration >= res.grid_duration)
     assert np.all(res.dense_rounds >= 1)
     assert "dense check" in res.message[0] and plain.dense_ratio is None
 
