@@ -2,7 +2,8 @@
 
 For each backend, on the given paths (default: the 16 bundled ones, `--candidates B` for B candidate paths of
 `suite.candidate_paths`), bundled robot, data-sheet limits, N = 100: the warm call with the dense check against
-the same call without it and the unchecked `jerk_sides="both"` solve it starts from (each warmed on its exact batch
+the same call without it and the unchecked `jerk_sides="both"` solve it starts from (on its grid, graded at the
+ends: `jtotp.path.graded_grid`; each warmed on its exact batch
 first; alternated repeats, median and spread), the
 motion times against the unchecked solve with the paper's rows (`jerk_sides="forward"`, its distribution), the
 worst dense ratio before (the unchecked `jerk_sides="both"` solve) and after, and the re-solves per path.
@@ -37,8 +38,9 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
         jtotp.retime(paths, limits, **kw)
         jtotp.wait_compiled(600)  # the tuned program, as a warm user's process has it
     paper = jtotp.retime(paths, limits, jerk_sides="forward", **kw)
-    both = jtotp.retime(paths, limits, jerk_sides="both", **kw)
     checked = jtotp.retime(paths, limits, dense_check=1000.0, **kw)
+    grid = np.asarray(checked.s)  # the dense check's grid (graded at the ends: `jtotp.path.graded_grid`)
+    both = jtotp.retime(paths, limits, jerk_sides="both", grid=grid, **kw)
     jtotp.wait_compiled(600)  # the tuned programs of the 'both' rows and of the re-solves' batch shapes too
     both_s, paper_s, dense_s = [], [], []
     for _ in range(repeats):
@@ -46,7 +48,7 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
         jtotp.retime(paths, limits, **kw)  # the same call without the dense check (the paper's rows)
         paper_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        jtotp.retime(paths, limits, jerk_sides="both", **kw)  # the rows the dense check starts from
+        jtotp.retime(paths, limits, jerk_sides="both", grid=grid, **kw)  # the solve the dense check starts from
         both_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         checked = jtotp.retime(paths, limits, dense_check=1000.0, **kw)
@@ -56,6 +58,7 @@ def measure(paths, robot, backend: str, repeats: int) -> dict:
     pct = lambda q, v=extra: float(np.percentile(v, q))
     extra_both = 100 * (both.duration[ok] / paper.duration[ok] - 1)
     return {"backend": backend, "paths": len(paths), "ok": int(ok.sum()),
+            "grid_first_steps": np.diff(grid)[:4].tolist(),
             "paper_ms_per_path": 1e3 * float(np.median(paper_s)) / len(paths),
             "both_ms_per_path": 1e3 * float(np.median(both_s)) / len(paths),
             "dense_ms_per_path": 1e3 * float(np.median(dense_s)) / len(paths),
