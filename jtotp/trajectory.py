@@ -12,8 +12,9 @@ the end segments' u so that they gain and lose the same speed; with jerk_sides="
 bound that level (`constraints.END_LEVEL`), the paper's rows bound u. Without such limits no end has a ramp: the end segments hold their u from t = 0 and
 up to t = T (a given end acceleration is then the sample at t = 0 or T: a step, as at every node, which the
 limits allow without a jerk limit). The ramps cover less distance than the discrete first and last segments (the
-windows shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths;
-s is rescaled by that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees
+windows shift s by O(du dt^2) too), so the integrated s falls short of 1 by about 0.45 / N on the bundled paths
+on equal steps (0.02 / N on the dense check's grid, graded at the ends: `path.graded_grid`); s is rescaled by
+that factor so that the motion ends exactly at s = 1, sdot = 0 at t = T. The dense check sees
 the result. A path that starts or ends moving (`retime`'s start_velocity / end_velocity) starts at its sdot_0
 (within the rescaling's O(1/N)). Under third-order limits s(t) is C2 with a piecewise-constant sdddot (without
 them sddot steps at t = 0 and T), and q = path(s(t)) stays on the spline.
