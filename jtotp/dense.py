@@ -1,5 +1,6 @@
 """The dense-check repair: paths whose control-rate samples exceed a limit are solved again with that limit's
-bounds shrunk at the nodes next to each excess (`retime(..., dense_check=rate_hz)`)."""
+bounds shrunk at the nodes next to each excess (`retime(..., dense_check=rate_hz)`). The samples' dynamics come
+from each path's coefficients interpolated in s (`path_terms`), evaluated once for all rounds."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import dataclasses
 
 import numpy as np
 
-from . import trajectory
+from . import path_terms, trajectory
+from .limits import TOOL_KINDS
 from .result import Status
 
 
@@ -20,10 +22,14 @@ def repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
     ratio, used = np.full(n, np.nan), np.zeros(n, dtype=np.int64)
     grid_duration = np.array(res.duration, dtype=np.float64, ndmin=1)
     pending = [i for i, o in enumerate(outs) if o[1] == Status.OK and o[0] is not None]
+    terms = {}  # the robot's coefficients along each path, interpolated in s: evaluated once for every round
+    if pending and res.robot is not None:
+        tool = res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS)
+        terms = dict(zip(pending, path_terms.path_terms([item(res, i) for i in pending], tool)))
     for round_ in range(rounds + 1):
         redo = []
         for i in pending:
-            nodes = trajectory.node_ratios(item(res, i), rate_hz)
+            nodes = trajectory.node_ratios(item(res, i), rate_hz, terms.get(i))
             ratio[i] = max((float(v.max()) for v in nodes.values()), default=0.0)
             if ratio[i] <= 1 + tol:
                 continue

@@ -134,9 +134,10 @@ def sample_batch(res, rate_hz: float = 1000.0) -> Trajectory:
     return Trajectory(lengths=lengths, joint_names=trajs[0].joint_names, position_ok=ok, **fields)
 
 
-def sample(res, rate_hz: float = 1000.0) -> Trajectory:
+def sample(res, rate_hz: float = 1000.0, terms=None) -> Trajectory:
     """Samples a single-path result at `rate_hz` (the last sample is at exactly t = T); a batched result gives
-    its paths' samples padded to the longest (see `sample_batch`)."""
+    its paths' samples padded to the longest (see `sample_batch`). `terms` (a `path_terms.PathTerms` of this
+    path): the dynamics coefficients from its interpolants instead of the dynamics at each sample."""
     if res.batched:
         return sample_batch(res, rate_hz)
     if res.knots is None:
@@ -155,14 +156,15 @@ def sample(res, rate_hz: float = 1000.0) -> Trajectory:
     tau = rate = position_ok = tool_speed = tool_acceleration = None
     names = tuple(f"q{j}" for j in range(q.shape[1]))
     if res.robot is not None:
-        torques = constraints.dynamic_quantities(*res.robot.coefficients(q, d1, d2), d1, res.robot.friction)
+        coefficients = res.robot.coefficients(q, d1, d2) if terms is None else terms(s)
+        torques = constraints.dynamic_quantities(*coefficients, d1, res.robot.friction)
         tau = torques["torque"].at(sd**2, sdd)
         rigid = torques["rigid_torque"].at(sd**2, sdd)
         rate = np.diff(rigid, axis=0) / col(np.diff(t)) if len(t) > 1 else np.zeros((0, q.shape[1]))
         names = res.robot.joint_names
         position_ok = bool(np.all(q >= res.robot.position_lower - 1e-12) and np.all(q <= res.robot.position_upper + 1e-12))
         if res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS):
-            v, a = res.robot.tool_coefficients(q, d1, d2)
+            v, a = res.robot.tool_coefficients(q, d1, d2) if terms is None else terms.tool_terms(s)
             tool_speed = np.linalg.norm(v, axis=-1) * sd
             tool_acceleration = np.linalg.norm(a * col(sd**2) + v * col(sdd), axis=-1)
     return Trajectory(t=t, s=s, sdot=sd, sddot=sdd, q=q, qd=qd, qdd=qdd, jerk=jerk, tau=tau, torque_rate=rate,
@@ -205,10 +207,10 @@ def check(res, rate_hz: float = 1000.0) -> dict:
     return out
 
 
-def node_ratios(res, rate_hz: float = 1000.0) -> dict:
+def node_ratios(res, rate_hz: float = 1000.0, terms=None) -> dict:
     """{kind: (N+1, dof)}: the worst dense value / limit over the samples in the segments next to each node (a
-    sample in segment k counts for nodes k and k + 1), for the dense-check repair."""
-    traj = sample(res, rate_hz)
+    sample in segment k counts for nodes k and k + 1), for the dense-check repair (`terms`: as `sample`'s)."""
+    traj = sample(res, rate_hz, terms)
     n1 = len(res.s)
     out = {}
     for kind, (ratio, t) in _ratios(res, traj).items():

@@ -11,6 +11,7 @@ import scipy.interpolate as si
 import jtotp
 from jtotp.examples import example_paths
 from jtotp.path import graded_grid
+from jtotp.path_terms import path_terms
 from reference import chord, mujoco_inverse
 
 RATE = 1000.0
@@ -87,6 +88,21 @@ def test_dense_check_makes_every_sampled_limit_hold(paths):
     assert np.all(res.grid_duration >= forward.duration) and np.all(res.duration >= res.grid_duration)
     assert np.all(res.dense_rounds >= 1)
     assert "dense check" in res.message[0] and plain.dense_ratio is None
+
+
+def test_interpolated_terms_give_the_sampled_ratios():
+    """The repair's dynamics from the coefficients interpolated in s (`path_terms`) against MJX at each sample."""
+    robot = jtotp.Robot.default()
+    limits = robot.limits.replace(tool_speed=1.0, tool_acceleration=5.0)
+    res = jtotp.retime(example_paths()[:2], limits, robot=robot, jerk_sides="both", backend="highs")
+    terms = path_terms([res[0], res[1]], tool=True)
+    for b in range(2):
+        exact = jtotp.trajectory.node_ratios(res[b], RATE)
+        interpolated = jtotp.trajectory.node_ratios(res[b], RATE, terms[b])
+        assert exact.keys() == interpolated.keys() >= {"torque", "torque_rate", "tool_speed", "tool_acceleration"}
+        for kind in exact:
+            # a thousandth of dense_tol at most (seen: 2e-7 in the torque rate, a difference of samples)
+            np.testing.assert_allclose(interpolated[kind], exact[kind], rtol=0, atol=1e-6, err_msg=kind)
 
 
 def test_dense_check_with_torque_and_torque_rate_against_mujoco():
