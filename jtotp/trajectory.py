@@ -214,10 +214,13 @@ def node_ratios(res, rate_hz: float = 1000.0, terms=None) -> dict:
     n1 = len(res.s)
     out = {}
     for kind, (ratio, t) in _ratios(res, traj).items():
-        seg = np.clip(np.searchsorted(res.t, t, side="right") - 1, 0, n1 - 2)
+        seg = np.clip(np.searchsorted(res.t, t, side="right") - 1, 0, n1 - 2)  # non-decreasing, as t
+        hit, start = np.unique(seg, return_index=True)
+        per = np.zeros((n1 - 1, ratio.shape[1]))
+        per[hit] = np.maximum.reduceat(ratio, start, axis=0)  # each segment's worst (ufunc.at took 3x longer)
         worst = np.zeros((n1, ratio.shape[1]))
-        np.maximum.at(worst, seg, ratio)
-        np.maximum.at(worst, seg + 1, ratio)
+        worst[:-1] = per
+        worst[1:] = np.maximum(worst[1:], per)
         out[kind] = worst
     return out
 
