@@ -26,7 +26,7 @@ MIN_STEPS = 4
 @dataclasses.dataclass(frozen=True)
 class PathTerms:
     """Cubic interpolants of one path's coefficients, per piece of its spline (`knots` (W,)): `__call__(s)` gives
-    (m, c, g) (M, dof) each at s (M,), and `tool(s)` the tool site's (v, a) (M, 3) each (where `tool`)."""
+    (m, c, g) (M, dof) each at s (M,), and `tool_terms(s)` the tool site's (v, a) (M, 3) each (where `tool`)."""
 
     knots: np.ndarray
     pieces: tuple  # a CubicSpline per piece, of the columns [m, c, g] (+ [v, a] with the tool)
@@ -53,9 +53,11 @@ class PathTerms:
 
 
 def _points(knots):
-    """The interpolation points of each piece of the spline, its ends included: one array per piece."""
+    """The interpolation points of each piece of the spline, its ends included: one array per piece (its two
+    ends alone, a line, where the piece is too short in floating point for distinct points)."""
     steps = np.maximum(MIN_STEPS, np.ceil(np.diff(knots) * DENSITY).astype(int))
-    return [np.linspace(a, b, n + 1) for a, b, n in zip(knots[:-1], knots[1:], steps)]
+    points = [np.linspace(a, b, n + 1) for a, b, n in zip(knots[:-1], knots[1:], steps)]
+    return [p if np.all(np.diff(p) > 0) else p[[0, -1]] for p in points]
 
 
 def path_terms(results, tool: bool) -> list:

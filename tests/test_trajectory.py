@@ -105,6 +105,15 @@ def test_interpolated_terms_give_the_sampled_ratios():
             np.testing.assert_allclose(interpolated[kind], exact[kind], rtol=0, atol=1e-6, err_msg=kind)
 
 
+def test_interpolated_terms_on_a_piece_a_few_ulps_long():
+    """A spline piece too short for distinct interpolation points gets its two ends (a line), not an error."""
+    from jtotp.path_terms import _points
+    knots = np.array([0.0, 0.5, np.nextafter(0.5, 1.0), 1.0])
+    points = _points(knots)
+    assert [len(p) for p in points] == [257, 2, 257]
+    assert all(np.all(np.diff(p) > 0) for p in points)
+
+
 def test_dense_check_with_torque_and_torque_rate_against_mujoco():
     robot = jtotp.Robot.default()
     model = mujoco.MjModel.from_xml_path(str(importlib.resources.files("jtotp").joinpath("data/panda.xml")))
