@@ -9,7 +9,6 @@ import dataclasses
 import numpy as np
 
 from . import path_terms, trajectory
-from .limits import TOOL_KINDS
 from .result import Status
 
 
@@ -24,7 +23,7 @@ def repair(res, outs, solve_all, finish, single, rate_hz, tol, rounds):
     pending = [i for i, o in enumerate(outs) if o[1] == Status.OK and o[0] is not None]
     terms = {}  # the robot's coefficients along each path, interpolated in s: evaluated once for every round
     if pending and res.robot is not None:
-        tool = res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS)
+        tool = trajectory.tool_limited(res.limits)
         terms = dict(zip(pending, path_terms.path_terms([item(res, i) for i in pending], tool)))
     for round_ in range(rounds + 1):
         redo = []

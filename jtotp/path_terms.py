@@ -26,7 +26,7 @@ MIN_STEPS = 4
 @dataclasses.dataclass(frozen=True)
 class PathTerms:
     """Cubic interpolants of one path's coefficients, per piece of its spline (`knots` (W,)): `__call__(s)` gives
-    (m, c, g) (M, dof) each at s (M,), and `tool_terms(s)` the tool site's (v, a) (M, 3) each (where `tool`)."""
+    (m, c, g) (M, dof) each at s (M,) and the tool site's (v, a) (M, 3) each (where `tool`, else None)."""
 
     knots: np.ndarray
     pieces: tuple  # a CubicSpline per piece, of the columns [m, c, g] (+ [v, a] with the tool)
@@ -43,13 +43,10 @@ class PathTerms:
         return out
 
     def __call__(self, s):
-        cols = self._columns(s)
-        d = self.dof
-        return cols[:, :d], cols[:, d:2 * d], cols[:, 2 * d:3 * d]
-
-    def tool_terms(self, s):
-        cols = self._columns(s)
-        return cols[:, 3 * self.dof:3 * self.dof + 3], cols[:, 3 * self.dof + 3:]
+        """((m, c, g), (v, a) or None) at s: every interpolant evaluated once."""
+        cols, d = self._columns(s), self.dof
+        tool = (cols[:, 3 * d:3 * d + 3], cols[:, 3 * d + 3:]) if self.tool else None
+        return (cols[:, :d], cols[:, d:2 * d], cols[:, 2 * d:3 * d]), tool
 
 
 def _points(knots):

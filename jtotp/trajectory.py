@@ -134,6 +134,11 @@ def sample_batch(res, rate_hz: float = 1000.0) -> Trajectory:
     return Trajectory(lengths=lengths, joint_names=trajs[0].joint_names, position_ok=ok, **fields)
 
 
+def tool_limited(limits) -> bool:
+    """Whether `limits` bound the tool site's speed or acceleration (then the samples carry them)."""
+    return limits is not None and any(getattr(limits, k) is not None for k in TOOL_KINDS)
+
+
 def sample(res, rate_hz: float = 1000.0, terms=None) -> Trajectory:
     """Samples a single-path result at `rate_hz` (the last sample is at exactly t = T); a batched result gives
     its paths' samples padded to the longest (see `sample_batch`). `terms` (a `path_terms.PathTerms` of this
@@ -156,15 +161,16 @@ def sample(res, rate_hz: float = 1000.0, terms=None) -> Trajectory:
     tau = rate = position_ok = tool_speed = tool_acceleration = None
     names = tuple(f"q{j}" for j in range(q.shape[1]))
     if res.robot is not None:
-        coefficients = res.robot.coefficients(q, d1, d2) if terms is None else terms(s)
+        interpolated = None if terms is None else terms(s)
+        coefficients = res.robot.coefficients(q, d1, d2) if terms is None else interpolated[0]
         torques = constraints.dynamic_quantities(*coefficients, d1, res.robot.friction)
         tau = torques["torque"].at(sd**2, sdd)
         rigid = torques["rigid_torque"].at(sd**2, sdd)
         rate = np.diff(rigid, axis=0) / col(np.diff(t)) if len(t) > 1 else np.zeros((0, q.shape[1]))
         names = res.robot.joint_names
         position_ok = bool(np.all(q >= res.robot.position_lower - 1e-12) and np.all(q <= res.robot.position_upper + 1e-12))
-        if res.limits is not None and any(getattr(res.limits, k) is not None for k in TOOL_KINDS):
-            v, a = res.robot.tool_coefficients(q, d1, d2) if terms is None else terms.tool_terms(s)
+        if tool_limited(res.limits):
+            v, a = res.robot.tool_coefficients(q, d1, d2) if terms is None else interpolated[1]
             tool_speed = np.linalg.norm(v, axis=-1) * sd
             tool_acceleration = np.linalg.norm(a * col(sd**2) + v * col(sdd), axis=-1)
     return Trajectory(t=t, s=s, sdot=sd, sddot=sdd, q=q, qd=qd, qdd=qdd, jerk=jerk, tau=tau, torque_rate=rate,
