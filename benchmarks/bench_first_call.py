@@ -10,7 +10,9 @@ process's start (interpreter, imports and compilation included) to the result.
    time, median and worst). Twice: bundled path 0 with the data sheet's torque limits, which no row reaches
    (none of the 16 bundled paths' torque rows is active at jerk 1000, so the step needs no reverse pass through
    MJX); and "active torque", path 5 with half of them, where torque rows are active and the step runs (and
-   first compiles) that pass.
+   first compiles) that pass. The first process's forward solves are HiGHS's (the IPM's tuned program is not on
+   disk yet; its first step starts that compilation in the background); each case then runs again in a second
+   process on the same cache once that compilation ended, where the default backend solves with the IPM.
 
 Run: python benchmarks/bench_first_call.py [--quick] (quick: B = 64 and 8 descent steps). Writes
 results/first_call.json (or into --out). Timings vary with the machine's load: the cases run one after another, each alone.
@@ -75,6 +77,14 @@ def child(code, cache, env=None):
     return {**eval(out.stdout.strip().splitlines()[-1]), "wall_s": wall}
 
 
+def wait_background(cache, limit=900.0):
+    """Waits (at most `limit` s) until no background compilation runs in `cache`; returns the seconds waited."""
+    t0 = time.perf_counter()
+    while list(cache.glob("*.compiling")) and time.perf_counter() - t0 < limit:
+        time.sleep(1.0)
+    return time.perf_counter() - t0
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
@@ -88,15 +98,17 @@ def main():
                                      ("default, empty cache", None, tmp / "b"),
                                      ("default, second process", None, tmp / "b")):
             if name == "default, second process":  # after the background compilation that the first one began
-                t0 = time.perf_counter()
-                while list(cache.glob("*.compiling")) and time.perf_counter() - t0 < 900:
-                    time.sleep(1.0)
-                rows["background compile, waited"] = {"wall_s": time.perf_counter() - t0,
+                rows["background compile, waited"] = {"wall_s": wait_background(cache),
                                                       "programs": sorted(p.name.split("-")[0] for p in cache.glob("*.bin"))}
             rows[name] = child(RETIME.format(here=str(HERE), b=b, backend=backend), cache)
             print(name, rows[name], flush=True)
-        grads = {name: child(GRADIENT.format(steps=steps, path=path, scale=scale), tmp / name)
-                 for name, path, scale in (("gradient", 0, 1.0), ("gradient, active torque", 5, 0.5))}
+        grads = {}
+        for name, path, scale in (("gradient", 0, 1.0), ("gradient, active torque", 5, 0.5)):
+            code = GRADIENT.format(steps=steps, path=path, scale=scale)
+            grads[name] = child(code, tmp / name)
+            print(name, grads[name], flush=True)
+            waited = wait_background(tmp / name)
+            grads[name + ", second process"] = {**child(code, tmp / name), "background_wait_s": waited}
     for name, grad in grads.items():
         later = sorted(grad["later_s"])
         grad.update(later_median_s=later[len(later) // 2], later_max_s=later[-1])

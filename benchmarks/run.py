@@ -188,14 +188,21 @@ def first_call_rows(result: dict, sha: str, cpu: str) -> list:
                  value=round(r["default, second process"]["wall_s"], 2), peer=None, peer_value=None, ratio=None, **base),
             *gradient_rows(g, "", base),
             *(gradient_rows(result["gradient, active torque"], " (path 5, half the torque limits: active torque rows)",
-                            base) if "gradient, active torque" in result else [])]
+                            base) if "gradient, active torque" in result else []),
+            *[row for name, case in (("gradient", ""),
+                                     ("gradient, active torque", " (path 5, half the torque limits: active torque rows)"))
+              if name + ", second process" in result
+              for row in gradient_rows(result[name + ", second process"], case, base, second=True)]]
 
 
-def gradient_rows(g: dict, case: str, base: dict) -> list:
-    return [dict(figure=f"first value_and_grad step, fresh process, empty cache{case}", unit="s",
+def gradient_rows(g: dict, case: str, base: dict, second: bool = False) -> list:
+    where = "second process on the filled cache (IPM forward)" if second else "fresh process, empty cache"
+    return [dict(figure=f"first value_and_grad step, {where}{case}", unit="s",
                  value=round(g["first_s"], 2), peer=None, peer_value=None, ratio=None, **base),
-            dict(figure=f"later value_and_grad steps (16, varying waypoints), median{case}", unit="s",
-                 value=round(g["later_median_s"], 3), peer=None, peer_value=None, ratio=None, **base)]
+            dict(figure=f"later value_and_grad steps (16, varying waypoints), median, {where}{case}", unit="s",
+                 value=round(g["later_median_s"], 3), peer=None, peer_value=None, ratio=None, **base),
+            dict(figure=f"later value_and_grad steps (16, varying waypoints), worst, {where}{case}", unit="s",
+                 value=round(g["later_max_s"], 3), peer=None, peer_value=None, ratio=None, **base)]
 
 
 def gpu_results(files) -> list:

@@ -33,6 +33,16 @@ IPM_MIN_BATCH = 256  # on a CPU, backend=None takes the IPM's plain program from
 
 
 @dataclasses.dataclass(frozen=True)
+class Duals:
+    """What `solve_batch(..., duals=True)` gives the sensitivity: the multipliers {family: (B, ...)} in seconds
+    (`result.multipliers`), and the samples that the rows were built from (the gradient's Lagrangian reuses
+    their states and robot terms)."""
+
+    multipliers: dict
+    samples: samples.Samples
+
+
+@dataclasses.dataclass(frozen=True)
 class _WhenCompiled:
     """`backend=None` on a CPU: the IPM where its program for the batch's rows is ready, else HiGHS, while a
     detached low-priority process compiles the IPM's tuned program into the disk cache for the next call. Ready
@@ -496,9 +506,10 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     for start in deferred:
         start()
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
-    multipliers = (result.multipliers(batch, outs, tau, names, given.given or given.accelerating) if duals
-                   else None)  # floors: 0 at rest
-    return res, multipliers
+    if not duals:
+        return res, None
+    # floors: 0 at rest
+    return res, Duals(result.multipliers(batch, outs, tau, names, given.given or given.accelerating), batch)
 
 
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity

@@ -1,7 +1,8 @@
 """d(motion time)/d(waypoints, limits): the envelope theorem on the converged SLP, through `jax.custom_jvp`.
 
-The forward pass runs the retimer on the host (`jax.pure_callback`) and returns arrays only: T, the status, the
-optimal profile x* and the KKT multipliers mu (taken from an LP whose objective is grad T(x*), so they refer to
+The forward pass runs the retimer on the host, directly where the inputs' values are known (a plain call, or
+jax.grad / jvp outside a user's jit and vmap), else in a `jax.pure_callback`, and returns arrays only: T, the
+status, the optimal profile x* and the KKT multipliers mu (taken from an LP whose objective is grad T(x*), so they refer to
 T). At a KKT point, dT*/dtheta = d/dtheta sum_i mu_i G_i(x*, theta), where G_i <= 0 are the constraints written
 here in JAX (spline -> q', q'' -> MJX coefficients -> rows), with x* and mu held constant. The tangent is linear in
 dtheta, so jvp, grad, jacfwd, jit and vmap all work.
@@ -10,6 +11,7 @@ dtheta, so jvp, grad, jacfwd, jit and vmap all work.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -59,24 +61,30 @@ class _Static:
     given: tuple = (False,) * 4  # which of `ends.GIVEN` (end speeds, then accelerations) are given, differentiated
 
 
-def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static):
+def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static, states=None):
     """d/dtheta of each path's Lagrangian along dtheta, as gradient . dtheta with the per-path gradients of
     `_lagrangian_gradients` (compiled programs, cached; the dot product is linear in dtheta, so grad, jvp and
-    jacfwd all use it).
+    jacfwd all use it). `states`: the forward solve's samples at these waypoints, or None. Tangents that are
+    symbolic zeros (the limits', under a gradient in the waypoints alone) add nothing and cost nothing.
     Paths are the leading axis of waypoints, x, mu and ok (added here for a single path)."""
     (waypoints, leaves, given), (dw, dleaves, dgiven) = theta, dtheta
-    single = waypoints.ndim == 2
-    if single:
-        waypoints, dw, x, mu, ok, given, dgiven = (jax.tree_util.tree_map(lambda a: a[None], v)
-                                                   for v in (waypoints, dw, x, mu, ok, given, dgiven))
-    g_w, g_leaves, g_given = _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static)
-    out = jnp.sum(g_w * dw, axis=(-1, -2))
-    for g, d in zip(g_leaves + g_given, dleaves + list(dgiven)):
-        out = out + jnp.sum((g * d).reshape(g.shape[0], -1), axis=1)
-    return out[0] if single else out
+    batch = waypoints.shape[:-2]
+    traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves((waypoints, leaves, given, x, mu)))
+    xp = jnp if traced else np  # known primals: numpy, no dispatch into the caller's differentiation
+    if not batch:
+        waypoints, x, mu, ok, given = (jax.tree_util.tree_map(lambda a: xp.asarray(a)[None], v)
+                                       for v in (waypoints, x, mu, ok, given))
+    g_w, g_leaves, g_given = _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static, states)
+    out = jnp.zeros(batch)
+    for g, d in zip([g_w] + g_leaves + g_given, [dw] + list(dleaves) + list(dgiven)):
+        if isinstance(d, jax.custom_derivatives.SymbolicZero):
+            continue
+        g = g if batch else g[0]
+        out = out + jnp.sum(g * d, axis=tuple(range(len(batch), g.ndim)))
+    return out
 
 
-def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static):
+def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, states=None):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof), with the limits broadcast to
     one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) and accelerations
     (B, dof) (`given`, as `_Static.given` says which).
@@ -85,7 +93,9 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static):
     terms (MJX's m, c, g and the tool's v, a, as the solver's rows have them); the Lagrangian's gradient in the
     states and terms (`_term_gradients`, no MJX: what differs between limit sets, families and grids); the terms'
     cotangents pulled back through MJX to the states (`Robot.coefficient_cotangents`: one reverse pass per robot
-    model, shared by every gradient of it); and the states' cotangents through the spline to the waypoints."""
+    model, shared by every gradient of it); and the states' cotangents through the spline to the waypoints.
+    `states` (`samples.Samples` of the forward solve, every path OK): its states and robot terms, which are these
+    stages' first two, are taken as they are."""
     # jnp here would stage into the caller's differentiation trace: with concrete inputs (no user jit or vmap)
     # the stages run as compiled programs on numpy arrays, and jnp is used only where everything is traced
     traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves((waypoints, leaves, given, x, mu)))
@@ -95,16 +105,24 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static):
     safe = xp.where(ok[..., None, None], waypoints, xp.linspace(0.0, 1.0, waypoints.shape[-2])[:, None])
     s = xp.asarray(static.s)
     knots = None if static.knots is None else xp.asarray(static.knots)
-    if traced:
-        q, dq, ddq = _states_of(safe, s, knots, static.bc_type)
-    else:
-        p = spline_batch(safe, s, knots, static.bc_type)[2]  # as the forward solve's samples
-        q, dq, ddq = p.q, p.dq, p.ddq
+    tool = any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names)
     terms, robot = {}, static.robot
-    if robot is not None:
-        terms["dynamics"] = (robot.inverse_coefficients if traced else robot.coefficients)(q, dq, ddq)
-    if any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names):
-        terms["tool"] = (robot.tool_terms if traced else robot.tool_coefficients)(q, dq, ddq)
+    if states is not None and not traced:
+        q, dq, ddq = states.q, states.dq, states.ddq
+        if robot is not None:
+            terms["dynamics"] = states.dyn
+        if tool:
+            terms["tool"] = states.tool
+    else:
+        if traced:
+            q, dq, ddq = _states_of(safe, s, knots, static.bc_type)
+        else:
+            p = spline_batch(safe, s, knots, static.bc_type)[2]  # as the forward solve's samples
+            q, dq, ddq = p.q, p.dq, p.ddq
+        if robot is not None:
+            terms["dynamics"] = (robot.inverse_coefficients if traced else robot.coefficients)(q, dq, ddq)
+        if tool:
+            terms["tool"] = (robot.tool_terms if traced else robot.tool_coefficients)(q, dq, ddq)
     g_terms, (g_dq, g_ddq), g_leaves, g_given = _term_gradients(terms, (dq, ddq), leaves, given, x, mu, ok,
                                                                 static=static)
     cot = [xp.zeros_like(q), xp.asarray(g_dq), xp.asarray(g_ddq)]
@@ -199,6 +217,22 @@ def _differentiated_with_values(wp) -> bool:
         return False
 
 
+def _values(arrays) -> list | None:
+    """The arrays' values (numpy) where every one is known: plain arrays, or differentiated outside a user's jit
+    and vmap (`jax.grad`, `jvp`, `vjp` tracers); else None."""
+    out = []
+    for a in arrays:
+        if isinstance(a, jax.core.Tracer):
+            try:
+                a = a.to_concrete_value()
+            except Exception:  # a jax without the method (it is JAX's own, on every tracer)
+                return None
+            if a is None:
+                return None
+        out.append(np.asarray(a))
+    return out
+
+
 _PREPARED = set()  # the gradients whose spline pull-back this process has prepared (`_prepare_gradient`)
 
 
@@ -238,7 +272,10 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     convex and x* is a local KKT point: the gradient is that of the local optimum found. Default knots are the
     chord length of the waypoints and are differentiated with them. A path that is not OK has gradient 0;
     with `has_aux=True` the per-path `Status` codes come too: `(T, status)`. Needs `jax_enable_x64`.
-    `backend` ("highs", "ipm" or a backend object) solves the forward problems and gives the multipliers.
+    `backend` ("highs", "ipm" or a backend object) solves the forward problems and gives the multipliers; None
+    picks as `retime` does (on a CPU the IPM once its tuned program is in jtotp's disk cache, else HiGHS while it
+    compiles in the background), except under a user's jit or vmap on a CPU, where the solve runs in a host
+    callback and HiGHS solves (the IPM there could hang XLA's CPU runtime). `tol` and `max_iter` are HiGHS's.
     `jerk_sides` as in `retime` ("both": the problem whose profiles `dense_check` starts from).
     `start_speed`, `end_speed`: moving ends as in `retime` (joint speeds |qd| [rad/s] along the tangent, a number
     or (B,); HiGHS), differentiable too: dT/d(speed), and the waypoints' gradient through the ends' x =
@@ -277,14 +314,21 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     given = tuple(ends_mod.check_state(v, name, batch + (dof,) * (k >= 2), k >= 2)
                   for k, (v, name) in enumerate(zip(values, ends_mod.GIVEN)) if v is not None)
     ipm = backend == "ipm" or getattr(backend, "batched", False)
-    if ipm and jax.default_backend() == "cpu":
-        raise ValueError("motion_time on a CPU solves with HiGHS (backend='highs' or None): it runs the solver "
-                         "inside a host callback, where the IPM's compiled program can wait forever on XLA's CPU "
-                         "runtime (the process hung on 2 cores)")
-    if any(flags) and ipm:
-        raise ValueError("start_speed / end_speed / start_acceleration / end_acceleration need backend='highs' "
-                         "(or None)")
-    backend = "highs" if backend is None and jax.default_backend() == "cpu" else backend
+    # known values (a plain call, or jax.grad / jvp outside a user's jit and vmap): solved here, directly; else in
+    # a host callback, where on a CPU the IPM's compiled program can wait forever on XLA's CPU runtime (the
+    # process hung on 2 cores), so that there HiGHS solves
+    values = _values([wp] + leaves + list(given))
+    callback_on_cpu = values is None and jax.default_backend() == "cpu"
+    if ipm and callback_on_cpu:
+        raise ValueError("motion_time under jit or vmap on a CPU solves with HiGHS (backend='highs' or None): it "
+                         "runs the solver inside a host callback, where the IPM's compiled program can wait forever "
+                         "on XLA's CPU runtime; called directly (or under jax.grad alone) it takes backend='ipm'")
+    if any(flags) and (ipm or backend is None):
+        if ipm:
+            raise ValueError("start_speed / end_speed / start_acceleration / end_acceleration are solved by "
+                             "HiGHS: pass backend='highs' (or None)")
+        backend = "highs"
+    backend = "highs" if backend is None and callback_on_cpu else backend
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
               jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
@@ -298,19 +342,26 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
                      None if robot is None else robot.key, friction, robot, flags)
     if _differentiated_with_values(wp):
         _prepare_gradient(static, wp.shape[-2:])
-    T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
-                                         *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(given)],
-                                         vmap_method="expand_dims")
-    ok = status == int(Status.OK)
+    states = None  # the forward solve's, for the Lagrangian (`_lagrangian_gradients`)
+    if values is not None:
+        (T, status, x, mu), solved = host.solve(*values)  # x, mu stay numpy: the tangent's stages take them so
+        ok = status == int(Status.OK)
+        states = solved if solved is not None and np.all(ok) else None
+        T, status = jnp.asarray(T), jnp.asarray(status)
+    else:
+        T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
+                                             *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(given)],
+                                             vmap_method="expand_dims")
+        ok = status == int(Status.OK)
 
     @jax.custom_jvp
     def envelope(theta, t_star):
         return t_star
 
-    @envelope.defjvp
+    @functools.partial(envelope.defjvp, symbolic_zeros=True)
     def envelope_jvp(primals, tangents):
         theta, t_star = primals
-        return t_star, _lagrangian_tangent(theta, tangents[0], x, mu, ok, static)
+        return t_star, _lagrangian_tangent(theta, tangents[0], x, mu, ok, static, states)
 
     T = envelope((wp, leaves, given), T)
     return (T, status) if has_aux else T
@@ -333,6 +384,11 @@ class _Host:
         return hash(self._key)
 
     def __call__(self, wp, *args):
+        return self.solve(wp, *args)[0]
+
+    def solve(self, wp, *args):
+        """((T, status, x, mu) shaped as `motion_time`'s callback returns them, the forward solve's samples
+        (`samples.Samples`) where one batch was solved, else None)."""
         wp = np.asarray(wp)
         leaves = [np.asarray(leaf) for leaf in args[:len(self.leaf_ndims)]]
         names = [name for name, on in zip(ends_mod.GIVEN, self.given) if on]
@@ -356,13 +412,15 @@ class _Host:
             lim = jax.tree_util.tree_unflatten(self.treedef, [leaf[members[0]] for leaf in leaves])
             ends = {name: v[members].reshape((-1,) + v.shape[v.ndim - t:])
                     for name, v, t in zip(names, given, trailing)}
-            res, mu = solve_batch(wp[members].reshape((-1,) + wp.shape[-2:]), lim, **self.kwargs, **ends, duals=True)
-            parts = [res.duration, res.status.astype(np.int32), res.x, mu]
+            res, duals = solve_batch(wp[members].reshape((-1,) + wp.shape[-2:]), lim, **self.kwargs, **ends,
+                                     duals=True)
+            parts = [res.duration, res.status.astype(np.int32), res.x, duals.multipliers]
             if out is None:
                 out = jax.tree_util.tree_map(lambda a: np.zeros((wp.shape[0], n_paths) + a.shape[1:], a.dtype), parts)
             for dst, src in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(parts)):
                 dst[members] = src.reshape((len(members), n_paths) + src.shape[1:])
-        return tuple(jax.tree_util.tree_map(lambda a: a.reshape(lead + per_path + a.shape[2:]), out))
+        out = tuple(jax.tree_util.tree_map(lambda a: a.reshape(lead + per_path + a.shape[2:]), out))
+        return out, (duals.samples if len(groups) == 1 else None)
 
 
 def _check_slope(limits: Limits, dof: int):

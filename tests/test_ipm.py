@@ -124,12 +124,10 @@ def test_gradients_agree():
     f = lambda w, backend: jtotp.motion_time(w, limits, n_grid=60, backend=backend).sum()
     gh = jax.grad(f)(wps, "highs")
     if jax.default_backend() == "cpu":  # the IPM inside motion_time's host callback could hang XLA's CPU runtime
-        with pytest.raises(ValueError, match="motion_time on a CPU solves with HiGHS"):
-            jax.grad(f)(wps, "ipm")
-        gp = gh  # what follows then checks HiGHS's gradient against central differences only
-    else:
-        gp = jax.grad(f)(wps, "ipm")
-        np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
+        with pytest.raises(ValueError, match="under jit or vmap on a CPU solves with HiGHS"):
+            jax.jit(jax.grad(f), static_argnums=1)(wps, "ipm")
+    gp = jax.grad(f)(wps, "ipm")  # under jax.grad alone: solved directly, on a CPU too
+    np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
     # and against central differences of the optimum (HiGHS, solved tightly): the IPM's own reference
     d = jnp.asarray(np.random.default_rng(3).normal(size=wps.shape))
     T = lambda w: jtotp.motion_time(w, limits, n_grid=60, tol=1e-11)
