@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import subprocess
 import time
@@ -87,7 +88,8 @@ def main() -> None:
         paths = example_paths()
     rows = [measure(paths, robot, b, args.repeats) for b in args.backend]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
-    doc = {"commit": commit, "command": "python benchmarks/bench_dense.py " + " ".join(
+    # the threads: retime's default workers (every core this process may run on) for HiGHS and the IPM
+    doc = {"commit": commit, "threads": len(os.sched_getaffinity(0)), "command": "python benchmarks/bench_dense.py " + " ".join(
         f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items()
         if k != "out" or v != ap.get_default("out")),
         "rows": rows}

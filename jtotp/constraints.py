@@ -712,7 +712,7 @@ def batch_problems(b: Samples, idx, bounds, tau, boundary_jerk: bool, derate=Non
 def third_order(limits, robot: bool) -> bool:
     """Whether `limits` give a third-order family (`family_names`: jerk, or with a robot torque rate): then the
     time law ramps the acceleration from and to the ends' (`trajectory.py`)."""
-    return limits is not None and levelled_names(family_names(limits, robot, "forward", True), sides=False)
+    return limits is not None and third_order_names(family_names(limits, robot, "forward", True))
 
 
 def levelled(limits, jerk_sides: str, robot: bool) -> bool:
@@ -721,11 +721,14 @@ def levelled(limits, jerk_sides: str, robot: bool) -> bool:
     return jerk_sides == "both" and third_order(limits, robot)
 
 
-def levelled_names(names, sides: bool = True) -> bool:
-    """`levelled` from the family names of the given limits (`family_names`: "_left" families with "both");
-    sides=False: `third_order`'s (a third-order family whatever the sides)."""
-    return (any(FAMILIES[name][0] in ("jerk", "torque_rate") for name in names) and
-            (not sides or any(name.endswith("_left") for name in names)))
+def third_order_names(names) -> bool:
+    """`third_order` from family names (`family_names`)."""
+    return any(FAMILIES[name][0] in ("jerk", "torque_rate") for name in names)
+
+
+def levelled_names(names) -> bool:
+    """`levelled` from the family names of the given limits (`family_names`: "_left" families with "both")."""
+    return third_order_names(names) and any(name.endswith("_left") for name in names)
 
 
 def family_names(limits: Limits, robot: bool, jerk_sides: str, boundary_jerk: bool) -> tuple:

@@ -76,20 +76,20 @@ def _breakpoints(res):
     # the ramps from and to the ends take dt/2 (as the boundary rows assume), from and to the ends' sddot; the
     # level keeps the segment's speed gain, and the end segments' rows bound it (`constraints.END_LEVEL`). Only
     # under third-order limits: else the end segments' u starts at once (exact).
-    held = (not constraints.third_order(res.limits, res.robot is not None),) * 2
-    # ramped over dt/2 from u_e to the level L, then L for dt/2: the segment's speed gain u dt if L = (4u - u_e)/3
-    ramp = lambda v, e, ramped: (v * 4 - e) / 3 if ramped else v  # rounded as (v * 4) / 3 at e = 0
-    level = np.concatenate([[ramp(u[0], ue[0], not held[0])], u[1:-1], [ramp(u[-1], ue[1], not held[1])]])
+    ramped = constraints.third_order(res.limits, res.robot is not None)
+    # ramped over dt/2 from u_e to the level L, then L for dt/2: the segment's speed gain u dt if
+    # L = (4 u - u_e) / 3 = END_LEVEL u - (END_LEVEL - 1) u_e
+    end = lambda v, e: constraints.END_LEVEL * v - (constraints.END_LEVEL - 1) * e if ramped else v
+    level = np.concatenate([[end(u[0], ue[0])], u[1:-1], [end(u[-1], ue[1])]])
     half = 0.5 * np.minimum(dt[:-1], dt[1:])  # window half-widths at the interior nodes
     times = np.concatenate([[0.0, 0.5 * dt[0]], np.stack([t[1:-1] - half, t[1:-1] + half], axis=1).reshape(-1),
                             [t[-1] - 0.5 * dt[-1], t[-1]]])
     values = np.concatenate([[ue[0], level[0]], np.stack([level[:-1], level[1:]], axis=1).reshape(-1),
                              [level[-1], ue[1]]])
-    if held[0]:  # a step from the given sddot at t = 0 (a zero-width piece), where it differs from u_0's
+    if not ramped:  # steps from and to the given sddot at t = 0 and T (zero-width pieces), where one is given
         step = [0.0] if ue[0] != 0 else []
         times = np.concatenate([[0.0], step, times[2:]])
         values = np.concatenate([[ue[0]] if step else [], [level[0]], values[2:]])
-    if held[1]:
         step = [t[-1]] if ue[1] != 0 else []
         times, values = np.concatenate([times[:-2], [t[-1]], step]), np.concatenate([values[:-2], [level[-1]],
                                                                                        [ue[1]] if step else []])
