@@ -65,7 +65,8 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static, states=None):
     """d/dtheta of each path's Lagrangian along dtheta, as gradient . dtheta with the per-path gradients of
     `_lagrangian_gradients` (compiled programs, cached; the dot product is linear in dtheta, so grad, jvp and
     jacfwd all use it). `states`: the forward solve's samples at these waypoints, or None. Tangents that are
-    symbolic zeros (the limits', under a gradient in the waypoints alone) add nothing and cost nothing.
+    symbolic zeros (the limits', under a gradient in the waypoints alone) add no operation to the caller's
+    differentiation (their gradients are computed all the same, in the one compiled program).
     Paths are the leading axis of waypoints, x, mu and ok (added here for a single path)."""
     (waypoints, leaves, given), (dw, dleaves, dgiven) = theta, dtheta
     batch = waypoints.shape[:-2]
@@ -107,7 +108,7 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, 
     knots = None if static.knots is None else xp.asarray(static.knots)
     tool = any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names)
     terms, robot = {}, static.robot
-    if states is not None and not traced:
+    if states is not None and not traced and (not tool or states.tool is not None):  # (infinite tool limits: none)
         q, dq, ddq = states.q, states.dq, states.ddq
         if robot is not None:
             terms["dynamics"] = states.dyn
@@ -273,9 +274,11 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     chord length of the waypoints and are differentiated with them. A path that is not OK has gradient 0;
     with `has_aux=True` the per-path `Status` codes come too: `(T, status)`. Needs `jax_enable_x64`.
     `backend` ("highs", "ipm" or a backend object) solves the forward problems and gives the multipliers; None
-    picks as `retime` does (on a CPU the IPM once its tuned program is in jtotp's disk cache, else HiGHS while it
-    compiles in the background), except under a user's jit or vmap on a CPU, where the solve runs in a host
-    callback and HiGHS solves (the IPM there could hang XLA's CPU runtime). `tol` and `max_iter` are HiGHS's.
+    picks as `retime` does (on a CPU the IPM where its program is ready: compiled, for 256 paths or more; its
+    tuned form in jtotp's disk cache, for fewer; else HiGHS while it compiles in the background), except under a
+    user's jit or vmap on a CPU, where the solve runs in a host callback and HiGHS solves (the IPM there could
+    hang XLA's CPU runtime). The two solvers' optima agree to about 1e-9 (so may a plain call and one under jit);
+    `tol` and `max_iter` are HiGHS's: for finite-difference references at a tighter `tol`, pass backend="highs".
     `jerk_sides` as in `retime` ("both": the problem whose profiles `dense_check` starts from).
     `start_speed`, `end_speed`: moving ends as in `retime` (joint speeds |qd| [rad/s] along the tangent, a number
     or (B,); HiGHS), differentiable too: dT/d(speed), and the waypoints' gradient through the ends' x =
