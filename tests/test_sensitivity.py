@@ -8,7 +8,10 @@ import pytest
 import jtotp
 from jtotp.examples import example_paths
 
-FD_TOL = 1e-11  # the FD evaluations converge tighter than the default, so that FD noise stays below 1e-6
+# the FD evaluations converge tighter than the default, so that FD noise stays below 1e-6: HiGHS's, on every
+# device (the default backend may be the IPM, whose tolerance is its own: on an H200, with the IPM's FD, the
+# jerk-100 case failed at a median of 1.35e-7 against its 1e-7)
+FD_TOL = 1e-11
 # T* is piecewise smooth: its active set changes at kinks. Steps of 1e-4 were seen to straddle one (path 9 of the
 # first test: one-sided FD -0.3972 / -0.5103 at 1e-4, -0.3970 / -0.3970 at 1e-5, analytic -0.39698), so steps
 # here are 1e-5 relative.
@@ -38,7 +41,7 @@ def test_waypoint_gradients_match_finite_differences(limits, tol):
     wps = jnp.asarray(rng.uniform(-1, 1, (12, 5, 7)))
     grad = jax.grad(lambda w: jtotp.motion_time(w, limits).sum())(wps)
     d = jnp.asarray(rng.normal(size=wps.shape))
-    fd = fd_directional(lambda w: jtotp.motion_time(w, limits, tol=FD_TOL), wps, d, EPS)
+    fd = fd_directional(lambda w: jtotp.motion_time(w, limits, tol=FD_TOL, backend="highs"), wps, d, EPS)
     check(jnp.sum(grad * d, axis=(1, 2)), fd, *tol)
 
 
@@ -52,7 +55,7 @@ def test_limit_gradients_match_finite_differences(kind):
     jac = jax.jacfwd(f)(value)  # (10, 7): forward mode works too
     dv = jnp.asarray(rng.normal(size=7)) * value
     # measured: median 1e-10 to 4e-9, worst 3.3e-6 (acceleration)
-    check(jac @ dv, fd_directional(lambda v: f(v, tol=FD_TOL), value, dv, EPS), 1e-7, 1e-4)
+    check(jac @ dv, fd_directional(lambda v: f(v, tol=FD_TOL, backend="highs"), value, dv, EPS), 1e-7, 1e-4)
 
 
 @pytest.fixture(scope="module")
@@ -71,14 +74,14 @@ def test_gradients_with_torque_limits(panda):
     assert np.all(status == jtotp.Status.OK)
     grad = jax.grad(lambda w: jtotp.motion_time(w, lim, robot=robot).sum())(wps)
     d = jnp.asarray(rng.normal(size=wps.shape)) * 0.1
-    fd = fd_directional(lambda w: jtotp.motion_time(w, lim, robot=robot, tol=FD_TOL), wps, d, EPS)
+    fd = fd_directional(lambda w: jtotp.motion_time(w, lim, robot=robot, tol=FD_TOL, backend="highs"), wps, d, EPS)
     check(jnp.sum(grad * d, axis=(1, 2)), fd)
     for kind in ("velocity", "acceleration", "jerk", "torque", "torque_rate"):
         value = jnp.asarray(getattr(lim, kind), jnp.float64)
         f = lambda v, **kw: jtotp.motion_time(wps, lim.replace(**{kind: v}), robot=robot, **kw).sum()
         g = jax.grad(f)(value)
         dv = value * jnp.asarray(rng.uniform(0.5, 1.5, 7))
-        fd = fd_directional(lambda v: f(v, tol=FD_TOL), value, dv, EPS)
+        fd = fd_directional(lambda v: f(v, tol=FD_TOL, backend="highs"), value, dv, EPS)
         assert abs(float(g @ dv)) > 1e-6, kind  # each limit binds somewhere on these paths
         check(g @ dv, fd)
 
@@ -115,7 +118,7 @@ def test_jit_vmap_and_batched_sum_agree():
     np.testing.assert_allclose(jax.jit(single)(wps[0]), single(wps[0]), rtol=1e-12)
     d = jnp.asarray(rng.normal(size=wps.shape))
     check(jnp.sum(g_vmap * d, axis=(1, 2)),
-          fd_directional(lambda w: jtotp.motion_time(w, lim, tol=FD_TOL), wps, d, EPS))
+          fd_directional(lambda w: jtotp.motion_time(w, lim, tol=FD_TOL, backend="highs"), wps, d, EPS))
     # vmap over limits: each element has its own jerk limit
     jerks = jnp.asarray([80.0, 100.0, 150.0])
     per = jax.vmap(lambda j: jtotp.motion_time(wps[0], lim.replace(jerk=j)))(jerks)
