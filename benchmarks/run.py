@@ -178,7 +178,6 @@ def copp_rows(cpu: str) -> list:
 
 def first_call_rows(result: dict, sha: str, cpu: str) -> list:
     r = result["retime"]
-    g = result["gradient"]
     base = dict(threads=None, device=cpu, commit=sha, command=result["command"])
     return [dict(figure="first retime of 256 paths, fresh process, empty cache, default backend", unit="s",
                  value=round(r["default, empty cache"]["wall_s"], 2), peer="the same with backend='highs'",
@@ -186,13 +185,14 @@ def first_call_rows(result: dict, sha: str, cpu: str) -> list:
                  **base),
             dict(figure="first retime of 256 paths, second process on the filled cache", unit="s",
                  value=round(r["default, second process"]["wall_s"], 2), peer=None, peer_value=None, ratio=None, **base),
-            *gradient_rows(g, "", base),
-            *(gradient_rows(result["gradient, active torque"], " (path 5, half the torque limits: active torque rows)",
-                            base) if "gradient, active torque" in result else []),
-            *[row for name, case in (("gradient", ""),
-                                     ("gradient, active torque", " (path 5, half the torque limits: active torque rows)"))
-              if name + ", second process" in result
-              for row in gradient_rows(result[name + ", second process"], case, base, second=True)]]
+            *[row for second in (False, True) for name, case in GRADIENT_CASES
+              if name + SECOND * second in result
+              for row in gradient_rows(result[name + SECOND * second], case, base, second)]]
+
+
+GRADIENT_CASES = (("gradient", ""),
+                  ("gradient, active torque", " (path 5, half the torque limits: active torque rows)"))
+SECOND = ", second process"  # bench_first_call's key suffix of a case's second process
 
 
 def gradient_rows(g: dict, case: str, base: dict, second: bool = False) -> list:

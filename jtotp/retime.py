@@ -508,8 +508,8 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
     if not duals:
         return res, None
-    # floors: 0 at rest
-    return res, Duals(result.multipliers(batch, outs, tau, names, given.given or given.accelerating), batch)
+    moving = given.given or given.accelerating  # the floors' multipliers: 0 at rest
+    return res, Duals(result.multipliers(batch, outs, tau, names, moving), batch)
 
 
 retime.__doc__ = solve_batch.__doc__  # solve_batch is retime's work, with the duals for the sensitivity

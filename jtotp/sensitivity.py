@@ -2,10 +2,10 @@
 
 The forward pass runs the retimer on the host, directly where the inputs' values are known (a plain call, or
 jax.grad / jvp outside a user's jit and vmap), else in a `jax.pure_callback`, and returns arrays only: T, the
-status, the optimal profile x* and the KKT multipliers mu (taken from an LP whose objective is grad T(x*), so they refer to
-T). At a KKT point, dT*/dtheta = d/dtheta sum_i mu_i G_i(x*, theta), where G_i <= 0 are the constraints written
-here in JAX (spline -> q', q'' -> MJX coefficients -> rows), with x* and mu held constant. The tangent is linear in
-dtheta, so jvp, grad, jacfwd, jit and vmap all work.
+status, the optimal profile x* and the KKT multipliers mu (taken from an LP whose objective is grad T(x*), so
+they refer to T). At a KKT point, dT*/dtheta = d/dtheta sum_i mu_i G_i(x*, theta), where G_i <= 0 are the
+constraints written here in JAX (spline -> q', q'' -> MJX coefficients -> rows), with x* and mu held constant.
+The tangent is linear in dtheta, so jvp, grad, jacfwd, jit and vmap all work.
 """
 
 from __future__ import annotations
@@ -209,15 +209,6 @@ def _batch_lagrangian(terms, path, leaves, given, x, mu, ok, static: _Static):
     return jax.vmap(one)(terms, dq, ddq, leaves, x, mu, ends, accel) * ok
 
 
-def _differentiated_with_values(wp) -> bool:
-    """Whether the waypoints are differentiated (jax.grad, jvp, vjp) with known values, outside a user's jit or
-    vmap: the gradient's stages will then run as jtotp's compiled programs (else they trace into the caller's)."""
-    try:
-        return isinstance(wp, jax.core.Tracer) and wp.to_concrete_value() is not None
-    except Exception:  # a jax without the method (it is JAX's own, on every tracer): nothing is prepared
-        return False
-
-
 def _values(arrays) -> list | None:
     """The arrays' values (numpy) where every one is known: plain arrays, or differentiated outside a user's jit
     and vmap (`jax.grad`, `jvp`, `vjp` tracers); else None."""
@@ -326,24 +317,19 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
         raise ValueError("motion_time under jit or vmap on a CPU solves with HiGHS (backend='highs' or None): it "
                          "runs the solver inside a host callback, where the IPM's compiled program can wait forever "
                          "on XLA's CPU runtime; called directly (or under jax.grad alone) it takes backend='ipm'")
-    if any(flags) and (ipm or backend is None):
-        if ipm:
-            raise ValueError("start_speed / end_speed / start_acceleration / end_acceleration are solved by "
-                             "HiGHS: pass backend='highs' (or None)")
+    if any(flags) and ipm:
+        raise ValueError("start_speed / end_speed / start_acceleration / end_acceleration are solved by HiGHS: "
+                         "pass backend='highs' (or None)")
+    if backend is None and (any(flags) or callback_on_cpu):
         backend = "highs"
-    backend = "highs" if backend is None and callback_on_cpu else backend
     names = constraints.family_names(limits, robot is not None, jerk_sides, boundary_jerk)
-    shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
-              jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
-              {k: jax.ShapeDtypeStruct(batch + f, jnp.float64)
-               for k, f in constraints.multiplier_shapes(names, n1, dof, any(flags)).items()})
     host = _Host(wp.ndim, [leaf.ndim for leaf in leaves], treedef, dict(
         knots=knots, n_grid=n_grid, grid=grid, boundary_jerk=boundary_jerk, bc_type=bc_type, robot=robot, tol=tol,
         max_iter=max_iter, workers=workers, backend=backend, jerk_sides=jerk_sides), flags)
     friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
                      None if robot is None else robot.key, friction, robot, flags)
-    if _differentiated_with_values(wp):
+    if values is not None and isinstance(wp, jax.core.Tracer):  # differentiated with known values
         _prepare_gradient(static, wp.shape[-2:])
     states = None  # the forward solve's, for the Lagrangian (`_lagrangian_gradients`)
     if values is not None:
@@ -352,6 +338,10 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
         states = solved if solved is not None and np.all(ok) else None
         T, status = jnp.asarray(T), jnp.asarray(status)
     else:
+        shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
+                  jax.ShapeDtypeStruct(batch + (n1,), jnp.float64),
+                  {k: jax.ShapeDtypeStruct(batch + f, jnp.float64)
+                   for k, f in constraints.multiplier_shapes(names, n1, dof, any(flags)).items()})
         T, status, x, mu = jax.pure_callback(host, shapes, jax.lax.stop_gradient(wp),
                                              *[jax.lax.stop_gradient(leaf) for leaf in leaves + list(given)],
                                              vmap_method="expand_dims")

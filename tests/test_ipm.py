@@ -130,7 +130,7 @@ def test_gradients_agree():
     np.testing.assert_allclose(gp, gh, atol=1e-5 * float(jnp.abs(gh).max()))
     # and against central differences of the optimum (HiGHS, solved tightly): the IPM's own reference
     d = jnp.asarray(np.random.default_rng(3).normal(size=wps.shape))
-    T = lambda w: jtotp.motion_time(w, limits, n_grid=60, tol=1e-11)
+    T = lambda w: jtotp.motion_time(w, limits, n_grid=60, tol=1e-11, backend="highs")
     fd = (T(wps + 1e-5 * d) - T(wps - 1e-5 * d)) / 2e-5
     rel = np.abs(np.sum(gp * d, axis=(1, 2)) - fd) / np.abs(fd)
     assert np.median(rel) <= 1e-4 and rel.max() <= 1e-2, rel
