@@ -48,6 +48,10 @@ X_MIN = 1e-9
 # (1e-2: 10.3; the third-order phase then does the work, with more rows), the IPM 43.8 Newton steps instead of
 # 45.4 (256 paths); motion times within 6e-10 of the former.
 JERK_FREE_GAP = 1e-4
+# A new tangent cut of dt_k is added only where the model is below dt_k by more than this share of the stopping
+# gap (relative to dt_k): the later LPs of a path carried 200 new rows each, most of them where the model was
+# exact already, and HiGHS's time per warm LP grows with its rows.
+CUT_SKIP = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -484,14 +488,26 @@ class _Loop:
         self.cuts = []
 
     def add_cut(self, xhat):
+        """The tangent cuts of dt at xhat, for the segments where the model is below dt(xhat) by more than
+        CUT_SKIP * tol of dt there (elsewhere the model is that close already: each LP carries fewer rows, and the
+        model's error at xhat is at most CUT_SKIP * tol of T, well inside the stopping gap)."""
         cut = _cut(self.p, xhat)
+        if self.cuts:
+            rhs, lead, trail = cut
+            dt = timing.segment_times(xhat, self.p.delta)
+            have = self._segments(xhat)
+            cut = (np.where(dt - have > CUT_SKIP * self.tol * dt, rhs, -np.inf), lead, trail)
         self.cuts.append(cut)
         self.lp.add_rows(_cut_rows(cut, self.col, self.p.n - 1, _with_ends(self.p, np.zeros(self.p.n - 1))))
 
+    def _segments(self, x):
+        """The cut model of each dt_k at x (N,)."""
+        rhs, lead, trail = (np.stack(c) for c in zip(*self.cuts))
+        return np.max(rhs + lead * x[:-1] + trail * x[1:], axis=0)
+
     def model(self, x):
         """The cut model of T at x, evaluated exactly (the LP objective carries the solver's row tolerances)."""
-        rhs, lead, trail = (np.stack(c) for c in zip(*self.cuts))
-        return float(np.sum(np.max(rhs + lead * x[:-1] + trail * x[1:], axis=0)))
+        return float(np.sum(self._segments(x)))
 
     def run(self, xbar, feasible, link=None, gap=None):
         """Steps from xbar until the model gap is below `gap` (default: tol) or the budget is spent."""
