@@ -21,7 +21,7 @@ def rows_of(result):
         if "jerk" in r and r["kind"] != "host":
             parts.append(f"jerk {r['jerk']:g}")
         parts.append(f"B = {r['B']}")
-        if r["N"] != 100:
+        if r["N"] != 100 or "--grids" in result["command"]:  # an N sweep's rows all name their N
             parts.append(f"N = {r['N']}")
         if r["kind"] in ("ipm", "e2e") and result.get("platform") == "gpu":  # the chunk in effect (GPU_CHUNK then)
             parts.append(f"chunks of {min(r.get('opts', {}).get('chunk') or result['defaults']['GPU_CHUNK'], r['B'])}")
