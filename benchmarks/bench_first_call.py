@@ -15,7 +15,7 @@ process's start (interpreter, imports and compilation included) to the result.
    process on the same cache once that compilation ended, where the default backend solves with the IPM.
 
 Run: python benchmarks/bench_first_call.py [--quick] (quick: B = 64 and 8 descent steps). Writes
-results/first_call.json (or into --out). Timings vary with the machine's load: the cases run one after another, each alone.
+results/raw/first_call.json (or into --out), where `run.py` reads it. Timings vary with the machine's load: the cases run one after another, each alone.
 """
 
 import argparse
@@ -88,7 +88,7 @@ def wait_background(cache, limit=900.0):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", default=str(HERE / "results"))
+    parser.add_argument("--out", default=str(HERE / "results" / "raw"))
     args = parser.parse_args()
     b, steps = (64, 8) if args.quick else (256, 16)
     rows = {}

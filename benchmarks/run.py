@@ -292,10 +292,12 @@ def main():
         run_copp(args.quick, sha)
     rows += copp_rows(cpu)
     if not args.summary and (args.first_call or (args.only is not None and "first_call" in args.only)):
-        subprocess.run([sys.executable, str(HERE / "bench_first_call.py"), "--out", str(RAW)], check=False)
+        if subprocess.run([sys.executable, str(HERE / "bench_first_call.py"), "--out", str(RAW)]).returncode == 0:
+            path = RAW / "first_call.json"
+            path.write_text(json.dumps(dict(json.loads(path.read_text()), commit=sha), indent=1))
     fc = committed(RAW / "first_call.json") or committed(RESULTS / "first_call.json")
     if fc:
-        rows += first_call_rows(fc, sha if args.first_call else fc["_commit"], cpu)
+        rows += first_call_rows(fc, fc.get("commit") or fc["_commit"], cpu)
     gpu_files = sorted(RESULTS.glob("gpu_*.json"))
     if args.gpu:
         env = dict(os.environ, COMMIT=sha, OUT=str(RAW))
