@@ -485,24 +485,22 @@ class _Loop:
         self.roots = roots
         self.iterations, self.status, self.gap, self.feasible = 1, LPStatus.OPTIMAL, np.inf, True
         self.deadline, self.timed_out = deadline, False
-        self.cuts = []
+        self.cuts = None  # (3, cuts, N): rhs, lead, trail of every cut so far (-inf rhs: a segment skipped)
 
     def add_cut(self, xhat):
         """The tangent cuts of dt at xhat, for the segments where the model is below dt(xhat) by more than
         CUT_SKIP * tol of dt there (elsewhere the model is that close already: each LP carries fewer rows, and the
         model's error at xhat is at most CUT_SKIP * tol of T, well inside the stopping gap)."""
-        cut = _cut(self.p, xhat)
-        if self.cuts:
-            rhs, lead, trail = cut
+        cut = np.stack(_cut(self.p, xhat))
+        if self.cuts is not None:
             dt = timing.segment_times(xhat, self.p.delta)
-            have = self._segments(xhat)
-            cut = (np.where(dt - have > CUT_SKIP * self.tol * dt, rhs, -np.inf), lead, trail)
-        self.cuts.append(cut)
+            cut[0] = np.where(dt - self._segments(xhat) > CUT_SKIP * self.tol * dt, cut[0], -np.inf)
+        self.cuts = cut[:, None] if self.cuts is None else np.concatenate([self.cuts, cut[:, None]], axis=1)
         self.lp.add_rows(_cut_rows(cut, self.col, self.p.n - 1, _with_ends(self.p, np.zeros(self.p.n - 1))))
 
     def _segments(self, x):
         """The cut model of each dt_k at x (N,)."""
-        rhs, lead, trail = (np.stack(c) for c in zip(*self.cuts))
+        rhs, lead, trail = self.cuts
         return np.max(rhs + lead * x[:-1] + trail * x[1:], axis=0)
 
     def model(self, x):
