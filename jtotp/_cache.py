@@ -113,6 +113,8 @@ class Program:
         leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
             return self.nested(*args, **kwargs, **static)
+        if jax.config.jax_disable_jit:  # the user's jax.disable_jit(): op by op, as their own jitted code runs
+            return self.fn(*args, **kwargs, **static)
         exe, args, kwargs = self._executable(static, tree, leaves)
         return exe(*args, **kwargs)
 

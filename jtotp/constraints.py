@@ -347,8 +347,10 @@ class Problem:
 def power_cap(coef, lower, upper, power):
     """Largest x >= 0 with lower <= coef * x**power <= upper (lower < 0 < upper); min over joints (last axis)."""
     xp = xp_of(coef, lower, upper)
-    pos, neg = coef > 0, coef < 0
-    bound = xp.where(pos, upper / xp.where(pos, coef, 1.0), xp.where(neg, lower / xp.where(neg, coef, -1.0), xp.inf))
+    # an infinite bound is no cap: kept out of the quotients, whose derivatives (0 x inf) were NaN in a gradient
+    pos, neg = (coef > 0) & xp.isfinite(upper), (coef < 0) & xp.isfinite(lower)
+    bound = xp.where(pos, xp.where(pos, upper, 1.0) / xp.where(pos, coef, 1.0),
+                     xp.where(neg, xp.where(neg, lower, -1.0) / xp.where(neg, coef, -1.0), xp.inf))
     finite = xp.isfinite(bound)  # keep inf out of the power, so that derivatives stay finite
     return xp.min(xp.where(finite, xp.where(finite, bound, 1.0) ** (1.0 / power), xp.inf), axis=-1)
 

@@ -89,6 +89,8 @@ def _backend(backend, n_paths: int, third_order: str = "slp"):
     CPU the IPM once it is compiled (`_WhenCompiled`), else HiGHS; HiGHS for the one-shot baselines, which need
     it."""
     if backend is None:
+        if jax.config.jax_disable_jit:  # the user's jax.disable_jit(): the IPM's loops would run op by op
+            return HighsBackend()
         if jax.default_backend() != "cpu":
             return HighsBackend() if third_order != "slp" else IpmBackend()
         small = n_paths < IPM_MIN_BATCH

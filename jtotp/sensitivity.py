@@ -85,6 +85,14 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static, states=None):
     return out
 
 
+def _tool_rows(limits) -> bool:
+    """Whether concrete limits give the tool point rows: a finite tool limit somewhere (`retime`'s rule). Infinite
+    ones give none: the gradient then needs no tool terms, whose program compiled inside the gradient's rule (a
+    process whose MJX coefficients came from the disk cache) was called with too few inputs (a TypeError)."""
+    return any(getattr(limits, kind) is not None and bool(np.any(np.isfinite(np.asarray(getattr(limits, kind)))))
+               for kind in TOOL_KINDS)
+
+
 def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, states=None):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof), with the limits broadcast to
     one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) and accelerations
@@ -122,8 +130,10 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, 
             q, dq, ddq = p.q, p.dq, p.ddq
         if robot is not None:
             terms["dynamics"] = (robot.inverse_coefficients if traced else robot.coefficients)(q, dq, ddq)
-        if tool:
+        if tool and (traced or _tool_rows(jax.tree_util.tree_unflatten(static.treedef, list(leaves)))):
             terms["tool"] = (robot.tool_terms if traced else robot.tool_coefficients)(q, dq, ddq)
+        elif tool:  # infinite tool limits: no rows (as the forward solve), zero terms contribute nothing
+            terms["tool"] = (np.zeros(q.shape[:-1] + (3,)),) * 2
     g_terms, (g_dq, g_ddq), g_leaves, g_given = _term_gradients(terms, (dq, ddq), leaves, given, x, mu, ok,
                                                                 static=static)
     cot = [xp.zeros_like(q), xp.asarray(g_dq), xp.asarray(g_ddq)]
@@ -347,16 +357,18 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
                                              vmap_method="expand_dims")
         ok = status == int(Status.OK)
 
+    # x, mu and ok are arguments, not closed over: under jax.checkpoint (or any trace that calls the rule later)
+    # they are the traced callback's outputs, which a closure would leak
     @jax.custom_jvp
-    def envelope(theta, t_star):
+    def envelope(theta, t_star, x, mu, ok):
         return t_star
 
     @functools.partial(envelope.defjvp, symbolic_zeros=True)
     def envelope_jvp(primals, tangents):
-        theta, t_star = primals
+        theta, t_star, x, mu, ok = primals
         return t_star, _lagrangian_tangent(theta, tangents[0], x, mu, ok, static, states)
 
-    T = envelope((wp, leaves, given), T)
+    T = envelope((wp, leaves, given), T, x, mu, ok)
     return (T, status) if has_aux else T
 
 

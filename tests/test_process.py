@@ -116,3 +116,33 @@ print(json.dumps(out))
     assert out["first"] == [False] and out["programs"].count("ipm") == 1, out
     assert out["files"] == ["ipmbin", "ipmtuned.bin"], out  # the plain and the tuned form; no marker left
     assert out["after"] == [True] and out["same"] and all(out["ok"]) and out["flags"] and out["default"], out
+
+
+def test_an_infinite_tool_limit_in_a_gradient_after_a_process_that_filled_the_cache(tmp_path):
+    """An infinite tool-speed limit is no limit: the motion time and its waypoint gradient are those without it,
+    and finite (before: NaN, 0 x inf in the speed cap's derivative). In a second process, where MJX's
+    coefficients come from the disk cache: there the tool site's program, compiled inside the gradient's rule,
+    was called with too few inputs (a TypeError); infinite tool limits now need no tool terms."""
+    fill = PRELUDE + """
+import jtotp
+from jtotp.examples import example_paths
+robot = jtotp.Robot.default()
+jtotp.retime(example_paths()[0], robot.limits, robot=robot, n_grid=30, backend="highs")
+print(json.dumps({}))
+"""
+    grad = PRELUDE + """
+import jtotp
+from jtotp.examples import example_paths
+robot = jtotp.Robot.default()
+limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
+w = jnp.asarray(example_paths()[0])
+out = {}
+for name, lim in (("inf", limits.replace(tool_speed=np.inf)), ("none", limits)):
+    T, g = jax.value_and_grad(lambda v: jtotp.motion_time(v, lim, robot=robot, n_grid=30, backend="highs"))(w)
+    out[name] = [float(T)] + np.asarray(g).ravel().tolist()
+print(json.dumps(out))
+"""
+    run(fill, tmp_path)
+    out = run(grad, tmp_path)
+    assert np.all(np.isfinite(out["inf"])), out["inf"]
+    np.testing.assert_allclose(out["inf"], out["none"], rtol=1e-12, atol=1e-15)

@@ -126,6 +126,23 @@ def test_jit_vmap_and_batched_sum_agree():
         np.testing.assert_allclose(t, jtotp.motion_time(wps[0], lim.replace(jerk=j)), rtol=1e-12)
 
 
+def test_checkpoint_and_disable_jit_give_the_plain_gradient():
+    """Under jax.checkpoint (the forward solve in a callback whose outputs the gradient's rule takes as arguments:
+    closed over, they leaked out of the checkpoint's trace) and under jax.disable_jit (jtotp's programs run op by
+    op, as the user's own jitted code then does): the value and gradient of a plain call."""
+    w = jnp.asarray(np.random.default_rng(4).uniform(-1, 1, (5, 3)))
+    lim = jtotp.Limits(velocity=2.0, acceleration=10.0, jerk=100.0)
+    f = lambda v: jtotp.motion_time(v, lim, n_grid=30, backend="highs")
+    T, g = jax.value_and_grad(f)(w)
+    T_c, g_c = jax.value_and_grad(jax.checkpoint(f))(w)
+    with jax.disable_jit():
+        T_d, g_d = jax.value_and_grad(f)(w)
+    for T_x, g_x in ((T_c, g_c), (T_d, g_d)):
+        np.testing.assert_allclose(T_x, T, rtol=1e-12)
+        np.testing.assert_allclose(g_x, g, rtol=1e-9, atol=1e-12)
+    assert np.all(np.isfinite(g)) and np.any(g != 0)
+
+
 def test_failed_paths_get_zero_gradient_and_a_status():
     rng = np.random.default_rng(4)
     wps = rng.uniform(-1, 1, (3, 5, 3))
