@@ -176,7 +176,8 @@ class HighsBackend:
     """Per-path HiGHS LPs (the reference backend). `options` are HiGHS options: presolve off is faster here, and
     so is Devex pricing: the SLP's warm LPs take 5-30 simplex iterations on thousands of rows, and the dual
     steepest-edge weights that HiGHS chooses by default are recomputed over every row at each solve (bundled
-    paths, N = 1000: 183 ms a path against 601; N = 100: 10-20% faster; the same solutions)."""
+    paths, N = 1000: 183 ms a path against 601; N = 100: 10-20% faster; the same solutions; measured ad hoc
+    in session 25, not by a script in benchmarks/)."""
 
     options: tuple = (("presolve", "off"), ("solver", "simplex"), ("primal_feasibility_tolerance", 1e-10),
                       ("dual_feasibility_tolerance", 1e-10), ("simplex_dual_edge_weight_strategy", 1))

@@ -115,12 +115,14 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, 
     s = xp.asarray(static.s)
     knots = None if static.knots is None else xp.asarray(static.knots)
     tool = any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names)
+    # infinite tool limits give no rows (as in the forward solve, whose samples then hold no tool terms)
+    live = tool and (traced or _tool_rows(jax.tree_util.tree_unflatten(static.treedef, list(leaves))))
     terms, robot = {}, static.robot
-    if states is not None and not traced and (not tool or states.tool is not None):  # (infinite tool limits: none)
+    if states is not None and not traced:
         q, dq, ddq = states.q, states.dq, states.ddq
         if robot is not None:
             terms["dynamics"] = states.dyn
-        if tool:
+        if live:
             terms["tool"] = states.tool
     else:
         if traced:
@@ -130,15 +132,15 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, 
             q, dq, ddq = p.q, p.dq, p.ddq
         if robot is not None:
             terms["dynamics"] = (robot.inverse_coefficients if traced else robot.coefficients)(q, dq, ddq)
-        if tool and (traced or _tool_rows(jax.tree_util.tree_unflatten(static.treedef, list(leaves)))):
+        if live:
             terms["tool"] = (robot.tool_terms if traced else robot.tool_coefficients)(q, dq, ddq)
-        elif tool:  # infinite tool limits: no rows (as the forward solve), zero terms contribute nothing
-            terms["tool"] = (np.zeros(q.shape[:-1] + (3,)),) * 2
+    if tool and not live:  # zero terms, whose rows' multipliers are zero: they contribute nothing
+        terms["tool"] = (np.zeros(q.shape[:-1] + (3,)),) * 2
     g_terms, (g_dq, g_ddq), g_leaves, g_given = _term_gradients(terms, (dq, ddq), leaves, given, x, mu, ok,
                                                                 static=static)
     cot = [xp.zeros_like(q), xp.asarray(g_dq), xp.asarray(g_ddq)]
     for name, pull in (("dynamics", "coefficient_cotangents"), ("tool", "tool_cotangents")):
-        if name in terms:
+        if name in terms and (name != "tool" or live):
             pulled = getattr(robot, pull)(q, dq, ddq, [xp.asarray(g) for g in g_terms[name]])
             cot = [a + b for a, b in zip(cot, pulled)]
     if traced:
