@@ -215,3 +215,15 @@ def test_backend_none_remembers_a_ready_ipm_and_skips_checks_while_compiling(mon
     assert isinstance(choose(with_jerk), jtotp.IpmBackend) and len(checks) == 2  # remembered
     assert isinstance(choose(without), jtotp.IpmBackend) and len(checks) == 3  # another kind of batch
     assert isinstance(mod._WhenCompiled(small=False).choose(with_jerk), jtotp.IpmBackend) and checks[-1] is False
+
+
+def test_the_default_backend_is_highs_under_disable_jit():
+    """Under the user's jax.disable_jit() the IPM's loops would run op by op: backend=None takes HiGHS there, and
+    the IPM's strategy (once compiled) outside it, for the same batch."""
+    import jax
+    from jtotp.backend import HighsBackend
+    retime_module = importlib.import_module("jtotp.retime")
+    n = retime_module.IPM_MIN_BATCH
+    assert not isinstance(retime_module._backend(None, n), HighsBackend)
+    with jax.disable_jit():
+        assert isinstance(retime_module._backend(None, n), HighsBackend)

@@ -92,3 +92,27 @@ def test_both_sides_limit_the_jerk_of_the_accelerations_from_the_left():
     assert np.all(both.duration >= fwd.duration * (1 - 1e-9))
     with pytest.raises(ValueError, match="jerk_sides"):
         jtotp.retime(wps[0], limits, jerk_sides="left")
+
+
+def test_the_cut_skip_adds_fewer_rows_and_keeps_the_optimum(monkeypatch):
+    """slp.CUT_SKIP: a new tangent cut of dt_k only where the cut model is below dt_k by more than CUT_SKIP * tol
+    of it. Against cuts wherever the model is below (CUT_SKIP = 0): fewer cut rows reach HiGHS, and the same
+    motion times within the stopping gap, every path converged."""
+    from jtotp import slp
+    wps = np.random.default_rng(7).uniform(-1, 1, (3, 6, 4))
+    limits = jtotp.Limits(velocity=V, acceleration=A, jerk=200.0)
+    rows, cut_rows = [], slp._cut_rows
+
+    def counted(cut, *args):
+        rows[-1] += int(np.isfinite(cut[0]).sum())
+        return cut_rows(cut, *args)
+
+    monkeypatch.setattr(slp, "_cut_rows", counted)
+    out = []
+    for skip in (slp.CUT_SKIP, 0.0):
+        monkeypatch.setattr(slp, "CUT_SKIP", skip)
+        rows.append(0)
+        out.append(jtotp.retime(wps, limits, backend="highs", workers=1))
+    assert all(np.all(r.ok) for r in out) and np.all(out[0].iterations > 2), [r.message for r in out]
+    assert 0 < rows[0] < rows[1], rows
+    np.testing.assert_allclose(out[0].duration, out[1].duration, rtol=1e-8)

@@ -119,9 +119,9 @@ print(json.dumps(out))
 
 
 def test_an_infinite_tool_limit_in_a_gradient_after_a_process_that_filled_the_cache(tmp_path):
-    """An infinite tool-speed limit is no limit: the motion time and its waypoint gradient are those without it,
-    and finite (before: NaN, 0 x inf in the speed cap's derivative). In a second process, where MJX's
-    coefficients come from the disk cache: there the tool site's program, compiled inside the gradient's rule,
+    """An infinite tool-speed or tool-acceleration limit is no limit: the motion time and its waypoint gradient are
+    those without it, and finite (before: NaN, 0 x inf in the speed cap's derivative). In a second process, where
+    MJX's coefficients come from the disk cache: there the tool site's program, compiled inside the gradient's rule,
     was called with too few inputs (a TypeError); infinite tool limits now need no tool terms."""
     fill = PRELUDE + """
 import jtotp
@@ -137,12 +137,15 @@ robot = jtotp.Robot.default()
 limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None)
 w = jnp.asarray(example_paths()[0])
 out = {}
-for name, lim in (("inf", limits.replace(tool_speed=np.inf)), ("none", limits)):
+cases = (("speed", limits.replace(tool_speed=np.inf)), ("acceleration", limits.replace(tool_acceleration=np.inf)),
+         ("none", limits))
+for name, lim in cases:
     T, g = jax.value_and_grad(lambda v: jtotp.motion_time(v, lim, robot=robot, n_grid=30, backend="highs"))(w)
     out[name] = [float(T)] + np.asarray(g).ravel().tolist()
 print(json.dumps(out))
 """
     run(fill, tmp_path)
     out = run(grad, tmp_path)
-    assert np.all(np.isfinite(out["inf"])), out["inf"]
-    np.testing.assert_allclose(out["inf"], out["none"], rtol=1e-12, atol=1e-15)
+    for kind in ("speed", "acceleration"):
+        assert np.all(np.isfinite(out[kind])), (kind, out[kind])
+        np.testing.assert_allclose(out[kind], out["none"], rtol=1e-12, atol=1e-15, err_msg=kind)
