@@ -1,7 +1,8 @@
 """GPU throughput of the batched IPM (issue #26): end to end, the IPM stage alone, the JAX stage, against B and N.
 
 Paths: distinct random pick-and-place-like paths (as examples/make_example_paths.py makes the bundled ones: pick,
-lift and place waypoints within the Panda's joint ranges, 6 waypoints), one seed per measured set, no tiling.
+lift and place waypoints within the Panda's joint ranges, 6 waypoints), from one seed (SEED) for every measured
+set, so that a set depends on its size only (not on what ran before it), no tiling.
 Limits: the bundled robot's data sheet (`jtotp.Robot.default().limits`: velocity, acceleration, torque), no
 torque-rate limit, jerk 1000 or 100 rad/s^3; N = 100 unless --grids.
 Every measured shape is run once before it is timed (its compilation is reported apart: first minus second).
@@ -37,6 +38,8 @@ from jtotp import ipm
 
 from bench_ipm import jax_stage_times, problems, timed  # noqa: E402 (the same rows and timer as the CPU benchmark)
 from jtotp import constraints, result, samples  # noqa: E402
+
+SEED = 101  # the seed of every measured path set (`seed` in each row)
 
 rt = importlib.import_module("jtotp.retime")
 
@@ -232,24 +235,22 @@ def main():
         print(json.dumps(row), flush=True)
         path.write_text(json.dumps(result, indent=1))
 
-    seed = 100
+    # one path set per size, whatever ran before it in the process: before, every measured set drew the next
+    # seed, so that B = 1000 after B = 10000 (or N = 1000 after N = 500) timed other, harder paths
     for b in args.jax_stage:
-        measure(jax_stage, robot, b, seed)
+        measure(jax_stage, robot, b, SEED, seed=SEED)
     for b in args.host:
-        seed += 1
-        measure(host_stages, robot, 1000.0, b, seed)
+        measure(host_stages, robot, 1000.0, b, SEED, seed=SEED)
     for jerk in args.jerks:
         for name, opts in variants.items():
             for b in args.sizes:
-                seed += 1
-                measure(ipm_stage, robot, jerk, b, opts, seed, 100, args.host_pack, variant=name)
+                measure(ipm_stage, robot, jerk, b, opts, SEED, 100, args.host_pack, variant=name, seed=SEED)
         for b in args.e2e:
-            seed += 1
-            measure(e2e, robot, jerk, b, e2e_opts, args.highs, seed, args.host_pack, variant=args.e2e_variant or next(iter(variants)))
+            measure(e2e, robot, jerk, b, e2e_opts, args.highs, SEED, args.host_pack,
+                    variant=args.e2e_variant or next(iter(variants)), seed=SEED)
     for n in args.grids:
-        seed += 1
-        measure(ipm_stage, robot, args.grid_jerk, args.grid_paths, e2e_opts, seed, n,
-                variant=args.e2e_variant or next(iter(variants)))
+        measure(ipm_stage, robot, args.grid_jerk, args.grid_paths, e2e_opts, SEED, n,
+                variant=args.e2e_variant or next(iter(variants)), seed=SEED)
     print("\n%-5s %-8s %6s %7s %5s %10s %8s %6s %6s" % ("kind", "variant", "jerk", "B", "N", "paths/s", "comp s", "ok",
                                                        "newton"))
     for r in result["rows"]:
