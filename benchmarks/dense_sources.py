@@ -9,7 +9,8 @@ paper's rows on equal steps (`jerk_sides="forward"`, the reference of issue 23's
   and the same two without the torque-rate limit (against the paper's rows without it);
 - every 1 kHz sample of the "both" solve over 1 + `--over` (default 0.02) of a limit, split by whether it lies
   within one grid step (in s) of an interior knot of the path's cubic spline, where q''' jumps: the torque rate
-  dT/dt holds c'(s) sdot^3 with c = M q'' + C q', so it jumps there too, inside a segment, where no row sees it.
+  dT/dt holds c'(s) sdot^3 with c = M q'' + C q', so it jumps there too, inside a segment, where no row sees it;
+  beside them, the share of all samples that lie that close to a knot.
 
     python benchmarks/dense_sources.py [--over 0.02] [--out results/dense_sources.json]
 """
@@ -40,30 +41,41 @@ def worst_ratios(res) -> dict:
 
 
 def cost(res, ref) -> dict:
-    extra = 100 * (np.asarray(res.duration) / np.asarray(ref.duration) - 1)
-    return {"median_pct": float(np.median(extra)), "max_pct": float(extra.max()), "ok": int(np.sum(res.ok))}
+    """The motion time over the reference's, in %, over the paths where both are OK."""
+    ok = np.asarray(res.ok) & np.asarray(ref.ok)
+    extra = 100 * (np.asarray(res.duration)[ok] / np.asarray(ref.duration)[ok] - 1)
+    return {"median_pct": float(np.median(extra)), "max_pct": float(extra.max()), "ok": int(ok.sum())}
+
+
+def near_knot(s, knots, s_grid):
+    """Whether each sample's s (M,) lies within one grid step (its own segment's) of an interior spline knot."""
+    seg = np.clip(np.searchsorted(s_grid, s) - 1, 0, len(s_grid) - 2)
+    if not len(knots):
+        return np.zeros(len(s), bool)
+    return np.min(np.abs(knots[None, :] - s[:, None]), axis=1) < np.diff(s_grid)[seg]
 
 
 def excess_near_knots(res, over: float) -> dict:
-    """The samples over 1 + over of a limit, by kind, within one grid step of an interior spline knot or not."""
-    counts = {}
+    """The samples over 1 + over of a limit, by kind, within one grid step of an interior spline knot or not;
+    `all_samples_near_knot`: the share of all samples that lie there (what a count without a cause would give)."""
+    counts, near_all, total = {}, 0, 0
     for b in range(len(res)):
         r = res[b]
         samples = trajectory.sample(r, 1000.0)
-        knots = np.asarray(r.knots)[1:-1]
-        s_grid = np.asarray(r.s)
-        for kind, (ratio, _) in trajectory._ratios(r, samples).items():
+        # trajectory's per-sample ratios (the public `check` gives only each kind's worst)
+        ratios = trajectory._ratios(r, samples)
+        near = near_knot(samples.s, np.asarray(r.knots)[1:-1], np.asarray(r.s))
+        near_all, total = near_all + int(near.sum()), total + len(near)
+        for kind, (ratio, _) in ratios.items():
             worst = ratio.max(axis=1)
+            c = counts.setdefault(kind, {"near_knot": 0, "near_knot_worst": 0.0, "elsewhere": 0,
+                                         "elsewhere_worst": 0.0})
             for i in np.flatnonzero(worst > 1 + over):
-                s = samples.s[i]
-                seg = min(max(int(np.searchsorted(s_grid, s)) - 1, 0), len(s_grid) - 2)
-                near = len(knots) and np.min(np.abs(knots - s)) < s_grid[seg + 1] - s_grid[seg]
-                c = counts.setdefault(kind, {"near_knot": 0, "near_knot_worst": 0.0, "elsewhere": 0,
-                                             "elsewhere_worst": 0.0})
-                side = "near_knot" if near else "elsewhere"
+                side = "near_knot" if near[i] else "elsewhere"
                 c[side] += 1
                 c[side + "_worst"] = round(max(c[side + "_worst"], float(worst[i])), 4)
-    return counts
+    counts = {k: c for k, c in counts.items() if c["near_knot"] or c["elsewhere"]}
+    return dict(counts, all_samples_near_knot=round(near_all / max(total, 1), 4))
 
 
 def main() -> None:
@@ -98,9 +110,12 @@ def main() -> None:
         for key in ("forward_graded", "both_graded"):
             r = row[key]
             print(f"  {key}: T {r['median_pct']:+.2f}% median (max {r['max_pct']:+.2f}%), worst {r['worst_ratio']}")
-        for kind, c in row["both_graded"]["excess_samples"].items():
+        excess = dict(row["both_graded"]["excess_samples"])
+        share = excess.pop("all_samples_near_knot")
+        for kind, c in excess.items():
             print(f"  both_graded samples over {1 + args.over:g} ({kind}): {c['near_knot']} within a grid step of a "
-                  f"knot (worst {c['near_knot_worst']}), {c['elsewhere']} elsewhere (worst {c['elsewhere_worst']})")
+                  f"knot (worst {c['near_knot_worst']}), {c['elsewhere']} elsewhere (worst {c['elsewhere_worst']}); "
+                  f"{100 * share:.1f}% of all samples lie that close to a knot")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ def seeds(result):
     100 for the JAX stage and one more for every other measured set, in the order of the rows."""
     drawn = 100
     for r in result["rows"]:
+        if "seed" not in r and "kind" not in r:  # an old error row of the JAX or host stage: its draw is unknown
+            raise ValueError(f"{result['command']}: a row without its kind or seed; the later rows' seeds are unknown")
         drawn += r.get("kind") != "jax"
         yield r.get("seed", 100 if r.get("kind") == "jax" else drawn)
 
