@@ -230,7 +230,7 @@ def main():
         except Exception as e:  # e.g. out of device memory at the largest B: recorded, the run goes on
             row = dict(error=f"{type(e).__name__}: {str(e)[:500]}", **label)
             traceback.print_exc()
-        row.update(label)
+        row.update(label, seed=SEED)
         result["rows"].append(row)
         print(json.dumps(row), flush=True)
         path.write_text(json.dumps(result, indent=1))
@@ -238,19 +238,19 @@ def main():
     # one path set per size, whatever ran before it in the process: before, every measured set drew the next
     # seed, so that B = 1000 after B = 10000 (or N = 1000 after N = 500) timed other, harder paths
     for b in args.jax_stage:
-        measure(jax_stage, robot, b, SEED, seed=SEED)
+        measure(jax_stage, robot, b, SEED)
     for b in args.host:
-        measure(host_stages, robot, 1000.0, b, SEED, seed=SEED)
+        measure(host_stages, robot, 1000.0, b, SEED)
     for jerk in args.jerks:
         for name, opts in variants.items():
             for b in args.sizes:
-                measure(ipm_stage, robot, jerk, b, opts, SEED, 100, args.host_pack, variant=name, seed=SEED)
+                measure(ipm_stage, robot, jerk, b, opts, SEED, 100, args.host_pack, variant=name)
         for b in args.e2e:
             measure(e2e, robot, jerk, b, e2e_opts, args.highs, SEED, args.host_pack,
-                    variant=args.e2e_variant or next(iter(variants)), seed=SEED)
+                    variant=args.e2e_variant or next(iter(variants)))
     for n in args.grids:
         measure(ipm_stage, robot, args.grid_jerk, args.grid_paths, e2e_opts, SEED, n,
-                variant=args.e2e_variant or next(iter(variants)), seed=SEED)
+                variant=args.e2e_variant or next(iter(variants)))
     print("\n%-5s %-8s %6s %7s %5s %10s %8s %6s %6s" % ("kind", "variant", "jerk", "B", "N", "paths/s", "comp s", "ok",
                                                        "newton"))
     for r in result["rows"]:

@@ -28,6 +28,7 @@ import numpy as np
 import jtotp
 from jtotp import trajectory
 from jtotp.examples import example_paths
+from jtotp.path import graded_grid
 
 HERE = pathlib.Path(__file__).parent
 
@@ -91,7 +92,7 @@ def main() -> None:
                          ("data sheet without the torque-rate limit", dataclasses.replace(robot.limits,
                                                                                           torque_rate=None))):
         paper = jtotp.retime(paths, limits, jerk_sides="forward", **kw)
-        grid = np.asarray(jtotp.retime(paths, limits, dense_check=1000.0, **kw).s)  # graded at the ends
+        grid = graded_grid(100)  # the dense check's grid, graded at the ends
         row = {"limits": name, "paper_equal_steps": {"worst_ratio": worst_ratios(paper)}}
         for sides in ("forward", "both"):
             res = jtotp.retime(paths, limits, jerk_sides=sides, grid=grid, **kw)

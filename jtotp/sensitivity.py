@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from . import _cache, constraints, timing
 from . import ends as ends_mod
 from . import path as path_mod
-from .limits import KINDS, TOOL_KINDS, Limits, width
+from .limits import KINDS, TOOL_KINDS, Limits, normalise, width
 from .result import Status
 from .retime import solve_batch
 from . import samples as samples_mod
@@ -85,14 +85,6 @@ def _lagrangian_tangent(theta, dtheta, x, mu, ok, static: _Static, states=None):
     return out
 
 
-def _tool_rows(limits) -> bool:
-    """Whether concrete limits give the tool point rows: a finite tool limit somewhere (`retime`'s rule). Infinite
-    ones give none: the gradient then needs no tool terms, whose program compiled inside the gradient's rule (a
-    process whose MJX coefficients came from the disk cache) was called with too few inputs (a TypeError)."""
-    return any(getattr(limits, kind) is not None and bool(np.any(np.isfinite(np.asarray(getattr(limits, kind)))))
-               for kind in TOOL_KINDS)
-
-
 def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, states=None):
     """Per-path gradients of the Lagrangian: wrt each path's waypoints (B, W, dof), with the limits broadcast to
     one copy per path wrt each path's limits (B, *leaf), and wrt the given end speeds (B,) and accelerations
@@ -115,8 +107,11 @@ def _lagrangian_gradients(waypoints, leaves, given, x, mu, ok, static: _Static, 
     s = xp.asarray(static.s)
     knots = None if static.knots is None else xp.asarray(static.knots)
     tool = any(constraints.FAMILIES[name][0] in TOOL_KINDS for name in static.names)
-    # infinite tool limits give no rows (as in the forward solve, whose samples then hold no tool terms)
-    live = tool and (traced or _tool_rows(jax.tree_util.tree_unflatten(static.treedef, list(leaves))))
+    # concrete infinite tool limits give no rows (`retime`'s rule, `Bounds.has`; the forward solve's samples then
+    # hold no tool terms): the gradient needs none, whose program compiled inside the gradient's rule (a process
+    # whose MJX coefficients came from the disk cache) was called with too few inputs (a TypeError)
+    live = tool and (traced or any(normalise(jax.tree_util.tree_unflatten(static.treedef, list(leaves)),
+                                             waypoints.shape[-1]).has(kind) for kind in TOOL_KINDS))
     terms, robot = {}, static.robot
     if states is not None and not traced:
         q, dq, ddq = states.q, states.dq, states.ddq
