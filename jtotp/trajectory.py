@@ -235,12 +235,13 @@ POSITION_TOL = 1e-12  # joint units; as `Trajectory.position_ok`
 
 
 def spline_extrema(knots, coeffs):
-    """Exact per-joint extrema of the cubic spline over s in [0, 1]: (lowest (dof,), its s (dof,), highest (dof,),
-    its s (dof,)). Each segment's extrema lie at its ends or at the real roots of q' inside it, where they are
-    evaluated (the roots are clipped to the segment, which only adds candidates inside it)."""
+    """Exact per-joint extrema of cubic splines over s in [0, 1], for knots (..., W) and coefficients
+    (..., W-1, 4, dof): (lowest (..., dof), its s (..., dof), highest (..., dof), its s (..., dof)). Each
+    segment's extrema lie at its ends or at the real roots of q' inside it, where they are evaluated (the roots
+    are clipped to the segment, which only adds candidates inside it)."""
     knots, coeffs = np.asarray(knots, np.float64), np.asarray(coeffs, np.float64)
-    h = np.diff(knots)[:, None]  # (W-1, 1)
-    c0, c1, c2, c3 = (coeffs[:, p] for p in range(4))  # (W-1, dof): sum_p c_p (s - knot)**p
+    h = np.diff(knots, axis=-1)[..., None]  # (..., W-1, 1)
+    c0, c1, c2, c3 = (coeffs[..., p, :] for p in range(4))  # (..., W-1, dof): sum_p c_p (s - knot)**p
     a, b, c = 3 * c3, 2 * c2, c1  # q' = a d^2 + b d + c
     with np.errstate(divide="ignore", invalid="ignore"):
         disc = b * b - 4 * a * c
@@ -248,33 +249,52 @@ def spline_extrema(knots, coeffs):
         quad = np.where(disc >= 0, 1.0, np.nan)
         r1 = np.where(a != 0, half / a * quad, -c / b)
         r2 = np.where(a != 0, c / half * quad, -c / b)
-    d = np.stack([np.zeros_like(c0), np.broadcast_to(h, c0.shape), r1, r2])  # (4, W-1, dof)
-    d = np.clip(np.nan_to_num(d, nan=0.0), 0.0, h)
-    value = c0 + d * (c1 + d * (c2 + d * c3))
-    flat_v, flat_s = value.reshape(-1, value.shape[-1]), (knots[:-1, None] + d).reshape(-1, value.shape[-1])
-    lo, hi = np.argmin(flat_v, axis=0), np.argmax(flat_v, axis=0)
-    cols = np.arange(value.shape[-1])
-    return flat_v[lo, cols], np.minimum(flat_s[lo, cols], 1.0), flat_v[hi, cols], np.minimum(flat_s[hi, cols], 1.0)
+    d = np.stack([np.zeros_like(c0), np.broadcast_to(h, c0.shape), r1, r2], axis=-3)  # (..., 4, W-1, dof)
+    d = np.clip(np.nan_to_num(d, nan=0.0), 0.0, h[..., None, :, :])
+    value = c0[..., None, :, :] + d * (c1[..., None, :, :] + d * (c2[..., None, :, :] + d * c3[..., None, :, :]))
+    lead, dof = value.shape[:-3], value.shape[-1]
+    flat_v = value.reshape(lead + (-1, dof))
+    flat_s = (knots[..., None, :-1, None] + d).reshape(lead + (-1, dof))
+    lo, hi = np.argmin(flat_v, axis=-2)[..., None, :], np.argmax(flat_v, axis=-2)[..., None, :]
+    at = lambda v, i: np.take_along_axis(v, i, axis=-2)[..., 0, :]
+    return at(flat_v, lo), np.minimum(at(flat_s, lo), 1.0), at(flat_v, hi), np.minimum(at(flat_s, hi), 1.0)
 
 
-def _position_check(lower, upper, names, knots, coeffs, q, s):
-    """(ok, violation): violation is None or {joint, value, s, lower, upper, joints} for the joint that leaves
-    its range by the most (`joints`: every joint that leaves it). From the spline's exact extrema, or, for a path
-    given as samples (no spline), from its samples q at the grid s."""
-    if knots is not None:
-        lo, s_lo, hi, s_hi = spline_extrema(knots, coeffs)
-    else:
-        i_lo, i_hi = np.argmin(q, axis=0), np.argmax(q, axis=0)
-        cols = np.arange(q.shape[1])
-        lo, s_lo, hi, s_hi = q[i_lo, cols], s[i_lo], q[i_hi, cols], s[i_hi]
+def _violation(lower, upper, names, lo, s_lo, hi, s_hi):
+    """None, or {joint, value, s, lower, upper, joints} for the joint that leaves its range by the most
+    (`joints`: every joint that leaves it), from one path's extrema (dof,) and their s."""
     below, above = lower - lo, hi - upper
     excess = np.maximum(below, above)
     if not np.any(excess > POSITION_TOL):
-        return True, None
+        return None
     j = int(np.argmax(excess))
     value, where = (lo[j], s_lo[j]) if below[j] >= above[j] else (hi[j], s_hi[j])
-    return False, {"joint": names[j], "value": float(value), "s": float(where), "lower": float(lower[j]),
-                   "upper": float(upper[j]), "joints": [names[k] for k in np.flatnonzero(excess > POSITION_TOL)]}
+    return {"joint": names[j], "value": float(value), "s": float(where), "lower": float(lower[j]),
+            "upper": float(upper[j]), "joints": [names[k] for k in np.flatnonzero(excess > POSITION_TOL)]}
+
+
+def _extrema(knots, coeffs, q, s):
+    """(lo, s_lo, hi, s_hi), each (B, dof), of paths: from each spline's exact extrema (`spline_extrema`, for the
+    paths of one waypoint count at once), or, for paths given as samples (no spline: knots None), from their
+    samples q (B, N+1, dof) at the grid s ((N+1,) or (B, N+1))."""
+    b, dof = q.shape[0], q.shape[-1]
+    out = [np.zeros((b, dof)) for _ in range(4)]
+    s = np.broadcast_to(s, q.shape[:2])
+    groups = {}
+    for i, k in enumerate(knots):
+        groups.setdefault(None if k is None else len(k), []).append(i)
+    for w, idx in groups.items():
+        idx = np.array(idx)
+        if w is None:
+            cols = np.arange(dof)
+            i_lo, i_hi = np.argmin(q[idx], axis=1), np.argmax(q[idx], axis=1)
+            rows = np.arange(len(idx))[:, None]
+            parts = (q[idx][rows, i_lo, cols], s[idx][rows, i_lo], q[idx][rows, i_hi, cols], s[idx][rows, i_hi])
+        else:
+            parts = spline_extrema(np.stack([knots[i] for i in idx]), np.stack([coeffs[i] for i in idx]))
+        for o, p in zip(out, parts):
+            o[idx] = p
+    return out
 
 
 def describe_position(v: dict) -> str:
@@ -302,12 +322,16 @@ def position_fields(res) -> dict:
     q = np.asarray(res.q)[None] if single else np.asarray(res.q)
     s = np.asarray(res.s)
     ok, where = np.ones(len(status), bool), [None] * len(status)
-    for i in range(len(status)):
-        if status[i] == Status.INVALID_INPUT:  # no spline
-            continue
-        ok[i], where[i] = _position_check(robot.position_lower, robot.position_upper, robot.joint_names, knots[i],
-                                          coeffs[i], q[i], s[i] if s.ndim == 2 else s)
-        if where[i] is not None:
+    check = np.flatnonzero(status != Status.INVALID_INPUT)  # a path with invalid input has no spline
+    if check.size:
+        lo, s_lo, hi, s_hi = _extrema([knots[i] for i in check], [coeffs[i] for i in check], q[check],
+                                      s[check] if s.ndim == 2 else s)
+        lower, upper = robot.position_lower, robot.position_upper
+        out = np.flatnonzero(np.any(np.maximum(lower - lo, hi - upper) > POSITION_TOL, axis=1))
+        for k in out:
+            i = check[k]
+            where[i] = _violation(lower, upper, robot.joint_names, lo[k], s_lo[k], hi[k], s_hi[k])
+            ok[i] = False
             messages[i] = f"{messages[i]}; {describe_position(where[i])}"
     if single:
         return dict(position_ok=bool(ok[0]), position_violation=where[0], message=messages[0])

@@ -27,3 +27,16 @@ def test_extrema_bound_and_match_dense_samples(bc_type):
         cols = np.arange(w.shape[1])
         np.testing.assert_allclose(cs(s_lo)[cols, cols], lo, rtol=0, atol=tol)  # attained where it says
         np.testing.assert_allclose(cs(s_hi)[cols, cols], hi, rtol=0, atol=tol)
+
+
+def test_extrema_of_a_batch_are_each_paths_own():
+    """spline_extrema over a batch (B, W) / (B, W-1, 4, dof) gives each path what it gives that path alone (the
+    batch's rows are independent), and the scipy-checked single-path extrema above stand for each of them."""
+    rng = np.random.default_rng(3)
+    w = rng.uniform(-2, 2, (5, 6, 4))
+    knots = np.asarray(path.chord_knots(w))
+    coeffs = np.asarray(path.spline_coefficients(knots, w))
+    together = trajectory.spline_extrema(knots, coeffs)
+    for i in range(len(w)):
+        for a, b in zip(together, trajectory.spline_extrema(knots[i], coeffs[i])):
+            np.testing.assert_array_equal(a[i], b)
