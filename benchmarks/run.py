@@ -109,6 +109,13 @@ def rows_from(name: str, r: dict, sha: str, cpu: str) -> list:
                              peer="toppra (second order)", peer_value=round(tp, 3), ratio=round(tp / x["ipm"]["median"], 2),
                              spread=dict(ipm=x["ipm"], toppra=x["toppra"]),
                              T_over_peer=round(x["T_over_toppra"]["median"], 4), **base))
+            if "ipm_processes" in x:  # jtotp as toppra's whole-machine view has it: a pool, one process per core
+                n = x["ipm_processes_workers"]
+                rows.append(dict(figure=f"throughput, IPM in {n} processes (one per core, workers=1, as toppra's "
+                                        f"pool), {lim}, B = {b}, {view}", value=ms(x["ipm_processes"]),
+                                 unit="ms/path", peer="toppra (second order)", peer_value=round(tp, 3),
+                                 ratio=round(tp / x["ipm_processes"]["median"], 2),
+                                 spread=dict(ipm_processes=x["ipm_processes"], toppra=x["toppra"]), **base))
             if "highs" in x:
                 rows.append(dict(figure=f"throughput, HiGHS, {lim}, B = {b}, {view}", value=ms(x["highs"]),
                                  unit="ms/path", peer="toppra (second order)", peer_value=round(tp, 3),

@@ -1,7 +1,7 @@
 """The benchmark cases that `run.py` runs, each in a fresh process: `python benchmarks/suite.py CASE --out FILE
 [--cores 0] [--quick]`. `--cores` pins the process (and so every thread of it) to those cores before JAX starts:
-the per-core view. Without it a solver uses the whole machine: jtotp its threads, toppra a process pool of one
-worker per core. Every solver is warmed on the exact batch shape it is timed on; each peer's timed work is its
+the per-core view. Without it a solver uses the whole machine: jtotp its threads in one call and, beside that, a
+process pool of one pinned worker per core (`JtotpPool`), and toppra a process pool of one worker per core. Every solver is warmed on the exact batch shape it is timed on; each peer's timed work is its
 own (its spline knots are computed before its clock starts); repeats alternate between jtotp and the peer, and
 the median and the spread (min, max) are kept. The IPM runs its tuned program (`jtotp.wait_compiled` after the
 warm-up; see the README's "Compiled once per machine"), and the process sets no XLA flag.
@@ -135,6 +135,54 @@ def _toppra_solve(paths, knots):
     return np.array(out)
 
 
+class JtotpPool:
+    """jtotp in worker processes, one per core, each pinned to its own core and solving an equal share of the
+    paths (`np.array_split`) with the IPM and workers=1, the whole-machine view that toppra's pool has. Each worker
+    returns its whole `RetimeResult` (profiles and all), concatenated in this process: the clock covers the
+    transfers too. The workers run in the default configuration (no XLA flags) and load the tuned program that
+    `_ipm_warm` left on disk."""
+
+    def __init__(self, limits_kind, n):
+        import concurrent.futures
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        cores = ctx.Queue()
+        for core in sorted(os.sched_getaffinity(0))[:n]:
+            cores.put(core)
+        self.workers = n
+        self.pool = concurrent.futures.ProcessPoolExecutor(n, mp_context=ctx, initializer=_jtotp_init,
+                                                           initargs=(cores, limits_kind))
+
+    def __call__(self, paths):
+        """(seconds, RetimeResult of every path)."""
+        from jtotp import result
+
+        t0 = time.perf_counter()
+        outs = list(self.pool.map(_jtotp_solve, np.array_split(paths, self.workers)))
+        res = result.concatenate(outs)
+        return time.perf_counter() - t0, res
+
+
+_JTOTP = {}
+
+
+def _jtotp_init(cores, limits_kind):
+    os.sched_setaffinity(0, {cores.get()})  # before JAX starts its threads
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jtotp
+
+    robot = jtotp.Robot.default()
+    limits, _ = _limits(robot, limits_kind)
+    _JTOTP.update(jtotp=jtotp, limits=limits, robot=robot if limits_kind == "torque" else None)
+
+
+def _jtotp_solve(paths):
+    return _JTOTP["jtotp"].retime(paths, _JTOTP["limits"], robot=_JTOTP["robot"], backend="ipm", workers=1)
+
+
 def _limits(robot, kind):
     lim = robot.limits.replace(jerk=1000.0, torque_rate=None)
     if kind == "kinematic":
@@ -163,6 +211,7 @@ def throughput(args):
     workers = 1 if args.cores else None
     peer = Toppra(sheet, args.limits == "torque", 100,
                   pool=0 if args.cores else os.cpu_count())
+    pool = None if args.cores else JtotpPool(args.limits, len(os.sched_getaffinity(0)))
     rows = []
     for b in args.sizes:
         paths = candidate_paths(b)
@@ -172,11 +221,17 @@ def throughput(args):
         if highs:
             jtotp.retime(paths, limits, robot=robot, backend="highs", workers=workers)
         peer(paths, knots)
-        t = {"ipm": [], "highs": [], "toppra": []}
+        if pool:  # each worker warmed on its exact share, twice (the first loads its programs)
+            pool(paths)
+            pool(paths)
+        t = {"ipm": [], "ipm_processes": [], "highs": [], "toppra": []}
         for _ in range(args.repeats):
             t0 = time.perf_counter()
             res = jtotp.retime(paths, limits, robot=robot, backend="ipm", workers=workers)
             t["ipm"].append(time.perf_counter() - t0)
+            if pool:
+                seconds, res_p = pool(paths)
+                t["ipm_processes"].append(seconds)
             if highs:
                 t0 = time.perf_counter()
                 res_h = jtotp.retime(paths, limits, robot=robot, backend="highs", workers=workers)
@@ -187,6 +242,9 @@ def throughput(args):
                    T_over_toppra=spread(list(res.duration / d_peer)),
                    **{k: {q: 1e3 * v / b for q, v in spread(s).items() if q != "n"} | {"n": len(s)}
                       for k, s in t.items() if s})
+        if pool:
+            row["ipm_processes_workers"] = pool.workers
+            row["T_processes_vs_threads_max_abs"] = float(np.max(np.abs(res_p.duration - res.duration)))
         if highs:
             row["highs_ok"] = int(res_h.ok.sum())
             row["T_ipm_vs_highs_max_rel"] = float(np.max(np.abs(res.duration / res_h.duration - 1)))
