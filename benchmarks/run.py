@@ -115,7 +115,8 @@ def rows_from(name: str, r: dict, sha: str, cpu: str) -> list:
                                         f"pool), {lim}, B = {b}, {view}", value=ms(x["ipm_processes"]),
                                  unit="ms/path", peer="toppra (second order)", peer_value=round(tp, 3),
                                  ratio=round(tp / x["ipm_processes"]["median"], 2),
-                                 spread=dict(ipm_processes=x["ipm_processes"], toppra=x["toppra"]), **base))
+                                 spread=dict(ipm_processes=x["ipm_processes"], toppra=x["toppra"]),
+                                 T_over_peer=round(x["T_over_toppra"]["median"], 4), **base))
             if "highs" in x:
                 rows.append(dict(figure=f"throughput, HiGHS, {lim}, B = {b}, {view}", value=ms(x["highs"]),
                                  unit="ms/path", peer="toppra (second order)", peer_value=round(tp, 3),

@@ -136,39 +136,41 @@ def _toppra_solve(paths, knots):
 
 
 class JtotpPool:
-    """jtotp in worker processes, one per core, each pinned to its own core and solving an equal share of the
-    paths (`np.array_split`) with the IPM and workers=1, the whole-machine view that toppra's pool has. Each worker
-    returns its whole `RetimeResult` (profiles and all), concatenated in this process: the clock covers the
-    transfers too. The workers run in the default configuration (no XLA flags) and load the tuned program that
+    """jtotp in worker processes, one per core this process may use (logical CPUs), each pinned to its own core and
+    solving its own share of the paths (`np.array_split`; share i always goes to worker i, so that each is warmed
+    on the exact shape it is timed on) with the IPM and workers=1: the whole-machine view that toppra's pool has.
+    Each worker returns its whole `RetimeResult` (profiles and all), concatenated in this process: the clock covers
+    the transfers too. The workers run in the default configuration (no XLA flags) and load the tuned program that
     `_ipm_warm` left on disk."""
 
-    def __init__(self, limits_kind, n):
+    def __init__(self, limits_kind, cores):
         import concurrent.futures
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")
-        cores = ctx.Queue()
-        for core in sorted(os.sched_getaffinity(0))[:n]:
-            cores.put(core)
-        self.workers = n
-        self.pool = concurrent.futures.ProcessPoolExecutor(n, mp_context=ctx, initializer=_jtotp_init,
-                                                           initargs=(cores, limits_kind))
+        self.pools = [concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx, initializer=_jtotp_init,
+                                                             initargs=(core, limits_kind)) for core in cores]
+
+    @property
+    def workers(self) -> int:
+        return len(self.pools)
 
     def __call__(self, paths):
-        """(seconds, RetimeResult of every path)."""
+        """(seconds, RetimeResult of every path); fewer paths than workers leave the last workers idle."""
         from jtotp import result
 
         t0 = time.perf_counter()
-        outs = list(self.pool.map(_jtotp_solve, np.array_split(paths, self.workers)))
-        res = result.concatenate(outs)
+        shares = np.array_split(paths, min(self.workers, len(paths)))
+        futures = [pool.submit(_jtotp_solve, share) for pool, share in zip(self.pools, shares)]
+        res = result.concatenate([f.result() for f in futures])
         return time.perf_counter() - t0, res
 
 
 _JTOTP = {}
 
 
-def _jtotp_init(cores, limits_kind):
-    os.sched_setaffinity(0, {cores.get()})  # before JAX starts its threads
+def _jtotp_init(core, limits_kind):
+    os.sched_setaffinity(0, {core})  # before JAX starts its threads
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -209,9 +211,9 @@ def throughput(args):
     limits, sheet = _limits(robot, args.limits)
     robot = robot if args.limits == "torque" else None  # with a robot, retime takes its torque limits
     workers = 1 if args.cores else None
-    peer = Toppra(sheet, args.limits == "torque", 100,
-                  pool=0 if args.cores else os.cpu_count())
-    pool = None if args.cores else JtotpPool(args.limits, len(os.sched_getaffinity(0)))
+    cores = sorted(os.sched_getaffinity(0))  # the whole machine: every core this process may use
+    peer = Toppra(sheet, args.limits == "torque", 100, pool=0 if args.cores else len(cores))
+    pool = None if args.cores else JtotpPool(args.limits, cores)
     rows = []
     for b in args.sizes:
         paths = candidate_paths(b)
@@ -243,7 +245,8 @@ def throughput(args):
                    **{k: {q: 1e3 * v / b for q, v in spread(s).items() if q != "n"} | {"n": len(s)}
                       for k, s in t.items() if s})
         if pool:
-            row["ipm_processes_workers"] = pool.workers
+            row["ipm_processes_workers"] = min(pool.workers, b)
+            # the last repeat's: the same paths in one process and in shares of the pool (NaN for failed paths)
             row["T_processes_vs_threads_max_abs"] = float(np.max(np.abs(res_p.duration - res.duration)))
         if highs:
             row["highs_ok"] = int(res_h.ok.sum())

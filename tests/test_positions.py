@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import scipy.interpolate
 
+import jtotp
 from jtotp import path, trajectory
 
 
@@ -40,3 +41,26 @@ def test_extrema_of_a_batch_are_each_paths_own():
     for i in range(len(w)):
         for a, b in zip(together, trajectory.spline_extrema(knots[i], coeffs[i])):
             np.testing.assert_array_equal(a[i], b)
+
+
+def test_joint_ranges_of_a_batch_are_each_paths_own():
+    """position_ok, position_violation and the message's note of a batch with paths of different waypoint counts
+    (a repeated waypoint merged), an invalid path and paths outside the range, against each path retimed alone."""
+    import jtotp
+
+    robot = jtotp.Robot.default()
+    rng = np.random.default_rng(11)
+    w = rng.uniform(-1, 1, (4, 6, 7))  # random paths leave the Panda's joint 4 range [-3.07, -0.07] (some do)
+    w[1, 3] = w[1, 2]  # merged: 5 knots
+    w[2, 1, 0] = np.nan  # INVALID_INPUT: no spline, counts as inside
+    kw = dict(robot=robot, n_grid=20, backend="highs")
+    batch = jtotp.retime(w, robot.limits, **kw)
+    assert not batch.position_ok.all() and len(batch.knots[1]) == 5
+    assert batch.position_ok[2] and batch.position_violation[2] is None
+    for i in (0, 1, 3):
+        alone = jtotp.retime(w[i], robot.limits, **kw)
+        assert batch.position_ok[i] == alone.position_ok
+        assert batch.position_violation[i] == alone.position_violation
+        if not alone.position_ok:
+            note = trajectory.describe_position(alone.position_violation)
+            assert batch.message[i].endswith(note) and alone.message.endswith(note)
