@@ -50,9 +50,9 @@ def cost(res, ref) -> dict:
 
 def near_knot(s, knots, s_grid):
     """Whether each sample's s (M,) lies within one grid step (its own segment's) of an interior spline knot."""
-    seg = np.clip(np.searchsorted(s_grid, s) - 1, 0, len(s_grid) - 2)
     if not len(knots):
         return np.zeros(len(s), bool)
+    seg = np.clip(np.searchsorted(s_grid, s) - 1, 0, len(s_grid) - 2)
     return np.min(np.abs(knots[None, :] - s[:, None]), axis=1) < np.diff(s_grid)[seg]
 
 

@@ -260,15 +260,12 @@ def spline_extrema(knots, coeffs):
     return at(flat_v, lo), np.minimum(at(flat_s, lo), 1.0), at(flat_v, hi), np.minimum(at(flat_s, hi), 1.0)
 
 
-def _violation(lower, upper, names, lo, s_lo, hi, s_hi):
-    """None, or {joint, value, s, lower, upper, joints} for the joint that leaves its range by the most
-    (`joints`: every joint that leaves it), from one path's extrema (dof,) and their s."""
-    below, above = lower - lo, hi - upper
-    excess = np.maximum(below, above)
-    if not np.any(excess > POSITION_TOL):
-        return None
+def _violation(lower, upper, names, excess, lo, s_lo, hi, s_hi):
+    """{joint, value, s, lower, upper, joints} for the joint that leaves its range by the most (`joints`: every
+    joint that leaves it), from one path's excess over its range (dof,) (max(lower - lo, hi - upper)), its
+    extrema (dof,) and their s."""
     j = int(np.argmax(excess))
-    value, where = (lo[j], s_lo[j]) if below[j] >= above[j] else (hi[j], s_hi[j])
+    value, where = (lo[j], s_lo[j]) if lower[j] - lo[j] >= hi[j] - upper[j] else (hi[j], s_hi[j])
     return {"joint": names[j], "value": float(value), "s": float(where), "lower": float(lower[j]),
             "upper": float(upper[j]), "joints": [names[k] for k in np.flatnonzero(excess > POSITION_TOL)]}
 
@@ -279,17 +276,16 @@ def _extrema(knots, coeffs, q, s):
     samples q (B, N+1, dof) at the grid s ((N+1,) or (B, N+1))."""
     b, dof = q.shape[0], q.shape[-1]
     out = [np.zeros((b, dof)) for _ in range(4)]
-    s = np.broadcast_to(s, q.shape[:2])
+    s = np.broadcast_to(s, q.shape[:2])  # read only for paths given as samples
     groups = {}
     for i, k in enumerate(knots):
         groups.setdefault(None if k is None else len(k), []).append(i)
     for w, idx in groups.items():
         idx = np.array(idx)
         if w is None:
-            cols = np.arange(dof)
-            i_lo, i_hi = np.argmin(q[idx], axis=1), np.argmax(q[idx], axis=1)
-            rows = np.arange(len(idx))[:, None]
-            parts = (q[idx][rows, i_lo, cols], s[idx][rows, i_lo], q[idx][rows, i_hi, cols], s[idx][rows, i_hi])
+            qi, si, rows, cols = q[idx], s[idx], np.arange(len(idx))[:, None], np.arange(dof)
+            i_lo, i_hi = np.argmin(qi, axis=1), np.argmax(qi, axis=1)
+            parts = qi[rows, i_lo, cols], si[rows, i_lo], qi[rows, i_hi, cols], si[rows, i_hi]
         else:
             parts = spline_extrema(np.stack([knots[i] for i in idx]), np.stack([coeffs[i] for i in idx]))
         for o, p in zip(out, parts):
@@ -327,10 +323,10 @@ def position_fields(res) -> dict:
         lo, s_lo, hi, s_hi = _extrema([knots[i] for i in check], [coeffs[i] for i in check], q[check],
                                       s[check] if s.ndim == 2 else s)
         lower, upper = robot.position_lower, robot.position_upper
-        out = np.flatnonzero(np.any(np.maximum(lower - lo, hi - upper) > POSITION_TOL, axis=1))
-        for k in out:
+        excess = np.maximum(lower - lo, hi - upper)  # (paths, dof): > POSITION_TOL outside the range
+        for k in np.flatnonzero(np.any(excess > POSITION_TOL, axis=1)):
             i = check[k]
-            where[i] = _violation(lower, upper, robot.joint_names, lo[k], s_lo[k], hi[k], s_hi[k])
+            where[i] = _violation(lower, upper, robot.joint_names, excess[k], lo[k], s_lo[k], hi[k], s_hi[k])
             ok[i] = False
             messages[i] = f"{messages[i]}; {describe_position(where[i])}"
     if single:

@@ -46,8 +46,6 @@ def test_extrema_of_a_batch_are_each_paths_own():
 def test_joint_ranges_of_a_batch_are_each_paths_own():
     """position_ok, position_violation and the message's note of a batch with paths of different waypoint counts
     (a repeated waypoint merged), an invalid path and paths outside the range, against each path retimed alone."""
-    import jtotp
-
     robot = jtotp.Robot.default()
     rng = np.random.default_rng(11)
     w = rng.uniform(-1, 1, (4, 6, 7))  # random paths leave the Panda's joint 4 range [-3.07, -0.07] (some do)
