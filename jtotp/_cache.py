@@ -10,10 +10,7 @@ of its inputs. Nothing process-wide is changed (no `jax.config`, no `XLA_FLAGS`)
 A program may also have a tuned form (the IPM's: XLA's CPU while loops compiled whole, faster to run and slower to
 compile, set by XLA flags that jtotp never puts in the user's process): a process compiles the plain form itself,
 starts a detached low-priority process of jtotp's own that compiles the tuned form into the disk cache with those
-flags, and switches to it once it is there; later processes load it. A program that a process may need later,
-and whose compilation would then stall it (the gradient's reverse pass through MJX, which a step needs only where
-torque or tool rows are active), can be compiled ahead the same way in its plain form (`Program.precompile`); a
-process that needs it while that process runs waits for it instead of compiling it too.
+flags, and switches to it once it is there; later processes load it.
 
 With several local devices (GPUs; on a CPU, devices made with `--xla_force_host_platform_device_count`), a
 program's inputs are laid out over all of them along the batch axis (`batch_layout`): XLA then partitions the
@@ -51,10 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 COMPILED = []  # the names of the programs this process compiled (not loaded), in order: for tests and benchmarks
-_BACKGROUND = []  # the background compilations this process started: (program name, subprocess.Popen)
+_BACKGROUND = []  # the background compilations this process started (subprocess.Popen)
 _THREADS = []  # and those on threads of its own (`in_background`)
-STALL_S = 10.0  # a call that waits for the process compiling its program (`Program.precompile`) stops it after
-# this many seconds with less than a tenth of a core
 
 
 def directory() -> pathlib.Path | None:
@@ -99,14 +94,12 @@ def _cpu_flags() -> str:
 
 class Program:
     """`jax.jit(fn, static_argnames=..., compiler_options=...)` whose executables are cached in memory and on disk
-    (see the module doc). Call it like the jitted function: static arguments by keyword. `where`: how a process of
-    jtotp's own finds the program to compile it there: its module attribute ("jtotp.ipm:_solve"), or a picklable
-    (function, arguments) whose call returns it. `tuned`: the function giving the XLA flags of its tuned form."""
+    (see the module doc). Call it like the jitted function: static arguments by keyword. `tuned`: the program's
+    tuned form, as (its module attribute "jtotp.ipm:_solve", a function giving the XLA flags it is compiled with)."""
 
-    def __init__(self, fn, name: str, static_argnames=(), compiler_options=None, where=None, tuned=None):
+    def __init__(self, fn, name: str, static_argnames=(), compiler_options=None, tuned=None):
         self.name = name
         self.fn = fn
-        self.where = where
         self.tuned = tuned
         self.static = tuple(static_argnames)
         self.jitted = jax.jit(fn, static_argnames=self.static, compiler_options=compiler_options)
@@ -114,7 +107,6 @@ class Program:
         self._executables = {}
         self._keys = {}  # input signature -> key (`key`)
         self._lock = threading.Lock()
-        self._elsewhere = {}  # key -> (process, marker) of jtotp's own that compiles its plain form (`precompile`)
 
     def __call__(self, *args, **kwargs):
         static = {k: kwargs.pop(k) for k in self.static if k in kwargs}
@@ -152,7 +144,7 @@ class Program:
     def _tunable(self) -> bool:
         """Whether the tuned form applies: its flags are the CPU runtime's (and a GPU is not shared with a
         background compilation)."""
-        return self.tuned is not None and self.where is not None and jax.default_backend() == "cpu"
+        return self.tuned is not None and jax.default_backend() == "cpu"
 
     def _tuned_on_disk(self, key: str) -> bool:
         """Whether the tuned form for this key is in the disk cache (checked by a stat only where one can be)."""
@@ -199,29 +191,15 @@ class Program:
         shapes into the disk cache (with the tuned form's flags added to its own XLA_FLAGS: only that process sees
         them), unless the program has no tuned form, the disk cache is off, the tuned form is there, or such a
         process already runs for this key. Returns whether one was started."""
-        return self._tunable() and self._start(args, kwargs, tuned=True)
-
-    def precompile(self, *args, **kwargs) -> bool:
-        """Starts a detached, low-priority process that compiles this program's plain form for these arguments'
-        shapes into the disk cache, for a later call of this process (which then waits for it rather than
-        compiling it too) or of another one, unless the disk cache is off, the program is compiled (in memory or on
-        disk), such a process already runs for this key, or the backend is not a CPU (a GPU is not shared with
-        another process). Returns whether one was started."""
-        if self.where is None or jax.default_backend() != "cpu" or self.cached(*args, **kwargs):
-            return False
-        return self._start(args, kwargs, tuned=False)
-
-    def _start(self, args, kwargs, tuned: bool) -> bool:
-        """The background process of `compile_in_background` (tuned) or `precompile` (not)."""
         folder = directory()
-        if folder is None:
+        if folder is None or not self._tunable():
             return False
         static, tree, leaves = self._split(args, kwargs)
         key = self.key(static, tree, leaves)
-        if self._path(key, tuned).is_file():
+        if self._tuned_on_disk(key):
             return False
         folder.mkdir(parents=True, exist_ok=True)
-        marker = folder / f"{self.name}-{key}{'' if tuned else '.plain'}.compiling"
+        marker = folder / f"{self.name}-{key}.compiling"
         try:  # one compiling process per key; a marker older than an hour is a process that died
             if marker.exists() and time.time() - marker.stat().st_mtime > 3600:
                 marker.unlink(missing_ok=True)
@@ -229,37 +207,19 @@ class Program:
         except OSError:
             return False
         with os.fdopen(fd, "wb") as f:
-            pickle.dump(dict(where=self.where, tuned=tuned, static=static, tree=tree, key=key, marker=str(marker),
+            pickle.dump(dict(where=self.tuned[0], static=static, tree=tree, key=key, marker=str(marker),
                              avals=[(tuple(leaf.shape), str(leaf.dtype), bool(getattr(leaf, "weak_type", False)))
                                     for leaf in leaves]), f)
-        flags = " ".join([os.environ.get("XLA_FLAGS", ""), self.tuned()]).strip() if tuned else None
-        env = dict(os.environ, JTOTP_CACHE_DIR=str(folder), **({} if flags is None else {"XLA_FLAGS": flags}))
+        env = dict(os.environ, XLA_FLAGS=" ".join([os.environ.get("XLA_FLAGS", ""), self.tuned[1]()]).strip(),
+                   JTOTP_CACHE_DIR=str(folder))
         # the child lowers its own priority (a preexec_fn would run Python in a fork of this multithreaded process):
         # Linux's SCHED_IDLE runs it only on a core that nothing else wants, where there is one; else nice 19
         code = ("import os, sys; os.nice(19); hasattr(os, 'SCHED_IDLE') and os.sched_setscheduler(0, os.SCHED_IDLE, "
                 "os.sched_param(0)); from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])")
-        child = subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env, start_new_session=True,
-                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        _BACKGROUND.append((self.name, child))
-        if not tuned:
-            self._elsewhere[key] = child, marker
+        _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
+                                            start_new_session=True, stdin=subprocess.DEVNULL,
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         return True
-
-    def _await_elsewhere(self, key: str) -> None:
-        """Waits for the process of `precompile` that compiles this key, where one runs: this process then leaves
-        its cores to it (it runs at idle priority). One that gets no CPU for STALL_S seconds (other work of this
-        process takes every core) is stopped, and the caller compiles."""
-        child, marker = self._elsewhere.pop(key, (None, None))
-        while child is not None and child.poll() is None:
-            used = _cpu_seconds(child.pid)
-            try:
-                child.wait(None if used is None else STALL_S)  # no /proc (not Linux, where it runs at nice 19)
-            except subprocess.TimeoutExpired:
-                now = _cpu_seconds(child.pid)
-                if now is not None and now - used < 0.1 * STALL_S:
-                    child.kill()
-                    child.wait()
-                    marker.unlink(missing_ok=True)  # its own cleanup did not run
 
     def lower(self, *args, **kwargs):
         """`jax.jit(...).lower` of the program (with its compiler options), e.g. for memory analysis."""
@@ -271,17 +231,13 @@ class Program:
         self.jitted.clear_cache()
         self.nested.clear_cache()
 
-    def _load_or_compile(self, key, args, kwargs, static, background: str | None = None):
+    def _load_or_compile(self, key, args, kwargs, static, tuned_process: bool = False):
         """(executable, whether it is the tuned form): loaded from disk (the tuned form first), else compiled here
-        and written; a program with a tuned form then starts its background compilation. `background`: in a
-        process of jtotp's own, the form it compiles ("tuned" or "plain"), which it only writes."""
+        and written; a program with a tuned form then starts its background compilation."""
         from jax.experimental import serialize_executable
 
         folder = directory()
-        if folder is not None and background is None:
-            self._await_elsewhere(key)
-        forms = {"tuned": (True,), "plain": (False,)}.get(background, (True, False) if self._tunable() else (False,))
-        for tuned in forms:
+        for tuned in ((True,) if tuned_process else (True, False) if self._tunable() else (False,)):
             path = self._path(key, tuned)
             if folder is not None and path.is_file():
                 _prepare_custom_calls()
@@ -292,34 +248,34 @@ class Program:
                     path.unlink(missing_ok=True)
         exe = self.jitted.lower(*args, **kwargs, **static).compile()
         COMPILED.append(self.name)
-        tuned = background == "tuned"
+        path = self._path(key, tuned_process)
         if folder is not None:
             try:
                 blob = pickle.dumps(serialize_executable.serialize(exe))
                 folder.mkdir(parents=True, exist_ok=True)
                 with tempfile.NamedTemporaryFile(dir=folder, delete=False) as f:  # atomic: no half-written file
                     f.write(blob)
-                os.replace(f.name, self._path(key, tuned))
+                os.replace(f.name, path)
             except Exception:  # an unwritable cache costs the next process a compilation, nothing more
                 pass
-            if background is None:
+            if not tuned_process:
                 self.compile_in_background(*args, **kwargs, **static)
-        return exe, tuned
+        return exe, tuned_process
 
 
-def compiling(name: str | None = None) -> bool:
-    """Whether a background compilation that this process started (of the program `name`, or of any) still runs."""
-    return any(child.poll() is None for program, child in _BACKGROUND if name in (None, program))
+def compiling() -> bool:
+    """Whether a background compilation that this process started still runs."""
+    return any(child.poll() is None for child in _BACKGROUND)
 
 
 def wait_compiled(timeout: float | None = None) -> bool:
-    """Waits until the background compilations that this process started (in processes of jtotp's own: the IPM's
-    tuned form, a gradient's pull-back through MJX; on a thread: its pull-back through the spline,
-    `in_background`) have ended, at most `timeout` seconds; the next call then runs what they compiled. For
-    benchmarks, and for deployments that warm a machine once. Returns whether none is still running."""
+    """Waits until the background compilations that this process started (the IPM's tuned form in processes of
+    jtotp's own, a gradient's pull-back through the spline on a thread: `in_background`) have ended, at most `timeout` seconds; the
+    next call then runs what they compiled. For benchmarks, and for deployments that warm a machine once.
+    Returns whether none is still running."""
     end = None if timeout is None else time.monotonic() + timeout
     left = lambda: None if end is None else max(0.0, end - time.monotonic())
-    for _, child in _BACKGROUND:
+    for child in _BACKGROUND:
         try:
             child.wait(left())
         except subprocess.TimeoutExpired:
@@ -370,16 +326,6 @@ def in_chunks(program, size: int, batched, *shared, **static):
     return jax.tree_util.tree_map(lambda *p: np.concatenate(p)[:n], *parts)
 
 
-def _cpu_seconds(pid: int) -> float | None:
-    """The CPU time that process `pid` has used (Linux's /proc), or None where it cannot be read."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
-    except (OSError, ValueError, IndexError):
-        return None
-
-
 def cpu_cores() -> int:
     """The cores this process may run on (its affinity: a single-thread Ray actor or a pinned benchmark has one),
     not the machine's."""
@@ -427,29 +373,22 @@ def _prepare_custom_calls() -> None:
 
 
 def _compile_from_spec(marker: str) -> None:
-    """The background process of `Program.compile_in_background` and `precompile`: finds the program (`where`),
-    rebuilds inputs of the recorded shapes and dtypes (weak-typed scalars from Python numbers, as the caller's
-    were), compiles the recorded form into the disk cache."""
+    """The background process of `Program.compile_in_background`: rebuilds inputs of the recorded shapes and
+    dtypes (weak-typed scalars from Python numbers, as the caller's were), compiles into the disk cache."""
     import importlib
 
     spec = pickle.loads(pathlib.Path(marker).read_bytes())
     try:
-        where = spec["where"]
-        if isinstance(where, str):
-            module, attr = where.split(":")
-            program = getattr(importlib.import_module(module), attr)
-        else:
-            build, build_args = where
-            program = build(*build_args)
+        module, attr = spec["where"].split(":")
+        program = getattr(importlib.import_module(module), attr)
         with jax.enable_x64(True):
             leaves = [(0 if "int" in dtype else 0.0) if weak and shape == () else jnp.zeros(shape, dtype)
                       for shape, dtype, weak in spec["avals"]]
             args, kwargs = jax.tree_util.tree_unflatten(spec["tree"], leaves)
             static, tree, flat = program._split(args, {**kwargs, **spec["static"]})
             key = program.key(static, tree, flat)
-            # else jtotp or jax changed under it
-            if key == spec["key"] and not program._path(key, spec["tuned"]).is_file():
+            if key == spec["key"] and not program._path(key, True).is_file():  # else jtotp or jax changed under it
                 args, kwargs = jax.tree_util.tree_unflatten(tree, _placed(flat))  # laid out as the caller's
-                program._load_or_compile(key, args, kwargs, static, "tuned" if spec["tuned"] else "plain")
+                program._load_or_compile(key, args, kwargs, static, tuned_process=True)
     finally:
         pathlib.Path(marker).unlink(missing_ok=True)

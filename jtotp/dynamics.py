@@ -372,18 +372,7 @@ class Robot:
         forward, tag = ((self._coefficients, "coefficients") if name == "coefficients" else
                         (self._tool, f"tool-{self.tool_site}"))
         return self._shared(f"{tag}-vjp", lambda: _cache.Program(
-            functools.partial(_pull, forward.fn), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT,
-            where=(_pull_back_program, (self, name))))
-
-    def precompile_pull_back(self, name: str = "coefficients") -> bool:
-        """Starts the compilation of a pull-back program (`pull_back_program`) in a low-priority process of
-        jtotp's own, into the disk cache (`_cache.Program.precompile`), for the shapes of its calls: a gradient
-        step that first meets active torque or tool rows then waits for it, or loads it, instead of compiling it
-        (about 18 s on 2 cores) while its own compilations run. Returns whether a process was started."""
-        n, widths = self.vjp_chunk, (self.dof,) * 3 if name == "coefficients" else (3, 3)
-        zeros = [np.zeros((n, w)) for w in (self.dof,) * 3 + widths]
-        with jax.enable_x64(True):
-            return self.pull_back_program(name).precompile(*zeros)
+            functools.partial(_pull, forward.fn), f"mjx-{tag}-vjp-{self.key[:16]}", compiler_options=_xla.GRADIENT))
 
     def _chunked(self, program, chunk, q, *rest):
         """program's outputs (..., width) for numpy arrays (..., width) (states first), in chunks of `chunk` rows
@@ -407,11 +396,6 @@ class Robot:
         """States per compiled MJX pull-back call: small on a CPU, where one path of a gradient step (N = 100) is
         101 states, and a reverse pass over padding costs as much as one over the path."""
         return 32 if jax.default_backend() == "cpu" else 65536
-
-
-def _pull_back_program(robot: Robot, name: str):
-    """`robot.pull_back_program(name)`: how a process of jtotp's own finds it (`_cache.Program.precompile`)."""
-    return robot.pull_back_program(name)
 
 
 def _pull(terms, q, dq, ddq, *cotangent):

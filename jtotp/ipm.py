@@ -1326,4 +1326,4 @@ def _solve_chunks(arrays, count, newton, outer, tol, chunk=GPU_CHUNK, rows_per_n
 
 _solve = _cache.Program(_solve_chunks, "ipm", static_argnames=("newton", "outer", "chunk", "rows_per_node", "unroll",
                                                                "share", "solver"),
-                        where="jtotp.ipm:_solve", tuned=_xla.whole_loops)
+                        tuned=("jtotp.ipm:_solve", _xla.whole_loops))

@@ -23,7 +23,7 @@ from . import path as path_mod
 from . import _cache, constraints, dense, result, samples, slp, trajectory
 from . import ends as ends_mod
 from .backend import HighsBackend
-from .ipm import NO_START, NOT_STARTED, IpmBackend, _solve as _ipm_program
+from .ipm import NO_START, NOT_STARTED, IpmBackend
 from .limits import TOOL_KINDS, Limits, normalise
 from .result import RetimeResult, Status
 
@@ -57,12 +57,12 @@ class _WhenCompiled:
         """The IPM where ready, else HiGHS; then the tuned form's background compilation is appended to
         `deferred` (started at once without it), for the caller to start once its own solve is done: on two
         cores it slowed a first call by 1.3x while HiGHS solved. A program once ready stays so (`_READY`); for
-        a small batch, while a compilation of the IPM that this process started runs, nothing new is to be found
-        on disk: both checks (about 3 ms, a path's packing and the cache's key) are skipped."""
+        a small batch, while a compilation that this process started runs, nothing new is to be found on disk:
+        both checks (about 3 ms, a path's packing and the cache's key) are skipped."""
         key = (self.small, _signature(problems))
         if key in _READY:
             return self.ipm
-        if self.small and _cache.compiling(_ipm_program.name):
+        if self.small and _cache.compiling():
             return HighsBackend()
         if self.ipm.ready(problems, tuned=self.small):
             _READY.add(key)

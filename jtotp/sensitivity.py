@@ -238,24 +238,14 @@ _PREPARED = set()  # the gradients whose spline pull-back this process has prepa
 def _prepare_gradient(static: _Static, shape) -> None:
     """Compiles (or loads) the gradient's pull-back through the spline (about 2 s to compile) in the background
     while the forward solve runs: it depends on the shapes alone, every gradient needs it, and XLA compiles
-    without holding the GIL. Once per process for a grid and path shape (W, dof). The pull-back through MJX
-    (18 s to compile on 2 cores) is needed only by a step whose torque or tool rows are active (`Robot._pull_back`;
-    none of the 16 bundled paths' are at the data sheet's limits and jerk 1000): compiled on a thread beside the
-    forward solve, it added 5-8 s to a first step that had no use for it (and slowed the steps after it), so it
-    is compiled by a low-priority process of jtotp's own (`Robot.precompile_pull_back`), which only takes the
-    cores that this process leaves idle; a step that needs it waits for it, and its lowering (5 s of Python) and
-    compilation then overlap this process's own (`benchmarks/bench_first_call.py`, case "active torque")."""
+    without holding the GIL. Once per process for a grid and path shape (W, dof). Not the pull-back through
+    MJX (12 s to compile): a step needs it only where torque or tool rows are active (`Robot._pull_back`), as
+    none of the 16 bundled paths' are at the data sheet's limits and jerk 1000; compiled beside the forward
+    solve it added 5-8 s to a first step that had no use for it, and took 6-7 s off one that had (2 cores; measured ad hoc in session 19, not by a script in benchmarks/)."""
     key = (shape, static.s, static.knots, static.bc_type)
     if key in _PREPARED:
         return
     _PREPARED.add(key)
-    robot = static.robot
-    if robot is not None:
-        kinds = {constraints.FAMILIES[name][0] for name in static.names}
-        if kinds & {"torque", "torque_rate"}:
-            robot.precompile_pull_back("coefficients")
-        if kinds & set(TOOL_KINDS):
-            robot.precompile_pull_back("tool")
     (n_waypoints, dof), chunk, n1 = shape, _spline_chunk(), len(static.s)
     knots = None if static.knots is None else np.asarray(static.knots)
     _cache.in_background([lambda: _spline_cotangents.prepare(

@@ -198,7 +198,7 @@ def test_backend_none_remembers_a_ready_ipm_and_skips_checks_while_compiling(mon
     monkeypatch.setattr(jtotp.IpmBackend, "compile_in_background", lambda self, p: True)
     monkeypatch.setattr(mod, "_READY", set())
     running = [True]
-    monkeypatch.setattr(mod._cache, "compiling", lambda name=None: running[0] and name == "ipm")
+    monkeypatch.setattr(mod._cache, "compiling", lambda: running[0])
     s = np.linspace(0.0, 1.0, 11)
     dq = np.ones((1, 11, 2))
     path = {"path": constraints.Affine(dq, np.zeros_like(dq), np.zeros_like(dq))}

@@ -1,14 +1,12 @@
 """What jtotp does to the user's process, each in a fresh interpreter: importing and calling it changes no
 `jax.config` value and no XLA_FLAGS; a second call of equal shapes compiles nothing; a second process loads
-jtotp's programs from the disk cache instead of compiling them, with the same results; a gradient step that needs
-the pull-back through MJX waits for the process of jtotp's own that compiles it; the IPM switches to its tuned
+jtotp's programs from the disk cache instead of compiling them, with the same results; the IPM switches to its tuned
 form once a process of jtotp's own has compiled it, and the default backend takes it then."""
 
 import json
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 
@@ -38,9 +36,8 @@ for k, w in enumerate((paths, paths[::-1].copy())):  # equal shapes, other value
         jnp.asarray(w))
     out[f"gradient_{k}"] = len(compiles) - before
     out[f"T_{k}"], out[f"g_{k}"] = res.duration.tolist(), np.asarray(g).ravel().tolist()
-jtotp.wait_compiled()  # what the gradient's first step began in the background (the pull-backs) is done
+jtotp.wait_compiled()  # what the gradient's first step began in the background (the spline's pull-back) is done
 out["programs"] = _cache.COMPILED
-out["background"] = [name for name, _ in _cache._BACKGROUND]
 """
 
 
@@ -81,67 +78,12 @@ def test_second_calls_compile_nothing_and_a_second_process_loads_from_the_cache(
     # each once: the pull-back that the gradient's first step prepares on a thread is not compiled again by it
     assert len(first["programs"]) == len(set(first["programs"])), first["programs"]
     assert any(p.endswith("-vjp") or "-vjp-" in p for p in first["programs"]), first["programs"]
-    # on disk: what it compiled, and the pull-back through MJX, which a process of jtotp's own compiled ahead
-    # (`Robot.precompile_pull_back`: these paths' torque rows are not active, so no step needed it)
-    assert first["background"] == [n for n in first["background"] if n.startswith("mjx-coefficients-vjp")] != []
-    on_disk = sorted(p.name.rsplit("-", 1)[0] for p in tmp_path.iterdir())
-    assert on_disk == sorted(first["programs"] + first["background"]), (on_disk, first)
+    assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == sorted(n.split("-")[0] for n in first["programs"])
     # a second process compiles none of jtotp's programs: it loads them, and computes the same numbers
     second = run(code, tmp_path)
-    assert second["programs"] == [] and second["background"] == [], second
+    assert second["programs"] == [], second["programs"]
     for k in ("T_0", "T_1", "g_0", "g_1"):
         np.testing.assert_array_equal(second[k], first[k])
-
-
-def test_a_step_with_active_torque_rows_waits_for_the_pull_back_that_a_process_of_jtotps_own_compiles(tmp_path):
-    """The first gradient step whose torque rows are active (bundled path 5 at half the data sheet's torque limits)
-    does not compile the pull-back through MJX itself: a low-priority process of jtotp's own compiles it from the
-    step's start, and the step waits for it. Its gradient is that of a process that compiled it in the step (the
-    disk cache off), to the last bit."""
-    code = PRELUDE + """
-import jtotp
-from jtotp import _cache
-from jtotp.examples import example_paths
-robot = jtotp.Robot.default()
-limits = robot.limits.replace(jerk=np.full(7, 1000.0), torque_rate=None, torque=0.5 * robot.limits.torque)
-T, g = jax.value_and_grad(lambda v: jtotp.motion_time(v, limits, robot=robot, n_grid=30, backend="highs"))(
-    jnp.asarray(example_paths()[5]))
-vjp = [n for n in _cache.COMPILED + [name for name, _ in _cache._BACKGROUND] if "coefficients-vjp" in n]
-jtotp.wait_compiled()
-print(json.dumps({"T": float(T), "g": np.asarray(g).ravel().tolist(), "here": _cache.COMPILED,
-                  "background": [name for name, _ in _cache._BACKGROUND], "vjp": vjp}))
-"""
-    ahead = run(code, tmp_path)
-    here = run(code, "off")
-    assert ahead["vjp"] and not any("coefficients-vjp" in n for n in ahead["here"]), ahead
-    assert ahead["background"] == ahead["vjp"], ahead
-    assert any("coefficients-vjp" in n for n in here["here"]) and here["background"] == [], here
-    assert np.any(np.asarray(ahead["g"]) != 0)
-    assert (ahead["T"], ahead["g"]) == (here["T"], here["g"])
-
-
-def test_a_wait_for_a_compiling_process_stops_one_that_gets_no_cpu(monkeypatch, tmp_path):
-    """`Program._await_elsewhere`: a process of jtotp's own that compiles what a call needs is waited for while it
-    runs, and stopped once it gets no CPU (other work of the caller's process taking every core; here a process
-    that sleeps), after which the caller compiles."""
-    from jtotp import _cache
-
-    monkeypatch.setattr(_cache, "STALL_S", 0.5)
-    program = _cache.Program(lambda x: x, "test-wait")
-    busy = subprocess.Popen([sys.executable, "-c", "import time\nt = time.process_time()\n"
-                             "while time.process_time() - t < 2: pass"])
-    program._elsewhere["busy"] = busy, tmp_path / "busy.compiling"
-    program._await_elsewhere("busy")
-    assert busy.returncode == 0  # ran to its end: it was using the CPU
-    idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    marker = tmp_path / "idle.compiling"
-    marker.touch()
-    program._elsewhere["idle"] = idle, marker
-    t0 = time.monotonic()
-    program._await_elsewhere("idle")
-    assert idle.returncode is not None and idle.returncode != 0 and time.monotonic() - t0 < 30
-    assert not marker.exists()  # the next process may start another compilation
-    assert program._elsewhere == {}
 
 
 def test_the_ipm_switches_to_its_tuned_form_compiled_by_a_process_of_its_own(tmp_path):
