@@ -306,8 +306,9 @@ def in_background(jobs, name: str) -> None:
 def in_chunks(program, size: int, batched, *shared, **static):
     """program(*chunk, *shared, **static) for the arrays `batched` (n, ...) in calls of exactly `size` rows, the
     last chunk padded with copies of the input's first row: a row's outputs then depend on neither n nor (measured for the
-    MJX, tests/test_shards.py) its place in a chunk or the other rows. The chunks run on threads on a
-    CPU (XLA releases the GIL; one call keeps one core busy), else are all dispatched before the first is fetched.
+    MJX, tests/test_shards.py) its place in a chunk or the other rows. On a CPU with several cores the chunks run
+    on threads (XLA releases the GIL; one call keeps one core busy) and the outputs are read in place
+    (`np.asarray`); else all are dispatched before the first is fetched.
     Returns the outputs' pytree as numpy arrays of n rows."""
     n = len(batched[0])
     pad = -n % size
@@ -318,11 +319,14 @@ def in_chunks(program, size: int, batched, *shared, **static):
             return program(*(a[i:i + size] for a in batched), *shared, **static)
 
     starts = range(0, n + pad, size)
-    if jax.default_backend() == "cpu" and len(starts) > 1:
-        with concurrent.futures.ThreadPoolExecutor(min(len(starts), cpu_cores())) as pool:
-            parts = list(pool.map(lambda i: jax.device_get(part(i)), starts))
+    cpu = jax.default_backend() == "cpu"
+    workers = min(len(starts), cpu_cores()) if cpu else 1
+    if workers > 1:
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            parts = list(pool.map(lambda i: jax.tree_util.tree_map(np.asarray, part(i)), starts))
     else:
-        parts = jax.device_get([part(i) for i in starts])
+        parts = [part(i) for i in starts]
+        parts = [jax.tree_util.tree_map(np.asarray, p) for p in parts] if cpu else jax.device_get(parts)
     return jax.tree_util.tree_map(lambda *p: np.concatenate(p)[:n], *parts)
 
 
