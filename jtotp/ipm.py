@@ -47,6 +47,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
+import threading
 import time
 
 import jax
@@ -202,9 +203,9 @@ class IpmBackend:
                 return None
             with jax.enable_x64(True):  # a thread-local setting
                 # numpy: one transfer per call; a full group is a slice (the tasks are ranges), not a copy
-                take = (slice(idx[0], idx[-1] + 1) if len(idx) == rows else
-                        np.concatenate([idx, np.full(rows - len(idx), idx[-1])]))
-                out = _solve({k: v[take] for k, v in arrays.items()}, len(idx), **opts)
+                group = ({k: v[idx[0]:idx[-1] + 1] for k, v in arrays.items()} if len(idx) == rows else
+                         _group(arrays, idx, rows, opts["chunk"]))
+                out = _solve(group, len(idx), **opts)
                 # on a CPU np.asarray reads each output in place (device_get's copies cost 0.1 ms per call); on
                 # an accelerator device_get starts every copy before it waits for the first
                 out = out if jax.default_backend() == "cpu" else jax.device_get(out)
@@ -224,6 +225,25 @@ class IpmBackend:
         out = {k: np.concatenate([fill(o, idx, k) for o, idx in zip(outs, tasks)]) for k in done}
         out["not_started"] = np.concatenate([np.full(len(idx), o is None) for o, idx in zip(outs, tasks)])
         return out
+
+
+_GROUPS = threading.local()  # per thread: the buffers of its last group of fewer paths than a call holds (`_group`)
+
+
+def _group(arrays: dict, idx: np.ndarray, rows: int, chunk: int) -> dict:
+    """The packed arrays' paths idx, fewer than `rows`, as the `rows` paths of one call. The solver reads only the
+    chunks that hold the first len(idx) paths (`_solve_chunks`): their other rows are copies of the last path, and
+    the rest is left as the buffers hold it, kept per thread for the last shape and overwritten in place (on a
+    CPU they then reach the solver without a copy; one path's group of 32 built by indexing took about 1 ms)."""
+    key = (rows,) + tuple((k, v.shape[1:], v.dtype.str) for k, v in arrays.items())
+    held = getattr(_GROUPS, "held", None)
+    if held is None or held[0] != key:
+        held = _GROUPS.held = key, {k: np.zeros((rows,) + v.shape[1:], v.dtype) for k, v in arrays.items()}
+    read = -(-len(idx) // chunk) * chunk
+    fill = np.concatenate([idx, np.full(read - len(idx), idx[-1])])
+    for k, v in arrays.items():
+        held[1][k][:read] = v[fill]
+    return held[1]
 
 
 @dataclasses.dataclass(frozen=True)
