@@ -52,6 +52,10 @@ JERK_FREE_GAP = 1e-4
 # gap (relative to dt_k): the later LPs of a path carried 200 new rows each, most of them where the model was
 # exact already, and HiGHS's time per warm LP grows with its rows.
 CUT_SKIP = 0.1
+# Where no second-order row bounds x (a jerk or torque-rate limit alone), the jerk-free LP is unbounded. It only
+# starts the third-order phase, whose tangent rows bound x: it is solved with x <= OPEN_CAP there (nondimensional
+# units, 30 times the speed that the limits suggest), a start that the third-order phase scales into its rows.
+OPEN_CAP = 1e3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,8 +99,9 @@ def _violation(lower, value, upper):
 
 
 def feasible(p: Problem, x: np.ndarray, rtol: float = 1e-9, third: bool = True) -> bool:
-    """Do the true (nonlinear) rows hold at x, to `rtol` relative to each row's bound?"""
-    if np.any(x > p.x_cap * (1 + rtol)) or np.any(x < _floor(p) * (1 - rtol)):
+    """Do the true (nonlinear) rows hold at x, to `rtol` relative to each row's bound? (Never at a profile that is
+    not finite: its rows' values are NaN, which no comparison flags.)"""
+    if not np.all(np.isfinite(x)) or np.any(x > p.x_cap * (1 + rtol)) or np.any(x < _floor(p) * (1 - rtol)):
         return False
     for f in p.second:
         if _violation(f.lower, f.sides(x), f.upper) > rtol:
@@ -315,9 +320,13 @@ def _scaled_feasible(p: Problem, x: np.ndarray, third: bool = True):
     return None
 
 
-def _uniform_point(p: Problem):
-    """A strictly positive profile satisfying the second-order rows (x = c on the interior nodes), or None."""
-    return _scaled_feasible(p, _with_ends(p, np.full(p.n - 1, np.min(p.x_cap[1:-1]))), third=False)
+def _uniform_point(p: Problem, near: np.ndarray):
+    """A strictly positive profile satisfying the second-order rows (x = c on the interior nodes), or None; c is
+    searched down from the smallest cap, or where every cap is infinite (no velocity limit) from the largest
+    finite x of the profile `near`."""
+    caps, inner = p.x_cap[1:-1], near[1:-1]
+    level = np.min(caps) if np.any(np.isfinite(caps)) else np.max(inner[np.isfinite(inner)], initial=1.0)
+    return _scaled_feasible(p, _with_ends(p, np.full(p.n - 1, level)), third=False)
 
 
 THIRD_ORDER = ("slp", "tangent", "pseudo")
@@ -351,6 +360,10 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     lp = backend.model(np.concatenate([-weight, np.zeros(n)]), np.concatenate([x_min, np.zeros(n)]),
                        np.concatenate([p.x_cap[1:-1], np.full(n, np.inf)]), rows)
     status = lp.solve()
+    open_ = p.third and not np.all(np.isfinite(p.x_cap[1:-1])) and status == LPStatus.ERROR
+    if open_:  # unbounded without the third-order rows: bounded for the jerk-free phase only (OPEN_CAP)
+        lp.change_col_bounds(np.arange(ny), x_min, np.minimum(p.x_cap[1:-1], OPEN_CAP))
+        status = lp.solve()
     while roots and status == LPStatus.INFEASIBLE and np.any(x_lin[1:-1] > x_min):
         # the tangents' intercepts may leave no room at all: take them lower (at x_min they hold x = x_min)
         x_lin = _with_ends(p, np.maximum(x_lin[1:-1] / 64, x_min))
@@ -363,7 +376,7 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
     if np.any(xbar[1:-1] <= 2 * x_min):
         # a vertex at rest inside the path has no finite tangent of dt there: move into the interior (sqrt terms
         # make the true rows' set non-convex: the midpoint only where it satisfies them)
-        inner = _uniform_point(p)
+        inner = _uniform_point(p, xbar)
         if inner is not None:
             mid = 0.5 * (xbar + inner)
             xbar = mid if not roots or feasible(p, mid, 0.0, third=False) else inner
@@ -387,6 +400,8 @@ def solve(p: Problem, backend, *, tol: float = 1e-9, max_iter: int = 100, duals:
                                     "kept); no profile kept"))
             xbar = scaled
         return Solution(xbar, loop.status, ok, loop.iterations, loop.gap, True, mult, timed_out=loop.timed_out)
+    if open_:
+        lp.change_col_bounds(np.arange(ny), x_min, p.x_cap[1:-1])
     link, third_rows = _add_third(lp, p, col, ny + n)
     start_ok = feasible(p, xbar)
     if third_order != "slp":

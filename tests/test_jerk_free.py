@@ -47,3 +47,18 @@ def test_matches_slsqp_optimum(scale):
         t_ref, _, worst = slsqp_time(wps[b], res.s, V, A, z0=np.full(49, 0.05))
         assert worst >= -1e-9  # SLSQP's own success flag is unreliable: check its constraints instead
         assert abs(res.duration[b] - t_ref) <= 1e-6 * t_ref
+
+
+@pytest.mark.parametrize("backend", ["highs", "ipm"])
+def test_an_acceleration_limit_alone_on_a_path_that_turns(backend):
+    """No velocity limit, so no cap on x is finite, and the path turns back (q' = 0 inside it), where the first LP's
+    vertex rests: the SLP moves into the interior there, towards a uniform profile, which was infinite (a NaN,
+    SOLVER_ERROR). Against the SLSQP solve of the same discrete problem (the paper's rows, `jerk_sides="forward"`)."""
+    wp = np.array([[0.0], [0.5], [1.2], [0.8]])
+    res = jtotp.retime(wp, jtotp.Limits(acceleration=3.0), n_grid=30, backend=backend)
+    assert res.ok, res.message
+    ratios, _ = worst_ratios(wp, res.s, res.x, a=3.0)
+    assert ratios["acceleration"] <= 1 + 1e-9
+    t_ref, _, worst = slsqp_time(wp, res.s, np.inf, 3.0, z0=np.full(29, 0.3))
+    assert worst >= -1e-9
+    assert abs(res.duration - t_ref) <= 1e-9 * t_ref

@@ -43,6 +43,21 @@ def test_without_boundary_rows_the_discrete_problem_is_too_fast():
     assert res.duration < t_ref * 0.95  # the acceleration jumps at the ends: about 7% too fast
 
 
+@pytest.mark.parametrize("backend", ["highs", "ipm"])
+def test_a_jerk_limit_alone(backend):
+    """Neither velocity nor acceleration limited: without the third-order rows x is unbounded (HiGHS's first LP
+    failed: SOLVER_ERROR). The line approaches the jerk-limited optimum from below, Ruckig's with its velocity and
+    acceleration unbounded (1e9): T = (32 L / J)^(1/3)."""
+    t_ref = ruckig_duration(L, 1e9, 1e9, J)
+    assert t_ref == pytest.approx((32 * L / J) ** (1 / 3), rel=1e-12)
+    wp = np.array([[0.0], [L]])
+    res = jtotp.retime(wp, jtotp.Limits(jerk=J), n_grid=200, backend=backend)
+    assert res.ok, res.message
+    ratios, _ = worst_ratios(wp, res.s, res.x, j=J)
+    assert max(ratios.values()) <= 1 + 1e-9
+    assert t_ref * (1 - 0.002) <= res.duration <= t_ref  # 1.2e-3 below it at N = 200 (6e-4 at 400)
+
+
 @pytest.mark.parametrize("k", [0.1, 3.0, 1e3])
 def test_time_scaling_invariance(k):
     rng = np.random.default_rng(17)
