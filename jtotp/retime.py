@@ -350,7 +350,9 @@ def solve_batch(waypoints, limits: Limits, knots=None, n_grid: int = 100, grid=N
     def _cap_name(i, k):
         """Which limit caps path i's speed at node k: the joint velocity limit of the joint that binds, or the
         tool-speed limit."""
-        vel = np.abs(batch.dq[i, k]) / np.broadcast_to(bounds.upper["velocity"], batch.dq.shape[::2])[i]
+        # the side that a forward motion meets: the upper limit where q' > 0, the lower one where q' < 0
+        dq, per_path = batch.dq[i, k], lambda v: np.broadcast_to(v, batch.dq.shape[::2])[i]
+        vel = np.abs(dq) / np.where(dq >= 0, per_path(bounds.upper["velocity"]), -per_path(bounds.lower["velocity"]))
         joint = f"velocity limit of joint {names[int(np.argmax(vel))]!r}"
         if batch.tool is None or not bounds.has("tool_speed"):
             return joint

@@ -157,6 +157,19 @@ def test_infeasible_end_states_say_where_and_why(backend):
     assert "the acceleration limit of joint 'q0' at node" in res.message and "(s = " in res.message, res.message
 
 
+def test_a_start_too_fast_names_the_joint_whose_side_of_its_limit_binds():
+    """Asymmetric velocity limits: joint q0 moves down against its lower limit -0.5, q1 up against its upper 0.8;
+    q0's binds (0.6 > 0.5, 0.6 < 0.8), and so does its mirror image's (it named q1 when only the upper limits were
+    read)."""
+    w = np.array([[0.0, 0.0], [-0.5, 0.5], [-1.0, 1.0]])
+    for sign in (1.0, -1.0):
+        lower, upper = np.array([-0.5, -10.0]), np.array([10.0, 0.8])
+        lim = jtotp.Limits(velocity=(lower, upper) if sign > 0 else (-upper, -lower))
+        res = jtotp.retime(sign * w, lim, n_grid=30, backend="highs", start_velocity=sign * np.array([-0.6, 0.6]))
+        assert res.status == jtotp.Status.INFEASIBLE
+        assert "velocity limit of joint 'q0'" in res.message, res.message
+
+
 def test_bad_boundary_states_are_errors():
     w = np.array([[0.0, 0.0], [1.0, 1.0]])
     with pytest.raises(ValueError, match=r"start_velocity of path 0 is 45 degrees"):
