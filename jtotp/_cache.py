@@ -321,12 +321,13 @@ def in_chunks(program, size: int, batched, *shared, **static):
     starts = range(0, n + pad, size)
     cpu = jax.default_backend() == "cpu"
     workers = min(len(starts), cpu_cores()) if cpu else 1
+    read = lambda out: jax.tree_util.tree_map(np.asarray, out)
     if workers > 1:
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            parts = list(pool.map(lambda i: jax.tree_util.tree_map(np.asarray, part(i)), starts))
+            parts = list(pool.map(lambda i: read(part(i)), starts))
     else:
         parts = [part(i) for i in starts]
-        parts = [jax.tree_util.tree_map(np.asarray, p) for p in parts] if cpu else jax.device_get(parts)
+        parts = [read(p) for p in parts] if cpu else jax.device_get(parts)
     return jax.tree_util.tree_map(lambda *p: np.concatenate(p)[:n], *parts)
 
 

@@ -234,7 +234,8 @@ def _group(arrays: dict, idx: np.ndarray, rows: int, chunk: int) -> dict:
     """The packed arrays' paths idx, fewer than `rows`, as the `rows` paths of one call. The solver reads only the
     chunks that hold the first len(idx) paths (`_solve_chunks`): their other rows are copies of the last path, and
     the rest is left as the buffers hold it, kept per thread for the last shape and overwritten in place (on a
-    CPU they then reach the solver without a copy; one path's group of 32 built by indexing took about 1 ms)."""
+    CPU they then reach the solver without a copy; one path's group of 32 built by indexing took about 1 ms at
+    N = 100, measured ad hoc in session 28)."""
     key = (rows,) + tuple((k, v.shape[1:], v.dtype.str) for k, v in arrays.items())
     held = getattr(_GROUPS, "held", None)
     if held is None or held[0] != key:

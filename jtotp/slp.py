@@ -323,7 +323,7 @@ def _scaled_feasible(p: Problem, x: np.ndarray, third: bool = True):
 def _uniform_point(p: Problem, near: np.ndarray):
     """A strictly positive profile satisfying the second-order rows (x = c on the interior nodes), or None; c is
     searched down from the smallest cap, or where every cap is infinite (no velocity limit) from the largest
-    finite x of the profile `near`."""
+    finite x of the profile `near` (at least 1, nondimensional)."""
     caps, inner = p.x_cap[1:-1], near[1:-1]
     level = np.min(caps) if np.any(np.isfinite(caps)) else np.max(inner[np.isfinite(inner)], initial=1.0)
     return _scaled_feasible(p, _with_ends(p, np.full(p.n - 1, level)), third=False)
