@@ -272,7 +272,8 @@ class Robot:
         Three inverse-dynamics (RNE) passes over one kinematics pass: tau(q, 0, 0) = g, tau(q, 0, q') = m + g,
         tau(q, q', q'') = c + g, as MuJoCo's mj_inverse without passive forces (friction is a family of its own).
         RNE's inertia term leaves the joints' rotor inertia (MJCF `armature`) out, which the mass matrix holds:
-        it is added here."""
+        it is added here. At qvel = 0 the velocity terms that `com_vel` computes, cvel and cdof_dot, are zero:
+        they are set so, not computed (a seventh of the node's time)."""
         mjx, mx = _mjx(), self._mjx_model
         qadr, vadr, template = self._constants
         nv = self.mj_model.nv
@@ -280,7 +281,7 @@ class Robot:
         full = lambda values: jnp.zeros(nv, values.dtype).at[vadr].set(values)
         d = mjx.make_data(mx).replace(qpos=template.at[qadr].set(q))
         d = mjx.com_pos(mx, mjx.kinematics(mx, d))
-        still = mjx.com_vel(mx, d)  # qvel = 0
+        still = d.replace(cvel=jnp.zeros_like(d.cvel), cdof_dot=jnp.zeros_like(d.cdof_dot))  # qvel = 0
         g = mjx.rne(mx, still).qfrc_bias[vadr]
         mg = mjx.rne(mx, still.replace(qacc=full(dq)), flg_acc=True).qfrc_bias[vadr] + armature * dq
         moving = mjx.com_vel(mx, d.replace(qvel=full(dq)))
