@@ -273,7 +273,7 @@ class Robot:
         tau(q, q', q'') = c + g, as MuJoCo's mj_inverse without passive forces (friction is a family of its own).
         RNE's inertia term leaves the joints' rotor inertia (MJCF `armature`) out, which the mass matrix holds:
         it is added here. At qvel = 0 the velocity terms that `com_vel` computes, cvel and cdof_dot, are zero:
-        they are set so, not computed (a seventh of the node's time)."""
+        they are set so, not computed (about a fifth to a third of the node's time, ad hoc)."""
         mjx, mx = _mjx(), self._mjx_model
         qadr, vadr, template = self._constants
         nv = self.mj_model.nv
