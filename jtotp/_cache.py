@@ -216,9 +216,16 @@ class Program:
         # Linux's SCHED_IDLE runs it only on a core that nothing else wants, where there is one; else nice 19
         code = ("import os, sys; os.nice(19); hasattr(os, 'SCHED_IDLE') and os.sched_setscheduler(0, os.SCHED_IDLE, "
                 "os.sched_param(0)); from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])")
-        _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
-                                            start_new_session=True, stdin=subprocess.DEVNULL,
-                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        spawn = lambda: _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
+                                                            start_new_session=True, stdin=subprocess.DEVNULL,
+                                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        # after this process's own compilations on threads (a gradient's pull-backs, which its step waits for):
+        # beside them, even at the lowest priority, the child slowed a first gradient step by 1.2-1.3x (2 cores, ad hoc)
+        busy = [thread for thread in _THREADS if thread.is_alive()]
+        if busy:
+            in_background([lambda: [thread.join() for thread in busy], spawn], "jtotp-deferred")
+        else:
+            spawn()
         return True
 
     def lower(self, *args, **kwargs):
@@ -264,25 +271,28 @@ class Program:
 
 
 def compiling() -> bool:
-    """Whether a background compilation that this process started still runs."""
-    return any(child.poll() is None for child in _BACKGROUND)
+    """Whether a background compilation that this process started still runs (or waits to start)."""
+    return (any(child.poll() is None for child in _BACKGROUND)
+            or any(thread.is_alive() and thread.name == "jtotp-deferred" for thread in _THREADS))
 
 
 def wait_compiled(timeout: float | None = None) -> bool:
     """Waits until the background compilations that this process started (the IPM's tuned form in processes of
-    jtotp's own, a gradient's pull-back through the spline on a thread: `in_background`) have ended, at most `timeout` seconds; the
+    jtotp's own, a gradient's pull-backs through the spline and MJX on threads: `in_background`) have ended, at most `timeout` seconds; the
     next call then runs what they compiled. For benchmarks, and for deployments that warm a machine once.
     Returns whether none is still running."""
     end = None if timeout is None else time.monotonic() + timeout
     left = lambda: None if end is None else max(0.0, end - time.monotonic())
-    for child in _BACKGROUND:
+    for thread in list(_THREADS):  # first: a deferred start of a process is one of them
+        thread.join(left())
+    if any(thread.is_alive() for thread in _THREADS):
+        return False
+    for child in list(_BACKGROUND):
         try:
             child.wait(left())
         except subprocess.TimeoutExpired:
             return False
-    for thread in _THREADS:
-        thread.join(left())
-    return not any(thread.is_alive() for thread in _THREADS)
+    return True
 
 
 def in_background(jobs, name: str) -> None:

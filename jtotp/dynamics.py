@@ -337,6 +337,32 @@ class Robot:
         m, c, g = jax.vmap(self._node)(*(a.reshape(-1, self.dof) for a in (q, dq, ddq)))
         return m.reshape(shape), c.reshape(shape), g.reshape(shape)
 
+    def host_coefficients(self, q, dq, ddq):
+        """(m, c, g) like `coefficients`, from MuJoCo C (`mj_inverse` at (q, 0, 0), (q, 0, q'), (q, q', q''), as
+        `_node` computes them in MJX) for numpy arrays (..., dof): no compilation, about 10 us a node. For the
+        tests that need no JAX program (`headroom`); the rows' and gradients' terms are `_node`'s."""
+        import mujoco
+
+        states = [np.asarray(a, np.float64).reshape(-1, self.dof) for a in (q, dq, ddq)]
+        n, nv = len(states[0]), self.mj_model.nv
+        qpos = np.repeat(self.qpos_template[None], n, axis=0)
+        qpos[:, self.qpos_index] = states[0]
+        full = np.zeros((3, 2, n, nv))  # (qvel, qacc) of the three calls
+        full[1, 1][:, self.dof_index], full[2, 0][:, self.dof_index], full[2, 1][:, self.dof_index] = (
+            states[1], states[1], states[2])
+        d = mujoco.MjData(self.mj_model)
+        views = d.qpos, d.qvel, d.qacc, d.qfrc_inverse  # the data's own arrays, taken once
+        taus = np.empty((3, n, nv))
+        for k in range(n):
+            views[0][:] = qpos[k]
+            for call in range(3):
+                views[1][:], views[2][:] = full[call, 0, k], full[call, 1, k]
+                mujoco.mj_inverse(self.mj_model, d)
+                taus[call, k] = views[3]
+        g = taus[0][:, self.dof_index]
+        out = taus[1][:, self.dof_index] - g, taus[2][:, self.dof_index] - g, g
+        return tuple(a.reshape(np.shape(q)) for a in out)
+
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""
         return self._chunked(self._coefficients, self.chunk, q, dq, ddq)

@@ -18,7 +18,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from . import _cache, constraints, timing
+from . import _cache, constraints, headroom, timing
 from . import ends as ends_mod
 from . import path as path_mod
 from .limits import KINDS, TOOL_KINDS, Limits, normalise, width
@@ -238,10 +238,8 @@ _PREPARED = set()  # the gradients whose spline pull-back this process has prepa
 def _prepare_gradient(static: _Static, shape) -> None:
     """Compiles (or loads) the gradient's pull-back through the spline (about 2 s to compile) in the background
     while the forward solve runs: it depends on the shapes alone, every gradient needs it, and XLA compiles
-    without holding the GIL. Once per process for a grid and path shape (W, dof). Not the pull-back through
-    MJX (12 s to compile): a step needs it only where torque or tool rows are active (`Robot._pull_back`), as
-    none of the 16 bundled paths' are at the data sheet's limits and jerk 1000; compiled beside the forward
-    solve it added 5-8 s to a first step that had no use for it, and took 6-7 s off one that had (2 cores; measured ad hoc in session 19, not by a script in benchmarks/)."""
+    without holding the GIL. Once per process for a grid and path shape (W, dof). The pull-back through MJX has
+    its own (`_prepare_pull_back`): a step needs it only where torque rows bind."""
     key = (shape, static.s, static.knots, static.bc_type)
     if key in _PREPARED:
         return
@@ -251,6 +249,51 @@ def _prepare_gradient(static: _Static, shape) -> None:
     _cache.in_background([lambda: _spline_cotangents.prepare(
         np.zeros((chunk, n_waypoints, dof)), *(np.zeros((chunk, n1, dof)) for _ in range(3)), np.asarray(static.s),
         knots, bc_type=static.bc_type)], "jtotp-prepare")
+
+
+_PULL_BACKS = set()  # the robot models whose gradient pull-back through MJX this process has prepared
+_TESTED = set()  # and those whose torque headroom it has tested from MuJoCo C (a first call: `_prepare_pull_back`)
+# a torque that can come within this share of its limit starts that compilation: the margin is for the later steps
+# of a descent, whose waypoints move (compiled inside one, it takes 11-17 s)
+NEAR = 0.9
+
+
+def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=None) -> None:
+    """Compiles (or loads) the gradient's pull-back through MJX (`Robot.pull_back_program`) on a thread of its own
+    where torque rows may bind (`headroom.torque_share` at least NEAR; torque-rate rows: always), once per process
+    and robot model. A step needs it only where they bind, and its compilation (11-17 s) then ran after the
+    forward solve's: here it runs beside that of MJX's coefficients (9-11 s), on the other core. The first call
+    for a robot tests the waypoints' splines (W, dof) or (B, W, dof) with MuJoCo C's terms (`host_coefficients`:
+    no compilation, before the solve); later ones the forward solve's own `samples` (after it; about 1.4 ms a
+    path). The tool site's pull-back still compiles where a step first needs it."""
+    robot = static.robot
+    families = {constraints.FAMILIES[name][0] for name in static.names}
+    if robot is None or robot.key in _PULL_BACKS or not families & {"torque", "torque_rate"}:
+        return
+    bounds = normalise(limits, robot.dof)
+    if bounds.has("torque_rate"):
+        near = True
+    elif not bounds.has("torque"):
+        return
+    elif samples is not None:
+        near = headroom.torque_share(samples.dyn, samples.dq, samples.ddq, bounds, robot.friction) >= NEAR
+    elif waypoints is not None and robot.key not in _TESTED:
+        _TESTED.add(robot.key)
+        s, knots = np.asarray(static.s), None if static.knots is None else np.asarray(static.knots)
+        near = False
+        for w in np.reshape(waypoints, (-1,) + np.shape(waypoints)[-2:]):  # until one path may reach its limit
+            p = path_mod.sample_spline(w, s, knots, static.bc_type)
+            dyn = robot.host_coefficients(p.q, p.dq, p.ddq)
+            if headroom.torque_share(dyn, p.dq, p.ddq, bounds, robot.friction) >= NEAR:
+                near = True
+                break
+    else:
+        return
+    if near:
+        _PULL_BACKS.add(robot.key)
+        zeros = np.zeros((robot.vjp_chunk, robot.dof))
+        _cache.in_background([lambda: robot.pull_back_program("coefficients").prepare(*[zeros] * 6)],
+                             "jtotp-prepare-mjx")
 
 
 def _samples(waypoints, s, knots, bc_type):
@@ -336,13 +379,18 @@ def motion_time(waypoints, limits: Limits, robot=None, knots=None, n_grid: int =
     friction = None if robot is None or robot.friction is None else tuple(tuple(v.tolist()) for v in robot.friction)
     static = _Static(tuple(s.tolist()), None if knots is None else tuple(knots.tolist()), bc_type, names, treedef,
                      None if robot is None else robot.key, friction, robot, flags)
-    if values is not None and isinstance(wp, jax.core.Tracer):  # differentiated with known values
+    differentiated = values is not None and isinstance(wp, jax.core.Tracer)  # with known values
+    if differentiated:
+        known = jax.tree_util.tree_unflatten(treedef, values[1:1 + len(leaves)])
         _prepare_gradient(static, wp.shape[-2:])
+        _prepare_pull_back(static, known, waypoints=values[0])
     states = None  # the forward solve's, for the Lagrangian (`_lagrangian_gradients`)
     if values is not None:
         (T, status, x, mu), solved = host.solve(*values)  # x, mu stay numpy: the tangent's stages take them so
         ok = status == int(Status.OK)
         states = solved if solved is not None and np.all(ok) else None
+        if differentiated and states is not None:
+            _prepare_pull_back(static, known, samples=states)
         T, status = jnp.asarray(T), jnp.asarray(status)
     else:
         shapes = (jax.ShapeDtypeStruct(batch, jnp.float64), jax.ShapeDtypeStruct(batch, jnp.int32),
