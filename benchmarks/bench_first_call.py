@@ -4,7 +4,9 @@ process's start (interpreter, imports and compilation included) to the result.
 1. `retime` of 256 bundled-robot candidate paths (data-sheet velocity, acceleration and torque limits, jerk
    1000, N = 100), with an empty jtotp cache: backend="highs", then the default backend (which solves with HiGHS
    and compiles the IPM in a background process, see README); then, once that background compilation ended
-   (its wait is reported), the default backend again in a second process on the same cache.
+   (its wait is reported), the default backend again in a second process on the same cache. The first two run
+   alternated, three times each (once with --quick), each on an empty cache of its own: the median's wall time
+   and the spread are reported, and the ratio of the medians.
 2. `jax.value_and_grad(motion_time)` on one bundled path with torque and jerk limits: the first step in a fresh
    process (empty cache), then a 16-step descent on varying waypoints in the same process (each later step's
    time, median and worst). Twice: bundled path 0 with the data sheet's torque limits, which no row reaches
@@ -90,18 +92,32 @@ def main():
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", default=str(HERE / "results" / "raw"))
     args = parser.parse_args()
-    b, steps = (64, 8) if args.quick else (256, 16)
+    b, steps, repeats = (64, 8, 1) if args.quick else (256, 16, 3)
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
-        for name, backend, cache in (("highs, empty cache", "highs", tmp / "a"),
-                                     ("default, empty cache", None, tmp / "b"),
-                                     ("default, second process", None, tmp / "b")):
-            if name == "default, second process":  # after the background compilation that the first one began
-                rows["background compile, waited"] = {"wall_s": wait_background(cache),
-                                                      "programs": sorted(p.name.split("-")[0] for p in cache.glob("*.bin"))}
-            rows[name] = child(RETIME.format(here=str(HERE), b=b, backend=backend), cache)
-            print(name, rows[name], flush=True)
+        # alternated (ABBA...), each run in a fresh process on an empty cache of its own: one pair of first calls
+        # differed by up to 1.3x either way with the same HiGHS solves (the machine's swings)
+        runs = {"highs, empty cache": [], "default, empty cache": []}
+        for rep in range(repeats):
+            order = (("highs", "highs, empty cache"), (None, "default, empty cache"))[::1 if rep % 2 == 0 else -1]
+            for backend, name in order:
+                cache = tmp / f"{name}-{rep}"
+                runs[name].append(child(RETIME.format(here=str(HERE), b=b, backend=backend), cache))
+                print(name, rep, runs[name][-1], flush=True)
+                if backend is None:  # its background compilation ends before the next run starts
+                    waited = wait_background(cache)
+                    if rep == 0:
+                        rows["background compile, waited"] = {
+                            "wall_s": waited, "programs": sorted(p.name.split("-")[0] for p in cache.glob("*.bin"))}
+        for name, values in runs.items():
+            ranked = sorted(values, key=lambda run: run["wall_s"])  # the median run, and the spread
+            rows[name] = {**ranked[len(ranked) // 2], "wall_min_s": ranked[0]["wall_s"],
+                          "wall_max_s": ranked[-1]["wall_s"], "runs": values}
+        # a second process on the first default run's cache, once its background compilation ended
+        rows["default, second process"] = child(RETIME.format(here=str(HERE), b=b, backend=None),
+                                                tmp / "default, empty cache-0")
+        print("default, second process", rows["default, second process"], flush=True)
         grads = {}
         for name, path, scale in (("gradient", 0, 1.0), ("gradient, active torque", 5, 0.5)):
             code = GRADIENT.format(steps=steps, path=path, scale=scale)

@@ -187,7 +187,11 @@ def copp_rows(cpu: str) -> list:
 def first_call_rows(result: dict, sha: str, cpu: str) -> list:
     r = result["retime"]
     base = dict(threads=None, device=cpu, commit=sha, command=result["command"])
-    return [dict(figure="first retime of 256 paths, fresh process, empty cache, default backend", unit="s",
+    d, h = r["default, empty cache"], r["highs, empty cache"]
+    spread = "" if "runs" not in d else (
+        f" (median of {len(d['runs'])} alternated runs, each on an empty cache: {d['wall_min_s']:.2f}-"
+        f"{d['wall_max_s']:.2f} s; HiGHS {h['wall_min_s']:.2f}-{h['wall_max_s']:.2f} s)")
+    return [dict(figure="first retime of 256 paths, fresh process, empty cache, default backend" + spread, unit="s",
                  value=round(r["default, empty cache"]["wall_s"], 2), peer="the same with backend='highs'",
                  peer_value=round(r["highs, empty cache"]["wall_s"], 2), ratio=round(1 / result["ratio_default_to_highs"], 3),
                  **base),
