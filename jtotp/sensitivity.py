@@ -282,7 +282,13 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
         s, knots = np.asarray(static.s), None if static.knots is None else np.asarray(static.knots)
         near = False
         for w in np.reshape(waypoints, (-1,) + np.shape(waypoints)[-2:]):  # until one path may reach its limit
-            p = path_mod.sample_spline(w, s, knots, static.bc_type)
+            try:  # a path that cannot be sampled (NaN, repeated waypoints) gets its status from the solve
+                with np.errstate(all="ignore"):
+                    p = path_mod.sample_spline(w, s, knots, static.bc_type)
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            if not all(np.all(np.isfinite(a)) for a in (p.q, p.dq, p.ddq)):
+                continue
             dyn = robot.host_coefficients(p.q, p.dq, p.ddq)
             if headroom.torque_share(dyn, p.dq, p.ddq, bounds, robot.friction) >= NEAR:
                 near = True

@@ -96,3 +96,20 @@ def test_pull_back_prepared_where_torque_may_bind(robot, monkeypatch, scale, exp
     sensitivity._prepare_pull_back(static, limits, waypoints=np.asarray(example_paths()[5]))
     assert started == (["jtotp-prepare-mjx"] if expected else [])
     assert (robot.key in sensitivity._PULL_BACKS) == expected
+
+
+def test_pull_back_test_passes_over_paths_that_cannot_be_sampled(robot, monkeypatch):
+    """A batch's NaN path and repeated waypoints (statuses of the solve, not errors) do not stop the test: it goes
+    on to the path whose torque may bind."""
+    started = []
+    monkeypatch.setattr(_cache, "in_background", lambda jobs, name: started.append(name))
+    monkeypatch.setattr(sensitivity, "_PULL_BACKS", set())
+    monkeypatch.setattr(sensitivity, "_TESTED", set())
+    limits = robot.limits.replace(jerk=1000.0, torque_rate=None, torque=0.5 * np.asarray(robot.limits.torque))
+    names = constraints.family_names(limits, True, "forward", True)
+    static = sensitivity._Static(tuple(S.tolist()), None, "not-a-knot", names, None, robot.key, None, robot)
+    w = np.array(example_paths()[[0, 1, 5]])
+    w[0, 2] = np.nan
+    w[1, 3] = w[1, 2]
+    sensitivity._prepare_pull_back(static, limits, waypoints=w)
+    assert started == ["jtotp-prepare-mjx"]
