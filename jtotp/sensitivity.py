@@ -256,6 +256,7 @@ _TESTED = set()  # and those whose torque headroom it has tested from MuJoCo C (
 # a torque that can come within this share of its limit starts that compilation: the margin is for the later steps
 # of a descent, whose waypoints move (compiled inside one, it takes 11-17 s)
 NEAR = 0.9
+TESTED_PATHS = 8  # of a batch, at most (`_prepare_pull_back`)
 
 
 def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=None) -> None:
@@ -264,8 +265,10 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
     and robot model. A step needs it only where they bind, and its compilation (11-17 s) then ran after the
     forward solve's: here it runs beside that of MJX's coefficients (9-11 s), on the other core. The first call
     for a robot tests the waypoints' splines (W, dof) or (B, W, dof) with MuJoCo C's terms (`host_coefficients`:
-    no compilation, before the solve); later ones the forward solve's own `samples` (after it; about 1.4 ms a
-    path). The tool site's pull-back still compiles where a step first needs it."""
+    no compilation, before the solve); later ones the forward solve's own `samples` (after it). Each tests at most
+    TESTED_PATHS paths of a batch, spread over it (a path's test: 1.5-2 ms, its MuJoCo C terms as much again: a
+    cost of every later step until one is near): a batch's other paths may start the compilation late, at the
+    step that needs it, as before. The tool site's pull-back still compiles where a step first needs it."""
     robot = static.robot
     families = {constraints.FAMILIES[name][0] for name in static.names}
     if robot is None or robot.key in _PULL_BACKS or not families & {"torque", "torque_rate"}:
@@ -276,12 +279,15 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
     elif not bounds.has("torque"):
         return
     elif samples is not None:
-        near = headroom.torque_share(samples.dyn, samples.dq, samples.ddq, bounds, robot.friction) >= NEAR
+        idx = _spread(len(samples.dq))
+        near = headroom.torque_share([a[idx] for a in samples.dyn], samples.dq[idx], samples.ddq[idx], bounds,
+                                     robot.friction) >= NEAR
     elif waypoints is not None and robot.key not in _TESTED:
         _TESTED.add(robot.key)
         s, knots = np.asarray(static.s), None if static.knots is None else np.asarray(static.knots)
         near = False
-        for w in np.reshape(waypoints, (-1,) + np.shape(waypoints)[-2:]):  # until one path may reach its limit
+        batch = np.reshape(waypoints, (-1,) + np.shape(waypoints)[-2:])
+        for w in batch[_spread(len(batch))]:  # until one path may reach its limit
             try:  # a path that cannot be sampled (NaN, repeated waypoints) gets its status from the solve
                 with np.errstate(all="ignore"):
                     p = path_mod.sample_spline(w, s, knots, static.bc_type)
@@ -300,6 +306,11 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
         zeros = np.zeros((robot.vjp_chunk, robot.dof))
         _cache.in_background([lambda: robot.pull_back_program("coefficients").prepare(*[zeros] * 6)],
                              "jtotp-prepare-mjx")
+
+
+def _spread(n: int) -> np.ndarray:
+    """At most TESTED_PATHS indices spread evenly over a batch of n paths."""
+    return np.unique(np.linspace(0, n - 1, min(n, TESTED_PATHS)).round().astype(int))
 
 
 def _samples(waypoints, s, knots, bc_type):
