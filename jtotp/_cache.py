@@ -216,9 +216,16 @@ class Program:
         # Linux's SCHED_IDLE runs it only on a core that nothing else wants, where there is one; else nice 19
         code = ("import os, sys; os.nice(19); hasattr(os, 'SCHED_IDLE') and os.sched_setscheduler(0, os.SCHED_IDLE, "
                 "os.sched_param(0)); from jtotp import _cache; _cache._compile_from_spec(sys.argv[1])")
-        spawn = lambda: _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
-                                                            start_new_session=True, stdin=subprocess.DEVNULL,
-                                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+        def spawn():
+            try:
+                _BACKGROUND.append(subprocess.Popen([sys.executable, "-c", code, str(marker)], env=env,
+                                                    start_new_session=True, stdin=subprocess.DEVNULL,
+                                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            except BaseException:  # no process to end it: the marker would hold the key's compilation for an hour
+                marker.unlink(missing_ok=True)
+                raise
+
         # after this process's own compilations on threads (a gradient's pull-backs, which its step waits for):
         # beside them, even at the lowest priority, the child slowed a first gradient step by 1.2-1.3x (2 cores, ad hoc)
         busy = [thread for thread in _THREADS if thread.is_alive()]

@@ -338,30 +338,39 @@ class Robot:
         return m.reshape(shape), c.reshape(shape), g.reshape(shape)
 
     def host_coefficients(self, q, dq, ddq):
-        """(m, c, g) like `coefficients`, from MuJoCo C (`mj_inverse` at (q, 0, 0), (q, 0, q'), (q, q', q''), as
-        `_node` computes them in MJX) for numpy arrays (..., dof): no compilation, about 10 us a node. For the
-        tests that need no JAX program (`headroom`); the rows' and gradients' terms are `_node`'s."""
+        """(m, c, g) like `coefficients`, from MuJoCo C for numpy arrays (..., dof): `_node`'s passes (kinematics,
+        com_pos, com_vel, rne, the joints' armature added) in MuJoCo C's functions, so no compilation; about 10 us
+        a node. For the tests that need no JAX program (`headroom`); the rows' and gradients' terms are `_node`'s."""
         import mujoco
 
         states = [np.asarray(a, np.float64).reshape(-1, self.dof) for a in (q, dq, ddq)]
-        n, nv = len(states[0]), self.mj_model.nv
-        qpos = np.repeat(self.qpos_template[None], n, axis=0)
-        qpos[:, self.qpos_index] = states[0]
-        full = np.zeros((3, 2, n, nv))  # (qvel, qacc) of the three calls
-        full[1, 1][:, self.dof_index], full[2, 0][:, self.dof_index], full[2, 1][:, self.dof_index] = (
-            states[1], states[1], states[2])
-        d = mujoco.MjData(self.mj_model)
-        views = d.qpos, d.qvel, d.qacc, d.qfrc_inverse  # the data's own arrays, taken once
-        taus = np.empty((3, n, nv))
+        if np.shape(q)[-1] != self.dof:
+            raise ValueError(f"the robot has {self.dof} retimed joints {list(self.joint_names)}, the states have "
+                             f"{np.shape(q)[-1]} columns")
+        m, n, nv = self.mj_model, len(states[0]), self.mj_model.nv
+        armature = np.asarray(m.dof_armature)[self.dof_index]
+        d = mujoco.MjData(m)
+        bias = np.empty(nv)
+        out = np.empty((3, n, self.dof))  # g, m + g, c + g
+
+        def rne(qvel, qacc, flg_acc):
+            d.qvel[:], d.qacc[:] = 0.0, 0.0
+            d.qvel[self.dof_index], d.qacc[self.dof_index] = qvel, qacc
+            mujoco.mj_comVel(m, d)
+            mujoco.mj_rne(m, d, flg_acc, bias)
+            return bias[self.dof_index]
+
+        zeros = np.zeros(self.dof)
         for k in range(n):
-            views[0][:] = qpos[k]
-            for call in range(3):
-                views[1][:], views[2][:] = full[call, 0, k], full[call, 1, k]
-                mujoco.mj_inverse(self.mj_model, d)
-                taus[call, k] = views[3]
-        g = taus[0][:, self.dof_index]
-        out = taus[1][:, self.dof_index] - g, taus[2][:, self.dof_index] - g, g
-        return tuple(a.reshape(np.shape(q)) for a in out)
+            d.qpos[:] = self.qpos_template
+            d.qpos[self.qpos_index] = states[0][k]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            out[0, k] = rne(zeros, zeros, 0)
+            out[1, k] = rne(zeros, states[1][k], 1) + armature * states[1][k]
+            out[2, k] = rne(states[1][k], states[2][k], 1) + armature * states[2][k]
+        g = out[0]
+        return tuple(a.reshape(np.shape(q)) for a in (out[1] - g, out[2] - g, g))
 
     def coefficients(self, q, dq, ddq):
         """(m, c, g), each shaped like q (..., dof): tau = m sddot + c sdot^2 + g along a path q(s)."""

@@ -71,10 +71,11 @@ def _extremes(quantity, dq, ddq, cap, a_lo, a_hi, holds):
     t_hi = np.min(np.where(~parallel & (grad > 0), t, np.inf), axis=-1)
     inside = edge & (t_lo <= t_hi + 1e-12) & np.all(~parallel | (room >= -tol), axis=-1)
     inside &= np.isfinite(t_lo) & np.isfinite(t_hi)
-    ts = np.concatenate([t_lo, t_hi], axis=1)  # (n, 2 l): the vertices
+    inside = np.tile(inside, 2)
+    # (n, 2 l): the vertices; the others' t at 0 (an edge that holds nothing has an infinite end)
+    ts = np.where(inside, np.concatenate([t_lo, t_hi], axis=1), 0.0)
     x = np.tile(e * a, 2) - ts * np.tile(b, 2)
     u = np.tile(e * b, 2) + ts * np.tile(a, 2)
-    inside = np.tile(inside, 2)
     value = quantity.first[:, None] * u[..., None] + quantity.second[:, None] * x[..., None] + quantity.rest[:, None]
     return (np.max(np.where(inside[..., None], value, -np.inf), axis=1),
             np.min(np.where(inside[..., None], value, np.inf), axis=1))

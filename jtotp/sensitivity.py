@@ -288,14 +288,16 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
         near = False
         batch = np.reshape(waypoints, (-1,) + np.shape(waypoints)[-2:])
         for w in batch[_spread(len(batch))]:  # until one path may reach its limit
-            try:  # a path that cannot be sampled (NaN, repeated waypoints) gets its status from the solve
+            # a path that cannot be sampled (NaN, repeated waypoints, too few) gets its status or error from the
+            # solve: this test only decides when to compile
+            try:
                 with np.errstate(all="ignore"):
                     p = path_mod.sample_spline(w, s, knots, static.bc_type)
-            except (np.linalg.LinAlgError, ValueError):
+                    if not all(np.all(np.isfinite(a)) for a in (p.q, p.dq, p.ddq)):
+                        continue
+                    dyn = robot.host_coefficients(p.q, p.dq, p.ddq)
+            except Exception:
                 continue
-            if not all(np.all(np.isfinite(a)) for a in (p.q, p.dq, p.ddq)):
-                continue
-            dyn = robot.host_coefficients(p.q, p.dq, p.ddq)
             if headroom.torque_share(dyn, p.dq, p.ddq, bounds, robot.friction) >= NEAR:
                 near = True
                 break
