@@ -310,6 +310,15 @@ def main():
     fc = committed(RAW / "first_call.json") or committed(RESULTS / "first_call.json")
     if fc:
         rows += first_call_rows(fc, fc.get("commit") or fc["_commit"], cpu)
+    ab = committed(RAW / "first_step_ab.json")  # `first_step_ab.py`, run by hand: a comparison of two commits
+    if ab:
+        n = len(ab["runs"]["new"])
+        rows.append(dict(figure=f"first value_and_grad step, fresh process, empty cache (path 5, half the torque "
+                                f"limits), median of {n} alternated against commit {ab['old']}", unit="s",
+                         value=round(ab["first_median_s"]["new"], 2), peer=f"the same at {ab['old']}",
+                         peer_value=round(ab["first_median_s"]["old"], 2),
+                         ratio=round(ab["first_median_s"]["old"] / ab["first_median_s"]["new"], 3), threads=None,
+                         device=cpu, commit=ab["new"], command=ab["command"]))
     gpu_files = sorted(RESULTS.glob("gpu_*.json"))
     if args.gpu:
         env = dict(os.environ, COMMIT=sha, OUT=str(RAW))
