@@ -70,11 +70,12 @@ print({{"import_s": t1 - t0 - sum(times[:-1]), "first_s": times[0], "later_s": t
 """
 
 
-def child(code, cache, env=None):
-    """Runs code in a fresh interpreter with JTOTP_CACHE_DIR=cache; its printed dict and the wall time."""
+def child(code, cache, env=None, cwd=None):
+    """Runs code in a fresh interpreter with JTOTP_CACHE_DIR=cache (in `cwd`: `python -c` puts the working folder
+    first on the path); its printed dict and the wall time."""
     env = dict(os.environ, JTOTP_CACHE_DIR=str(cache), **(env or {}))
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - t0
     return {**eval(out.stdout.strip().splitlines()[-1]), "wall_s": wall}
 
@@ -96,8 +97,8 @@ def main():
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
-        # alternated (ABBA...), each run in a fresh process on an empty cache of its own: one pair of first calls
-        # differed by up to 1.3x either way with the same HiGHS solves (the machine's swings)
+        # alternated (ABBA...), each run in a fresh process on an empty cache of its own: single pairs of the same
+        # HiGHS solves differed either way by more than the ratio asked for (the machine's swings)
         runs = {"highs, empty cache": [], "default, empty cache": []}
         for rep in range(repeats):
             order = (("highs", "highs, empty cache"), (None, "default, empty cache"))[::1 if rep % 2 == 0 else -1]

@@ -10,27 +10,15 @@ environment's). Writes results/raw/first_step_ab.json.
 
 import argparse
 import json
-import os
 import pathlib
 import statistics
 import subprocess
-import sys
 import tempfile
-import time
 
 import bench_first_call
 
 HERE = pathlib.Path(__file__).parent
 ROOT = HERE.parent
-
-
-def child(code, cache, source, cwd):
-    """`bench_first_call.child` with `source` first on the path: run in `cwd`, as `python -c` puts the working
-    folder before PYTHONPATH."""
-    env = dict(os.environ, JTOTP_CACHE_DIR=str(cache), PYTHONPATH=source)
-    t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True, text=True, check=True)
-    return {**eval(out.stdout.strip().splitlines()[-1]), "wall_s": time.perf_counter() - t0}
 
 
 def main():
@@ -57,7 +45,7 @@ def main():
                 cache = tmp / f"{which}-{rep}"
                 # the child checks which jtotp it imported
                 check = f"import jtotp; assert jtotp.__file__.startswith({sources[which]!r}), jtotp.__file__\n"
-                r = child(check + code, cache, sources[which], tmp)
+                r = bench_first_call.child(check + code, cache, {"PYTHONPATH": sources[which]}, cwd=tmp)
                 later = sorted(r["later_s"])
                 runs[which].append(dict(first_s=r["first_s"], later_median_s=later[len(later) // 2],
                                         later_max_s=later[-1], wall_s=r["wall_s"]))

@@ -227,7 +227,7 @@ class Program:
                 raise
 
         # after this process's own compilations on threads (a gradient's pull-backs, which its step waits for):
-        # beside them, even at the lowest priority, the child slowed a first gradient step by 1.2-1.3x (2 cores, ad hoc)
+        # beside them, even at the lowest priority, the child slowed a first gradient step by 1.2-1.3x (2 cores, ad hoc, session 30)
         busy = [thread for thread in _THREADS if thread.is_alive()]
         if busy:
             in_background([lambda: [thread.join() for thread in busy], spawn], "jtotp-deferred")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constraints import torque_quantity
+from .constraints import power_cap, torque_quantity
 from .limits import Bounds
 
 
@@ -28,9 +28,8 @@ def torque_share(dyn, dq, ddq, bounds: Bounds, friction=None) -> float:
     torque = torque_quantity(m, c, g, dq, friction)
     a_lo, a_hi = bounds.lower["acceleration"], bounds.upper["acceleration"]
     t_lo, t_hi = bounds.lower["torque"], bounds.upper["torque"]
-    v = np.where(dq > 0, bounds.upper["velocity"], -bounds.lower["velocity"])  # qd = q' sdot, sdot >= 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cap = np.min(np.where(dq != 0, (v / np.abs(dq)) ** 2, np.inf), axis=-1)  # (n,)
+    # (n,): the velocity rows' cap, qd = q' sqrt(x)
+    cap = power_cap(dq, bounds.lower["velocity"], bounds.upper["velocity"], 0.5)
     # bounded where x is capped and some joint with finite acceleration limits moves (its row bounds u)
     holds = np.isfinite(a_lo) & np.isfinite(a_hi) & (dq != 0)
     if not np.all(np.isfinite(cap) & np.any(holds, axis=-1)):

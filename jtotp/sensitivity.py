@@ -266,12 +266,13 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
     forward solve's: here it runs beside that of MJX's coefficients (9-11 s), on the other core. The first call
     for a robot tests the waypoints' splines (W, dof) or (B, W, dof) with MuJoCo C's terms (`host_coefficients`:
     no compilation, before the solve); later ones the forward solve's own `samples` (after it). Each tests at most
-    TESTED_PATHS paths of a batch, spread over it (a path's test: 1.5-2 ms, its MuJoCo C terms as much again: a
+    TESTED_PATHS paths of a batch, spread over it (a path's test and its MuJoCo C terms take milliseconds: a
     cost of every later step until one is near): a batch's other paths may start the compilation late, at the
     step that needs it, as before. The tool site's pull-back still compiles where a step first needs it."""
     robot = static.robot
-    families = {constraints.FAMILIES[name][0] for name in static.names}
-    if robot is None or robot.key in _PULL_BACKS or not families & {"torque", "torque_rate"}:
+    if robot is None or robot.key in _PULL_BACKS:
+        return
+    if not {constraints.FAMILIES[name][0] for name in static.names} & {"torque", "torque_rate"}:
         return
     bounds = normalise(limits, robot.dof)
     if bounds.has("torque_rate"):
@@ -292,13 +293,13 @@ def _prepare_pull_back(static: _Static, limits: Limits, waypoints=None, samples=
             # solve: this test only decides when to compile
             try:
                 with np.errstate(all="ignore"):
-                    p = path_mod.sample_spline(w, s, knots, static.bc_type)
-                    if not all(np.all(np.isfinite(a)) for a in (p.q, p.dq, p.ddq)):
+                    q, dq, ddq = _samples(w, s, knots, static.bc_type)
+                    if not all(np.all(np.isfinite(a)) for a in (q, dq, ddq)):
                         continue
-                    dyn = robot.host_coefficients(p.q, p.dq, p.ddq)
+                    dyn = robot.host_coefficients(q, dq, ddq)
             except Exception:
                 continue
-            if headroom.torque_share(dyn, p.dq, p.ddq, bounds, robot.friction) >= NEAR:
+            if headroom.torque_share(dyn, dq, ddq, bounds, robot.friction) >= NEAR:
                 near = True
                 break
     else:

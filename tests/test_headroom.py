@@ -84,8 +84,9 @@ def test_unbounded_polygon_is_inf(robot):
     assert headroom.torque_share(robot.coefficients(q, dq, ddq), dq, ddq, normalise(limits, robot.dof)) == np.inf
 
 
-@pytest.mark.parametrize("scale,expected", [(1.0, False), (0.5, True)])
-def test_pull_back_prepared_where_torque_may_bind(robot, monkeypatch, scale, expected):
+def started_by(robot, monkeypatch, scale, waypoints):
+    """The background jobs that `_prepare_pull_back`'s first call starts for these waypoints, with the robot's
+    torque limits times `scale` (jerk 1000, no torque rate), in a process that has prepared nothing yet."""
     started = []
     monkeypatch.setattr(_cache, "in_background", lambda jobs, name: started.append(name))
     monkeypatch.setattr(sensitivity, "_PULL_BACKS", set())
@@ -93,7 +94,13 @@ def test_pull_back_prepared_where_torque_may_bind(robot, monkeypatch, scale, exp
     limits = robot.limits.replace(jerk=1000.0, torque_rate=None, torque=scale * np.asarray(robot.limits.torque))
     names = constraints.family_names(limits, True, "forward", True)
     static = sensitivity._Static(tuple(S.tolist()), None, "not-a-knot", names, None, robot.key, None, robot)
-    sensitivity._prepare_pull_back(static, limits, waypoints=np.asarray(example_paths()[5]))
+    sensitivity._prepare_pull_back(static, limits, waypoints=waypoints)
+    return started
+
+
+@pytest.mark.parametrize("scale,expected", [(1.0, False), (0.5, True)])
+def test_pull_back_prepared_where_torque_may_bind(robot, monkeypatch, scale, expected):
+    started = started_by(robot, monkeypatch, scale, np.asarray(example_paths()[5]))
     assert started == (["jtotp-prepare-mjx"] if expected else [])
     assert (robot.key in sensitivity._PULL_BACKS) == expected
 
@@ -101,15 +108,7 @@ def test_pull_back_prepared_where_torque_may_bind(robot, monkeypatch, scale, exp
 def test_pull_back_test_passes_over_paths_that_cannot_be_sampled(robot, monkeypatch):
     """A batch's NaN path and repeated waypoints (statuses of the solve, not errors) do not stop the test: it goes
     on to the path whose torque may bind."""
-    started = []
-    monkeypatch.setattr(_cache, "in_background", lambda jobs, name: started.append(name))
-    monkeypatch.setattr(sensitivity, "_PULL_BACKS", set())
-    monkeypatch.setattr(sensitivity, "_TESTED", set())
-    limits = robot.limits.replace(jerk=1000.0, torque_rate=None, torque=0.5 * np.asarray(robot.limits.torque))
-    names = constraints.family_names(limits, True, "forward", True)
-    static = sensitivity._Static(tuple(S.tolist()), None, "not-a-knot", names, None, robot.key, None, robot)
     w = np.array(example_paths()[[0, 1, 5]])
     w[0, 2] = np.nan
     w[1, 3] = w[1, 2]
-    sensitivity._prepare_pull_back(static, limits, waypoints=w)
-    assert started == ["jtotp-prepare-mjx"]
+    assert started_by(robot, monkeypatch, 0.5, w) == ["jtotp-prepare-mjx"]
